@@ -1,0 +1,216 @@
+"""The one definition of every mission parameter: name, default, unit, range, meaning.
+
+Defaults are the paper's Table 2 where it gives a value.  Every node declares its ROS
+parameters from this table (``ParameterDescriptor`` with the unit and range), and the
+orchestrator validates overrides against it before any node starts, so a value is
+checked once and spelled once.
+
+Units are SI; angles in radians; the field lies in the ENU ``map`` frame from 0 to
+``field_size_m`` on both axes (REP-103).
+
+Choices made where the paper is silent (see READING_NOTES):
+
+* ``dt_s`` = 1 s and the horizons counted in steps (item 7).
+* ``exit_ball_radius_m`` = 1.0 m (item 8).  A vehicle cannot hover (v_min = 0.3 m/s); its
+  tightest loiter circle has radius v_min / omega_max = 0.6 m, so a 1.0 m ball leaves room
+  for a vehicle circling at low speed to stay inside it, while 1.0 m is well under the
+  1.5 m end-of-mission tolerance we hold ourselves to.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Metadata of one parameter: its unit, its allowed closed range and a sentence."""
+
+    name: str
+    default: Any
+    unit: str
+    description: str
+    min: float | None = None
+    max: float | None = None
+    choices: tuple[str, ...] | None = None
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def parse(self, text: str) -> Any:
+        """Parse a command-line string into this parameter's type, or raise ValueError."""
+        if self.kind is bool:
+            low = text.strip().lower()
+            if low in ("true", "1", "yes"):
+                return True
+            if low in ("false", "0", "no"):
+                return False
+            raise ValueError(f"{self.name}={text!r}: expected true or false")
+        if self.kind is int:
+            try:
+                return int(text)
+            except ValueError:
+                raise ValueError(f"{self.name}={text!r}: expected an integer") from None
+        if self.kind is float:
+            try:
+                return float(text)
+            except ValueError:
+                raise ValueError(f"{self.name}={text!r}: expected a number ({self.unit})") from None
+        return text
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` coerced to this type if it is allowed, else raise ValueError."""
+        if self.kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if self.kind is not type(value):
+            raise ValueError(f"{self.name}={value!r}: expected {self.kind.__name__}")
+        if self.kind in (int, float):
+            if not math.isfinite(value):
+                raise ValueError(f"{self.name}={value!r}: must be finite")
+            if self.min is not None and value < self.min or self.max is not None and value > self.max:
+                raise ValueError(f"{self.name}={value!r}: allowed range is "
+                                 f"[{self.min}, {self.max}] {self.unit}".rstrip())
+        if self.choices is not None and value not in self.choices:
+            raise ValueError(f"{self.name}={value!r}: allowed values are {', '.join(self.choices)}")
+        return value
+
+
+def _p(default, unit, description, lo=None, hi=None, choices=None):
+    return field(default=default, metadata={"spec": (unit, description, lo, hi, choices)})
+
+
+@dataclass(frozen=True)
+class MissionParams:
+    """All parameters of a mission.  Field defaults are the single source of truth."""
+
+    # --- mission / scenario -------------------------------------------------------------
+    n_vehicles: int = _p(4, "", "number of UAVs n_v", 1, 256)
+    n_exits: int = _p(0, "", "number of exits n_t (0: one per vehicle)", 0, 256)
+    exit_capacity: int = _p(1, "", "vehicles each exit can shelter (n_max)", 1, 256)
+    field_size_m: float = _p(78.0, "m", "side of the square field, from 0 to this on x and y", 10.0, 2000.0)
+    duration_s: float = _p(300.0, "s", "mission time T_end", 1.0, 36000.0)
+    seed: int = _p(1, "", "scenario seed (starts, headings, exits)", 0, 2**31 - 1)
+    scenario: str = _p("random", "", "random: the paper's protocol; crossing: Fig. 4, vehicles on a "
+                       "circle swap to the opposite side (exits fixed)", choices=("random", "crossing"))
+    allocation: str = _p("hungarian", "", "hungarian: optimal assignment of eq. 10 rows; fixed: "
+                         "vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)",
+                         choices=("hungarian", "fixed"))
+    config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1)",
+                     choices=("A", "B", "C"))
+    dt_s: float = _p(1.0, "s", "sampling time of the MPC and of the lockstep simulator", 0.05, 10.0)
+    # --- vehicle model, eq. 3 --------------------------------------------------------------
+    v_min: float = _p(0.3, "m/s", "minimum speed", 0.0, 100.0)
+    v_opt: float = _p(0.7, "m/s", "preferred speed", 0.0, 100.0)
+    v_max: float = _p(1.0, "m/s", "maximum speed", 0.0, 100.0)
+    omega_max: float = _p(0.5, "rad/s", "maximum turn rate", 0.0, 10.0)
+    dv_max: float = _p(0.1, "m/s^2", "maximum longitudinal acceleration |u_v|", 0.0, 100.0)
+    domega_max: float = _p(0.1, "rad/s^2", "maximum rotational acceleration |u_omega|", 0.0, 100.0)
+    # --- collision avoidance, eq. 5 --------------------------------------------------------
+    d_danger: float = _p(4.0, "m", "distance under which two vehicles are in danger", 0.0, 1000.0)
+    d_safe: float = _p(8.0, "m", "distance beyond which vehicles ignore each other", 0.0, 1000.0)
+    w_coll: float = _p(5.0, "", "weight w_coll of the collision cost", 0.0, 1e6)
+    # --- exploration, eq. 6-7 --------------------------------------------------------------
+    r_max: float = _p(5.0, "m", "sensor footprint radius r_max", 0.01, 1000.0)
+    d_grid: float = _p(2.5, "m", "exploration grid spacing d_grid", 0.01, 1000.0)
+    w_expl: float = _p(2.0, "", "weight w_expl of the exploration cost", 0.0, 1e6)
+    # --- exit rejoining, eq. 8-9 -----------------------------------------------------------
+    w_mv: float = _p(0.3, "", "weight w_mv of the speed term", 0.0, 1e6)
+    w_momega: float = _p(0.2, "", "weight w_momega of the turn-rate term", 0.0, 1e6)
+    w_mt: float = _p(2.0, "", "weight w_mt of the reference-trajectory term", 0.0, 1e6)
+    w_mf: float = _p(1.0, "", "weight w_mf of the terminal reference-ball term", 0.0, 1e6)
+    exit_ball_radius_m: float = _p(1.0, "m", "radius of the reference ball B around an exit", 0.0, 100.0)
+    # --- allocation, eq. 10-11 -------------------------------------------------------------
+    w_d: float = _p(2.0, "", "weight w_d of the distance term of eq. 10", 0.0, 1e6)
+    w_u: float = _p(0.5, "", "weight w_u of the input term of eq. 10", 0.0, 1e6)
+    # --- dynamic weighting, Algorithm 1 ----------------------------------------------------
+    f_safe: float = _p(1.1, "", "T_safe = f_safe T_danger + T_margin", 1.0, 100.0)
+    t_margin_s: float = _p(15.0, "s", "T_margin of Algorithm 1 and eq. 11", 0.0, 36000.0)
+    c_min: float = _p(0.2, "", "C_min, exit-term weight while time is plentiful", 0.0, 1.0)
+    # --- MPC ------------------------------------------------------------------------------
+    hc_steps: int = _p(2, "steps", "control horizon H_c (inputs are 0 after it)", 1, 4)
+    hp_steps: int = _p(21, "steps", "prediction horizon H_p", 2, 200)
+    mpc_refine: bool = _p(True, "", "refine the best candidate with a CasADi local solve")
+    mpc_levels_v: int = _p(3, "", "candidate levels per step for u_v in the coarse search", 1, 15)
+    mpc_levels_omega: int = _p(5, "", "candidate levels per step for u_omega in the coarse search", 1, 15)
+    # --- lockstep / infrastructure ---------------------------------------------------------
+    agent_timeout_s: float = _p(5.0, "s", "wall time the simulator waits for a command before "
+                                "declaring the vehicle lost", 0.05, 600.0)
+    startup_timeout_s: float = _p(60.0, "s", "wall time the simulator waits for every node "
+                                  "before tick 0", 1.0, 3600.0)
+    peer_timeout_s: float = _p(2.0, "s", "wall time an agent waits for a peer's tick data "
+                               "before solving without it", 0.01, 600.0)
+    realtime: bool = _p(False, "", "pace the simulator to the wall clock")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, spec(f.name).check(getattr(self, f.name)))
+        problems = []
+        if not self.v_min < self.v_opt <= self.v_max:
+            problems.append(f"need v_min < v_opt <= v_max, got {self.v_min}, {self.v_opt}, {self.v_max}")
+        if not self.d_danger < self.d_safe:
+            problems.append(f"need d_danger < d_safe, got {self.d_danger}, {self.d_safe}")
+        if self.hc_steps > self.hp_steps:
+            problems.append(f"need hc_steps <= hp_steps, got {self.hc_steps}, {self.hp_steps}")
+        if self.total_capacity < self.n_vehicles:
+            problems.append(f"{self.exits_count} exits x capacity {self.exit_capacity} cannot shelter "
+                            f"{self.n_vehicles} vehicles")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    @property
+    def exits_count(self) -> int:
+        """n_t: the number of exits actually placed."""
+        return self.n_exits or self.n_vehicles
+
+    @property
+    def fixed_assignment(self) -> bool:
+        """The crossing scenario only means something with its exits fixed (Fig. 4)."""
+        return self.allocation == "fixed" or self.scenario == "crossing"
+
+    @property
+    def total_capacity(self) -> int:
+        return self.exits_count * self.exit_capacity
+
+    @property
+    def n_ticks(self) -> int:
+        """Number of simulation steps; states exist at ticks 0 .. n_ticks."""
+        return int(round(self.duration_s / self.dt_s))
+
+    def replace(self, **changes: Any) -> "MissionParams":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+_SPECS: dict[str, ParamSpec] = {}
+for _f in fields(MissionParams):
+    _unit, _desc, _lo, _hi, _choices = _f.metadata["spec"]
+    _SPECS[_f.name] = ParamSpec(_f.name, _f.default, _unit, _desc, _lo, _hi, _choices)
+
+
+def spec(name: str) -> ParamSpec:
+    """The spec of parameter ``name``; ValueError naming the known ones if it does not exist."""
+    try:
+        return _SPECS[name]
+    except KeyError:
+        raise ValueError(f"unknown parameter {name!r}; known: {', '.join(_SPECS)}") from None
+
+
+def all_specs() -> Mapping[str, ParamSpec]:
+    return dict(_SPECS)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """Parse ``name=value`` strings (CLI ``--set``) into checked typed values."""
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r}: expected name=value")
+        s = spec(name.strip())
+        out[s.name] = s.check(s.parse(text))
+    return out

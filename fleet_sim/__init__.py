@@ -1,0 +1,1 @@
+"""Lockstep fleet simulator: vehicle dynamics, ground-truth map, mission metrics."""

@@ -1,0 +1,27 @@
+"""Mission metrics of Table 3 as READING_NOTES defines them."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def pair_distances(positions: np.ndarray) -> np.ndarray:
+    """Distances of all pairs i < j of (k, 2) positions, flattened (k (k-1) / 2,)."""
+    pos = np.asarray(positions, dtype=float)
+    i, j = np.triu_indices(pos.shape[0], k=1)
+    return np.hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1])
+
+
+def min_separation(positions: np.ndarray) -> float:
+    """Smallest distance between two vehicles (inf with fewer than two)."""
+    d = pair_distances(positions)
+    return float(d.min()) if d.size else float("inf")
+
+
+def exit_distances(positions: np.ndarray, exits: np.ndarray, exit_of: np.ndarray) -> np.ndarray:
+    """d_exit of each vehicle: distance to its assigned exit (nan where none is assigned)."""
+    pos = np.asarray(positions, dtype=float)
+    out = np.full(pos.shape[0], np.nan)
+    ok = np.asarray(exit_of) >= 0
+    tgt = np.asarray(exits, dtype=float)[np.asarray(exit_of)[ok]]
+    out[ok] = np.hypot(pos[ok, 0] - tgt[:, 0], pos[ok, 1] - tgt[:, 1])
+    return out

@@ -1,0 +1,247 @@
+"""``fleet_sim`` node: lockstep simulator, owner of ``/clock``, ground truth and metrics.
+
+Tick k is published (``/clock``, every live vehicle's ``odom``, ``/fleet/status``); the
+simulator then waits for tick k's command of every live agent and only then integrates to
+k + 1, so a mission runs as fast as the slowest agent and a seed always gives the same
+result.  An agent silent for ``agent_timeout_s`` (wall time) is declared lost: it flies that
+tick with zero input and then leaves the mission (no more odometry, dropped from the live
+set so nobody waits for it again).  With ``realtime`` the ticks are also paced to the wall
+clock.  The node uses wall-clock (steady) timers itself, since it is the one producing sim
+time.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.node import Node
+from geometry_msgs.msg import AccelStamped
+from nav_msgs.msg import OccupancyGrid, Odometry
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.node_main import run_node
+from uav_msgs_py.ros_params import declare_mission_params
+
+from .report import write_json, write_trajectories
+from .scenario import make_scenario
+from .world import FleetWorld
+
+MAP_EVERY_TICKS = 10
+SETTLE_S = 0.3
+
+
+class FleetSim(Node):
+    def __init__(self, **kwargs):
+        super().__init__(topics.SIM_NODE, **kwargs)
+        self.p = declare_mission_params(self)
+        self.out_dir = self.declare_parameter(
+            "out_dir", "", ParameterDescriptor(description="directory for trajectories.csv and "
+                                               "summary.json ('' writes nothing)", read_only=True)).value
+        self.scenario = make_scenario(self.p)
+        self.world = FleetWorld(self.p, self.scenario)
+        n = self.p.n_vehicles
+        self.done = False
+        self.exit_code = 0
+        self.phase = "startup"
+        self._ready_since = None
+        self._t_start = time.monotonic()
+        self._tick_wall = None
+        self._cmds: dict[int, np.ndarray] = {}
+        self.assignment: np.ndarray | None = None
+        self._pending_publish = False
+        self._warned: dict[str, float] = {}
+
+        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+        self.status_pub = self.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
+        self.exits_pub = self.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
+        self.map_pub = self.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
+        self.odom_pubs = [self.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)]
+        self.cmd_subs = [self.create_subscription(AccelStamped, topics.cmd_accel(i),
+                                                  lambda m, i=i: self._on_cmd(i, m), qos.RELIABLE)
+                         for i in range(n)]
+        self.assign_sub = self.create_subscription(Int32MultiArray, topics.ASSIGNMENT,
+                                                   self._on_assignment, qos.LATCHED)
+        self.exits_pub.publish(codec.encode_exits(self.scenario.exits, self.scenario.capacities))
+        self._publish_map()
+        self.timer = self.create_timer(0.01, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
+                               f"{self.p.n_ticks} ticks of {self.p.dt_s} s; waiting for the fleet")
+
+    # -- helpers -------------------------------------------------------------------------
+    def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= every_s:
+            self._warned[key] = now
+            self.get_logger().warning(text)
+
+    def _fleet_ready(self) -> list[str]:
+        """What is still missing before tick 0 (empty when the fleet is ready)."""
+        n = self.p.n_vehicles
+        missing = []
+        for i in range(n):
+            if self.odom_pubs[i].get_subscription_count() < 1 or self.cmd_subs[i].get_publisher_count() < 1:
+                missing.append(topics.agent_node_name(i))
+            elif n > 1 and (self.count_subscribers(topics.predicted_path(i)) < n - 1
+                            or self.count_subscribers(topics.grid_delta(i)) < n - 1):
+                missing.append(f"peers of {topics.agent_node_name(i)}")
+        if self.assign_sub.get_publisher_count() < 1 or self.status_pub.get_subscription_count() < n + 1:
+            missing.append(topics.ALLOCATOR_NODE)
+        return missing
+
+    def _publish_map(self) -> None:
+        self.map_pub.publish(codec.encode_map(self.world.grid.G, self.p.d_grid,
+                                              codec.tick_to_stamp(self.world.tick, self.p.dt_s)))
+
+    def _publish_tick(self) -> None:
+        w, dt = self.world, self.p.dt_s
+        stamp = codec.tick_to_stamp(w.tick, dt)
+        self.clock_pub.publish(ClockMsg(clock=stamp))
+        for i in w.live_ids():
+            self.odom_pubs[i].publish(codec.encode_odom(i, w.tick, w.states[i], dt))
+        phase = codec.ENDED if w.finished else codec.RUNNING
+        self.status_pub.publish(codec.encode_status(w.tick, phase, w.live_ids()))
+        self._tick_wall = time.monotonic()
+        self._cmds = {}
+
+    # -- callbacks -----------------------------------------------------------------------
+    def _on_assignment(self, msg: Int32MultiArray) -> None:
+        try:
+            _, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, len(self.scenario.exits))
+        except codec.MessageError as exc:
+            self._warn("assignment", f"dropped assignment: {exc}")
+            return
+        self.assignment = exit_of
+        self._try_advance()
+
+    def _on_cmd(self, vehicle: int, msg: AccelStamped) -> None:
+        try:
+            tick, u = codec.decode_cmd(msg, vehicle, self.p.dt_s)
+        except codec.MessageError as exc:
+            self._warn(f"cmd{vehicle}", f"dropped command for uav_{vehicle}: {exc}")
+            return
+        if self.phase != "running" or vehicle not in self.world.live or tick != self.world.tick:
+            return
+        self._cmds[vehicle] = u
+        self._try_advance()
+
+    def _try_advance(self) -> None:
+        if self.phase != "running" or self.assignment is None:
+            return
+        if not all(i in self._cmds for i in self.world.live):
+            return
+        self._advance()
+
+    def _advance(self) -> None:
+        w = self.world
+        w.exit_of = np.where(self.assignment >= 0, self.assignment, -1)
+        w.advance(self._cmds)
+        if w.tick % MAP_EVERY_TICKS == 0 or w.finished:
+            self._publish_map()
+        if w.finished:
+            self._publish_tick()
+            self._finish(interrupted=False)
+            return
+        if self.p.realtime:
+            self._pending_publish = True
+        else:
+            self._publish_tick()
+
+    def _on_timer(self) -> None:
+        now = time.monotonic()
+        if self.phase == "startup":
+            missing = self._fleet_ready()
+            if missing:
+                self._ready_since = None
+                if now - self._t_start > self.p.startup_timeout_s:
+                    self.get_logger().error(f"startup timeout: still missing {', '.join(missing)}")
+                    self._finish(interrupted=True)
+                    self.exit_code = 3
+                return
+            if self._ready_since is None:
+                self._ready_since = now
+            if now - self._ready_since >= SETTLE_S:
+                self.phase = "running"
+                self._t_run = now
+                self.get_logger().info("fleet ready: tick 0")
+                self._publish_tick()
+            return
+        if self.phase != "running":
+            return
+        if self._pending_publish:
+            if now - self._t_run >= self.world.tick * self.p.dt_s:
+                self._pending_publish = False
+                self._publish_tick()
+            return
+        if self._tick_wall is not None and now - self._tick_wall > self.p.agent_timeout_s:
+            silent = [i for i in self.world.live_ids() if i not in self._cmds]
+            if self.assignment is None:
+                self._warn("noassign", "no assignment yet; waiting for the allocator")
+                return
+            for i in silent:
+                self.get_logger().error(f"uav_{i} silent for {self.p.agent_timeout_s} s at tick "
+                                        f"{self.world.tick}: declared lost")
+                self.world.mark_lost(i)
+            self._advance()
+
+    # -- end of mission ------------------------------------------------------------------
+    def summary(self, interrupted: bool) -> dict:
+        p, sc = self.p, self.scenario
+        out = {
+            "config": p.config, "seed": p.seed, "scenario": p.scenario,
+            "n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "dt_s": p.dt_s,
+            "field_size_m": [p.field_size_m, p.field_size_m], "grid_spacing_m": p.d_grid,
+            "r_max_m": p.r_max, "d_danger_m": p.d_danger, "d_safe_m": p.d_safe,
+            "exit_ball_radius_m": p.exit_ball_radius_m,
+            "exits": [{"x": float(x), "y": float(y), "capacity": int(c)}
+                      for (x, y), c in zip(sc.exits, sc.capacities)],
+            "starts": [{"x": float(s[0]), "y": float(s[1]), "psi": float(s[3])} for s in sc.states],
+            "interrupted": interrupted,
+            "final_assignment": [int(e) for e in self.world.exit_of],
+            "params": p.to_dict(),
+        }
+        out.update(self.world.metrics())
+        return out
+
+    def _finish(self, interrupted: bool) -> None:
+        if self.phase == "done":
+            return
+        self.phase = "done"
+        if not self.world.finished or interrupted:
+            self.status_pub.publish(codec.encode_status(self.world.tick, codec.ABORTED, self.world.live_ids()))
+        # the final status tells every node to leave: make sure it is delivered first
+        self.status_pub.wait_for_all_acked(Duration(seconds=2.0))
+        self.write_outputs(interrupted)
+        m = self.world.metrics()
+        self.get_logger().info(f"mission {'interrupted' if interrupted else 'complete'} at tick "
+                               f"{self.world.tick}: Expl {m['expl_pct']:.1f} %, min separation "
+                               f"{m['min_separation_m']:.2f} m, mean d_exit {m['d_exit_mean_m']}")
+        self.done = True
+
+    def write_outputs(self, interrupted: bool) -> None:
+        if not self.out_dir:
+            return
+        out = Path(self.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        write_trajectories(self.world.rows, out / "trajectories.csv")
+        write_json(self.summary(interrupted), out / "summary.json")
+
+    def on_shutdown(self, code: int) -> None:
+        if self.phase != "done":
+            self.phase = "done"
+            self.write_outputs(interrupted=True)
+
+
+def main(args=None) -> int:
+    return run_node(lambda: FleetSim(), args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

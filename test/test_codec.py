@@ -1,0 +1,86 @@
+import math
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+from uav_msgs_py import codec
+
+
+def test_stamps():
+    assert codec.stamp_to_tick(codec.tick_to_stamp(123, 0.1), 0.1) == 123
+    with pytest.raises(codec.MessageError):
+        codec.stamp_to_tick(Time(sec=1, nanosec=500_000_000), 1.0)
+    with pytest.raises(codec.MessageError):
+        codec.stamp_to_tick(Time(sec=-5, nanosec=0), 1.0)
+
+
+def test_odom_round_trip_and_validation():
+    state = np.array([12.5, 40.0, 0.65, -2.5, 0.2])
+    msg = codec.encode_odom(3, 17, state, 1.0)
+    assert msg.child_frame_id == "uav_3/base_link" and msg.header.frame_id == "map"
+    tick, back = codec.decode_odom(msg, 3, 1.0)
+    assert tick == 17
+    np.testing.assert_allclose(back, state, atol=1e-12)
+    with pytest.raises(codec.MessageError, match="child frame"):
+        codec.decode_odom(msg, 2, 1.0)
+    msg.pose.pose.position.x = math.nan
+    with pytest.raises(codec.MessageError, match="non-finite"):
+        codec.decode_odom(msg, 3, 1.0)
+
+
+def test_cmd_and_path():
+    msg = codec.encode_cmd(1, 4, np.array([0.05, -0.1]), 1.0)
+    assert codec.decode_cmd(msg, 1, 1.0)[0] == 4
+    np.testing.assert_allclose(codec.decode_cmd(msg, 1, 1.0)[1], [0.05, -0.1])
+    states = np.column_stack([np.arange(22.0), np.arange(22.0), np.ones(22), np.zeros(22), np.zeros(22)])
+    path = codec.encode_path(9, states, 1.0)
+    assert path.poses[5].header.stamp.sec == 14
+    tick, xy = codec.decode_path(path, 1.0, 22)
+    assert tick == 9 and xy.shape == (22, 2) and xy[21, 0] == 21.0
+    with pytest.raises(codec.MessageError, match="poses"):
+        codec.decode_path(path, 1.0, 21)
+    path.poses[3].pose.position.y = math.inf
+    with pytest.raises(codec.MessageError):
+        codec.decode_path(path, 1.0, 22)
+
+
+def test_grid_delta_round_trip_is_exact_and_validated():
+    idx = np.array([3, 1000])
+    lv = np.array([0.1234567890123, 1.0])
+    msg = codec.encode_grid_delta(2, 50, idx, lv)
+    assert msg.layout.data_offset == 2 and msg.layout.dim[0].label == "cells"
+    v, t, i2, l2 = codec.decode_grid_delta(msg, 4, 1024)
+    assert (v, t) == (2, 50) and i2.tolist() == [3, 1000]
+    assert l2.tolist() == lv.tolist()
+    for data in ([9.0, 1.0, 3.0, 0.5], [1.0, 1.0, 3.5, 0.5], [1.0, 1.0, 3.0, 1.5], [1.0, 1.0, 3.0],
+                 [1.0, 1.0, 2000.0, 0.5], [1.0, 1.0, 3.0, math.nan], [1.0] * 5000):
+        with pytest.raises(codec.MessageError):
+            codec.decode_grid_delta(Float64MultiArray(data=data), 4, 1024)
+
+
+def test_rows_assignment_exits_status():
+    v, r, row = codec.decode_cost_row(codec.encode_cost_row(1, 0, np.array([1.0, 2.0, 3.0])), 4, 3)
+    assert (v, r, row.tolist()) == (1, 0, [1.0, 2.0, 3.0])
+    with pytest.raises(codec.MessageError):
+        codec.decode_cost_row(codec.encode_cost_row(1, 0, np.array([1.0, 2.0])), 4, 3)
+    rnd, ex = codec.decode_assignment(codec.encode_assignment(30, np.array([2, -1, 0])), 3, 3)
+    assert rnd == 30 and ex.tolist() == [2, -1, 0]
+    with pytest.raises(codec.MessageError):
+        codec.decode_assignment(Int32MultiArray(data=[0, 5, 0, 1]), 3, 3)
+    exits, caps = codec.decode_exits(codec.encode_exits(np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([1, 2])))
+    assert exits.tolist() == [[1.0, 2.0], [3.0, 4.0]] and caps.tolist() == [1, 2]
+    with pytest.raises(codec.MessageError):
+        codec.decode_exits(Float64MultiArray(data=[1.0, 2.0, 0.0]))
+    assert codec.decode_status(codec.encode_status(7, codec.RUNNING, [2, 0]), 4) == (7, codec.RUNNING, [0, 2])
+    for data in ([7, 9], [7, 0, 4], [7, 0, 1, 1], [-1, 0]):
+        with pytest.raises(codec.MessageError):
+            codec.decode_status(Int32MultiArray(data=data), 4)
+
+
+def test_map_encoding():
+    G = np.array([[0.0, 0.5], [1.0, 0.25]])
+    msg = codec.encode_map(G, 2.5, codec.tick_to_stamp(3, 1.0))
+    assert (msg.info.width, msg.info.height, msg.info.resolution) == (2, 2, 2.5)
+    assert list(msg.data) == [0, 50, 100, 25]

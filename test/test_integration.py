@@ -1,0 +1,58 @@
+"""Missions flown by the real nodes in one process (fresh ROS context and domain per test)."""
+import numpy as np
+import pytest
+
+from fleet_core.grid import ExplorationGrid
+from fleet_core.params import MissionParams
+from fleet_sim.inprocess import run_inprocess
+from fleet_sim.report import read_trajectories
+
+
+def test_fig4_crossing_flies_safely_to_the_exits(ros_domain, tmp_path):
+    p = MissionParams(scenario="crossing", config="A", duration_s=100.0, seed=3)
+    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)
+    assert s["ticks"] == 100 and not s["interrupted"]
+    assert s["min_separation_m"] > p.d_danger and not s["danger"]
+    # every path crosses the centre region: the vehicles did meet there
+    cols = read_trajectories(tmp_path / "trajectories.csv")
+    assert np.hypot(cols["x"] - 39.0, cols["y"] - 39.0).min() < 8.0
+    assert s["final_assignment"] == [0, 1, 2, 3]
+    assert max(s["d_exit_m"]) < 1.5
+
+
+def test_exploration_beats_configuration_a_and_the_maps_agree(ros_domain, tmp_path):
+    seen = {}
+
+    def grab(sim, alloc, agents):
+        seen["truth"] = sim.world.grid.G.copy()
+        seen["agents"] = [a.core.grid.G.copy() for a in agents]
+        seen["next_tick"] = [a.next_tick for a in agents]
+
+    p = MissionParams(config="C", duration_s=90.0, seed=4)
+    c = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain, inspect=grab)
+    a = run_inprocess(p.replace(config="A"), domain_id=ros_domain)
+    assert c["expl_pct"] > a["expl_pct"] + 5.0
+    assert not c["danger"] and not a["danger"]
+    # the simulator's map is exactly what the recorded positions give
+    cols = read_trajectories(tmp_path / "trajectories.csv")
+    replay = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
+    for t in range(p.n_ticks + 1):
+        sel = cols["tick"] == t
+        replay.observe(np.column_stack([cols["x"][sel], cols["y"][sel]]))
+    np.testing.assert_allclose(seen["truth"], replay.G, atol=1e-12)
+    # each agent's copy: its own updates to its last solved tick, its peers' one tick less
+    for i, G in enumerate(seen["agents"]):
+        last = seen["next_tick"][i] - 1
+        expect = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
+        keep = ((cols["vehicle"] == i) & (cols["tick"] <= last)) | ((cols["vehicle"] != i) & (cols["tick"] <= last - 1))
+        expect.observe(np.column_stack([cols["x"][keep], cols["y"][keep]]))
+        np.testing.assert_allclose(G, expect.G, atol=1e-3)
+
+
+def test_same_seed_same_trajectories(ros_domain, tmp_path):
+    p = MissionParams(config="C", duration_s=25.0, seed=9, n_vehicles=3)
+    run_inprocess(p, out_dir=str(tmp_path / "a"), domain_id=ros_domain)
+    run_inprocess(p, out_dir=str(tmp_path / "b"), domain_id=ros_domain)
+    a = (tmp_path / "a" / "trajectories.csv").read_text()
+    assert a == (tmp_path / "b" / "trajectories.csv").read_text()
+    assert len(a.splitlines()) == 1 + 3 * 26

@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+
+from fleet_core.dynamics import rollout
+from uav_agent.costs import Problem, Weights, evaluate
+from uav_agent.mpc import MpcPlanner, candidate_inputs, project_feasible
+from uav_agent.weighting import Balance, balance
+
+
+def _random_problem(rng, p, remaining=None):
+    grid = np.clip(rng.uniform(-0.8, 1.4, (32, 32)), 0.0, 1.0)
+    state = np.array([*rng.uniform(10, 68, 2), rng.uniform(p.v_min, p.v_max), rng.uniform(-np.pi, np.pi),
+                      rng.uniform(-p.omega_max, p.omega_max)])
+    others = []
+    for _ in range(rng.integers(0, 3)):
+        start = state[:2] + rng.uniform(-12, 12, 2)
+        vel = rng.uniform(-0.7, 0.7, 2)
+        others.append(start + np.arange(1, 22)[:, None] * vel)
+    others = np.array(others).reshape(-1, 21, 2)
+    exit_xy = rng.uniform(5, 73, 2)
+    remaining = rng.uniform(5, 300) if remaining is None else remaining
+    dist = float(np.hypot(*(exit_xy - state[:2])))
+    return Problem(state, exit_xy, others, grid, remaining, balance("C", dist, remaining, p))
+
+
+def test_candidates_keep_speed_and_turn_rate_in_bounds(params):
+    for state in ([0, 0, 0.3, 0, -0.5], [0, 0, 1.0, 0, 0.5], [0, 0, 0.65, 0, 0.0]):
+        u = candidate_inputs(np.array(state, float), params)
+        assert u.shape == (226 - 1, 2, 2)
+        v = state[2] + np.cumsum(u[:, :, 0], axis=1)
+        w = state[4] + np.cumsum(u[:, :, 1], axis=1)
+        assert v.min() >= params.v_min - 1e-12 and v.max() <= params.v_max + 1e-12
+        assert np.abs(w).max() <= params.omega_max + 1e-12
+        assert np.abs(u[..., 0]).max() <= params.dv_max + 1e-12
+
+
+def test_project_feasible(params):
+    u = project_feasible(np.array([[1.0, 1.0], [1.0, 1.0]]), np.array([0, 0, 0.95, 0, 0.45]), params)
+    np.testing.assert_allclose(u, [[0.05, 0.05], [0.0, 0.0]])
+
+
+def test_local_objective_equals_the_numpy_evaluator(params):
+    """The CasADi graph is the same cost (near the seed, where its cell slots are exact)."""
+    rng = np.random.default_rng(11)
+    planner = MpcPlanner(params)
+    for remaining in (300.0, 40.0, 7.0):
+        prob = _random_problem(rng, params, remaining)
+        cands = candidate_inputs(prob.state, params)
+        costs, parts = evaluate(cands, prob, params, planner.w, with_parts=True)
+        b = int(np.argmin(costs))
+        par = planner._local_params(prob, parts["px"][b], parts["py"][b])
+        assert float(planner.local_objective(cands[b].ravel(), par)) == pytest.approx(costs[b], abs=1e-6)
+
+
+def test_refinement_is_never_worse_and_close_to_a_dense_search(params):
+    """Measured optimiser quality: coarse lattice + SQP against a 9^4 brute force."""
+    rng = np.random.default_rng(5)
+    planner = MpcPlanner(params)
+    lv = np.linspace(0.0, 1.0, 9)
+    gaps = []
+    for _ in range(12):
+        prob = _random_problem(rng, params)
+        planner._prev_u = None
+        sol = planner.solve(prob)
+        assert sol.cost <= sol.coarse_cost + 1e-12
+        # dense lattice over the same feasible set
+        s = prob.state
+        dense = []
+        for a in lv:
+            for b in lv:
+                for c in lv:
+                    for d in lv:
+                        u = np.array([[-0.1 + 0.2 * a, -0.1 + 0.2 * b], [-0.1 + 0.2 * c, -0.1 + 0.2 * d]])
+                        dense.append(project_feasible(u, s, params))
+        best = float(evaluate(np.array(dense), prob, params, planner.w).min())
+        gaps.append(sol.cost - best)
+    # the planner beats or matches the 6561-candidate search in most problems, never by much worse
+    assert np.median(gaps) <= 1e-3
+    assert max(gaps) < 0.05
+
+
+def test_planner_steers_around_a_neighbour_on_its_line(params):
+    p = params
+    planner = MpcPlanner(p)
+    state = np.array([20.0, 40.0, 0.7, 0.0, 0.0])
+    # a neighbour predicted to hold station 12 m ahead on the straight line to our exit
+    other = np.column_stack([np.full(21, 32.0), np.full(21, 40.0)])[None]
+    prob = Problem(state, np.array([60.0, 40.0]), other, np.zeros((32, 32)), 300.0, Balance(0.0, 1.0, 1.0))
+    sol = planner.solve(prob)
+    traj = sol.states[1:, :2]
+    sep = np.hypot(*(traj - other[0]).T)
+    assert abs(sol.u[0, 1]) > 0.05                  # it turns now
+    assert sep.min() > p.d_danger

@@ -1,0 +1,46 @@
+import pytest
+
+from fleet_core.params import MissionParams, parse_overrides, spec
+
+
+def test_defaults_are_table_2(params):
+    p = params
+    assert (p.v_min, p.v_opt, p.v_max) == (0.3, 0.7, 1.0)
+    assert (p.dv_max, p.domega_max, p.omega_max) == (0.1, 0.1, 0.5)
+    assert (p.d_danger, p.d_safe, p.w_coll) == (4.0, 8.0, 5.0)
+    assert (p.w_mf, p.w_mt, p.w_expl, p.w_u, p.w_mv, p.w_momega, p.w_d) == (1, 2, 2, 0.5, 0.3, 0.2, 2)
+    assert (p.f_safe, p.c_min, p.t_margin_s, p.r_max, p.d_grid) == (1.1, 0.2, 15.0, 5.0, 2.5)
+    assert (p.hc_steps, p.hp_steps, p.dt_s) == (2, 21, 1.0)
+    assert (p.field_size_m, p.duration_s, p.n_vehicles) == (78.0, 300.0, 4)
+    assert p.n_ticks == 300 and p.exits_count == 4
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(n_vehicles=0), "n_vehicles=0: allowed range is [1, 256]"),
+    (dict(duration_s=-5.0), "duration_s=-5.0"),
+    (dict(config="Z"), "allowed values are A, B, C"),
+    (dict(v_min=0.8), "need v_min < v_opt <= v_max"),
+    (dict(d_danger=9.0), "need d_danger < d_safe"),
+    (dict(n_exits=2), "cannot shelter 4 vehicles"),
+    (dict(dt_s=float("nan")), "must be finite"),
+])
+def test_bad_values_name_the_value(kw, words):
+    with pytest.raises(ValueError, match=words.replace("[", r"\[").replace("]", r"\]")):
+        MissionParams(**kw)
+
+
+def test_parse_overrides_types_and_errors():
+    assert parse_overrides(["v_opt=0.8", "n_vehicles=6", "config=B", "mpc_refine=false"]) == \
+        {"v_opt": 0.8, "n_vehicles": 6, "config": "B", "mpc_refine": False}
+    with pytest.raises(ValueError, match="unknown parameter 'speed'"):
+        parse_overrides(["speed=3"])
+    with pytest.raises(ValueError, match="expected a number"):
+        parse_overrides(["v_opt=fast"])
+    with pytest.raises(ValueError, match="expected name=value"):
+        parse_overrides(["v_opt"])
+    with pytest.raises(ValueError, match="allowed range"):
+        parse_overrides(["hp_steps=1000"])
+
+
+def test_int_accepted_for_float():
+    assert spec("duration_s").check(100) == 100.0

@@ -1,0 +1,59 @@
+"""``scripts/run_fleet.py``: argument errors, and a real mission with one process per node."""
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "scripts" / "run_fleet.py"
+
+
+def run(args, tmp_path, domain, timeout=240):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, cwd=str(tmp_path))
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--n", "0"], "n_vehicles=0"),
+    (["--n", "four"], "invalid int value"),
+    (["--config", "Q"], "allowed values are A, B, C"),
+    (["--duration", "-3"], "duration_s=-3.0"),
+    (["--duration", "0"], "duration_s=0.0"),
+    (["--set", "no_such=1"], "unknown parameter 'no_such'"),
+    (["--set", "d_safe=5000"], "d_safe=5000.0: allowed range"),
+    (["--set", "v_opt"], "expected name=value"),
+    (["--set", "exit_capacity=1", "--set", "n_exits=2"], "cannot shelter 4 vehicles"),
+    (["--bogus"], "unrecognized arguments"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, words, tmp_path, ros_domain):
+    r = run(args + ["--out", str(tmp_path / "out")], tmp_path, ros_domain, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr
+    assert not (tmp_path / "out").exists()           # nothing started, nothing written
+
+
+def test_a_short_mission_across_processes(tmp_path, ros_domain):
+    out = tmp_path / "mission"
+    r = run(["--n", "2", "--duration", "20", "--seed", "3", "--out", str(out)], tmp_path, ros_domain)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Expl" in r.stdout and "MPC" in r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("config", "seed", "n_vehicles", "duration_s", "dt_s", "field_size_m", "grid_spacing_m",
+                "r_max_m", "d_danger_m", "exits", "expl_pct", "min_separation_m", "danger", "d_exit_m",
+                "d_exit_mean_m", "wall_s", "mpc_solve_ms", "interrupted", "lost_vehicles"):
+        assert key in s, key
+    assert s["n_vehicles"] == 2 and s["field_size_m"] == [78.0, 78.0] and not s["interrupted"]
+    assert s["lost_vehicles"] == [] and s["mpc_solve_ms"]["median"] > 0
+    with open(out / "trajectories.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == "tick,t,vehicle,x,y,v,psi,omega,u_v,u_omega,exit".split(",")
+    assert len(rows) == 2 * 21
+    assert {int(r["exit"]) for r in rows} <= {0, 1}
+    assert (out / "mission.png").stat().st_size > 10_000
+    assert (out / "logs" / "fleet_sim.log").exists()

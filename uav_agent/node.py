@@ -1,0 +1,259 @@
+"""``uav_agent`` node: one UAV's MPC, talking to the fleet over topics.
+
+Tick k is solved once the agent holds, for every vehicle the simulator lists as live: its
+own state of tick k, and each peer's predicted path and grid delta of tick k-1 (at tick 0:
+each peer's state, and the first assignment).  Data is buffered by tick and only what
+belongs to the tick being solved is used, so the outcome does not depend on message
+arrival order.  A peer silent for ``peer_timeout_s`` is planned around with its last known
+prediction.  After solving, the agent publishes its predicted path, its grid delta (its own
+map update of tick k) and its command.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from geometry_msgs.msg import AccelStamped
+from nav_msgs.msg import Odometry, Path as PathMsg
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.node_main import run_node
+from uav_msgs_py.ros_params import declare_mission_params
+
+from .core import AgentCore, predict_from_path, predict_from_state
+
+
+class UavAgent(Node):
+    def __init__(self, vehicle_id: int | None = None, **kwargs):
+        name = topics.agent_node_name(vehicle_id) if vehicle_id is not None else "uav_agent"
+        super().__init__(name, **kwargs)
+        self.p = declare_mission_params(self)
+        vid = self.declare_parameter(
+            "vehicle_id", -1 if vehicle_id is None else vehicle_id,
+            ParameterDescriptor(description="index i of this UAV (topics /uav_<i>/...)", read_only=True)).value
+        if not 0 <= vid < self.p.n_vehicles:
+            raise ValueError(f"vehicle_id={vid}: allowed range is [0, {self.p.n_vehicles - 1}]")
+        self.out_dir = self.declare_parameter(
+            "out_dir", "", ParameterDescriptor(description="directory for agent_<i>.json solve "
+                                               "statistics ('' writes nothing)", read_only=True)).value
+        self.set_parameters([Parameter("use_sim_time", value=True)])
+        self.i = vid
+        self.core = AgentCore(self.p, vid)
+        self.done = False
+        self.exit_code = 0
+        self.next_tick = 0
+        self.exits: np.ndarray | None = None
+        self.exit_of: np.ndarray | None = None
+        self.own: dict[int, np.ndarray] = {}
+        self.status: dict[int, list[int]] = {}
+        self.peer_states: dict[int, np.ndarray] = {}
+        self.paths: dict[int, dict[int, np.ndarray]] = {}      # peer -> tick -> xy
+        self.last_path: dict[int, tuple[int, np.ndarray]] = {}
+        self.deltas: dict[int, dict[int, tuple]] = {}           # peer -> tick -> (idx, levels)
+        self.row_sent = False
+        self._wait_since: float | None = None
+        self._warned: dict[str, float] = {}
+        n = self.p.n_vehicles
+        peers = [j for j in range(n) if j != vid]
+
+        self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
+        self.path_pub = self.create_publisher(PathMsg, topics.predicted_path(vid), qos.RELIABLE)
+        self.delta_pub = self.create_publisher(Float64MultiArray, topics.grid_delta(vid), qos.RELIABLE)
+        self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.RELIABLE)
+        self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE)
+        self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
+        self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
+        self.create_subscription(Int32MultiArray, topics.ASSIGNMENT, self._on_assignment, qos.LATCHED)
+        # peers' states are needed only at tick 0 (before any path exists); dropped after it
+        self.peer_odom_subs = [self.create_subscription(Odometry, topics.odom(j),
+                                                        lambda m, j=j: self._on_odom(j, m), qos.RELIABLE)
+                               for j in peers]
+        for j in peers:
+            self.create_subscription(PathMsg, topics.predicted_path(j), lambda m, j=j: self._on_path(j, m),
+                                     qos.RELIABLE)
+            self.create_subscription(Float64MultiArray, topics.grid_delta(j), self._on_delta, qos.RELIABLE)
+        self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= every_s:
+            self._warned[key] = now
+            self.get_logger().warning(text)
+
+    # -- inputs --------------------------------------------------------------------------
+    def _on_odom(self, vehicle: int, msg: Odometry) -> None:
+        try:
+            tick, state = codec.decode_odom(msg, vehicle, self.p.dt_s)
+        except codec.MessageError as exc:
+            self._warn(f"odom{vehicle}", f"dropped odometry of uav_{vehicle}: {exc}")
+            return
+        if tick < self.next_tick:
+            return
+        if vehicle == self.i:
+            self.own[tick] = state
+        elif tick == 0:
+            self.peer_states[vehicle] = state
+        self._try_solve()
+
+    def _on_status(self, msg: Int32MultiArray) -> None:
+        try:
+            tick, phase, live = codec.decode_status(msg, self.p.n_vehicles)
+        except codec.MessageError as exc:
+            self._warn("status", f"dropped status: {exc}")
+            return
+        if phase != codec.RUNNING:
+            self.get_logger().info(f"mission {'ended' if phase == codec.ENDED else 'aborted'} at tick {tick}")
+            self.done = True
+            return
+        if tick >= self.next_tick:
+            self.status[tick] = live
+            self._try_solve()
+
+    def _on_exits(self, msg: Float64MultiArray) -> None:
+        try:
+            exits, _ = codec.decode_exits(msg)
+        except codec.MessageError as exc:
+            self._warn("exits", f"dropped exits: {exc}")
+            return
+        self.exits = exits
+        self._try_solve()
+
+    def _on_assignment(self, msg: Int32MultiArray) -> None:
+        try:
+            _, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, self.p.exits_count)
+        except codec.MessageError as exc:
+            self._warn("assign", f"dropped assignment: {exc}")
+            return
+        self.exit_of = exit_of
+        self._try_solve()
+
+    def _on_path(self, peer: int, msg: PathMsg) -> None:
+        try:
+            tick, xy = codec.decode_path(msg, self.p.dt_s, self.p.hp_steps + 1)
+        except codec.MessageError as exc:
+            self._warn(f"path{peer}", f"dropped path of uav_{peer}: {exc}")
+            return
+        if tick >= self.next_tick - 1:
+            self.paths.setdefault(peer, {})[tick] = xy
+            self._try_solve()
+
+    def _on_delta(self, msg: Float64MultiArray) -> None:
+        try:
+            peer, tick, idx, levels = codec.decode_grid_delta(msg, self.p.n_vehicles, self.core.grid.n_cells)
+        except codec.MessageError as exc:
+            self._warn("delta", f"dropped grid delta: {exc}")
+            return
+        if peer == self.i:
+            self._warn("delta", "dropped grid delta claiming to be this vehicle's own")
+            return
+        if tick >= self.next_tick - 1:
+            self.deltas.setdefault(peer, {})[tick] = (idx, levels)
+            self._try_solve()
+
+    # -- the tick ------------------------------------------------------------------------
+    def _missing(self, k: int) -> tuple[list[str], list[int]]:
+        """What tick k still waits for: (blocking items, peers whose tick k-1 data is late)."""
+        if k not in self.own or k not in self.status or self.exits is None:
+            return ["own state/status/exits"], []
+        peers = [j for j in self.status[k] if j != self.i]
+        if k == 0:
+            late = [j for j in peers if j not in self.peer_states]
+            return [], late
+        late = [j for j in peers if (k - 1) not in self.paths.get(j, {}) or (k - 1) not in self.deltas.get(j, {})]
+        return [], late
+
+    def _try_solve(self, force: bool = False) -> None:
+        while not self.done:
+            k = self.next_tick
+            blocking, late = self._missing(k)
+            if blocking:
+                return
+            if late and not force:
+                if self._wait_since is None:
+                    self._wait_since = time.monotonic()
+                return
+            if k == 0 and not self._tick0_prepare(late):
+                return
+            self._solve(k, late)
+            force = False
+
+    def _tick0_prepare(self, late: list[int]) -> bool:
+        """Send this vehicle's eq. 10 row once, then wait for the first assignment."""
+        if not self.row_sent:
+            live = self.status[0]
+            pos = np.array([self.own[0][:2] if j == self.i else self.peer_states.get(j, self.own[0])[:2]
+                            for j in live if j == self.i or j in self.peer_states])
+            self.core.set_fleet_start(pos, self.exits)
+            row = self.core.cost_row(self.own[0], self.exits)
+            self.row_pub.publish(codec.encode_cost_row(self.i, 0, row))
+            self.row_sent = True
+        return self.exit_of is not None and self.exit_of[self.i] >= 0
+
+    def _solve(self, k: int, late: list[int]) -> None:
+        self._wait_since = None
+        if late:
+            self._warn("late", f"tick {k}: planning without fresh data from {['uav_%d' % j for j in late]}")
+        state = self.own.pop(k)
+        live = self.status.pop(k)
+        for j in [j for j in live if j != self.i]:
+            got = self.deltas.get(j, {}).pop(k - 1, None)
+            if got is not None:
+                self.core.merge(*got)
+        delta = self.core.observe(state)
+        others = []
+        for j in [j for j in live if j != self.i]:
+            path = self.paths.get(j, {}).pop(k - 1, None)
+            if path is not None:
+                self.last_path[j] = (k - 1, path)
+            if j in self.last_path:
+                stamp, xy = self.last_path[j]
+                others.append(predict_from_path(stamp, xy, k, self.p.hp_steps))
+            elif j in self.peer_states:
+                others.append(predict_from_state(self.peer_states[j], self.p))
+        others_arr = np.array(others).reshape(-1, self.p.hp_steps, 2)
+        exit_xy = self.exits[self.exit_of[self.i]]
+        sol = self.core.plan(k, state, others_arr, exit_xy)
+        dt = self.p.dt_s
+        self.path_pub.publish(codec.encode_path(k, sol.states, dt))
+        self.delta_pub.publish(codec.encode_grid_delta(self.i, k, *delta))
+        self.cmd_pub.publish(codec.encode_cmd(self.i, k, sol.u[0], dt))
+        if k == 0:
+            for sub in self.peer_odom_subs:
+                self.destroy_subscription(sub)
+            self.peer_odom_subs = []
+        self.next_tick = k + 1
+        # drop anything older than what tick k+1 can use
+        for store in (self.paths, self.deltas):
+            for j in store:
+                for t in [t for t in store[j] if t < k]:
+                    del store[j][t]
+
+    def _on_timer(self) -> None:
+        if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.peer_timeout_s:
+            self._try_solve(force=True)
+
+    def stats(self) -> dict:
+        return {"vehicle": self.i, "ticks_solved": len(self.core.solve_ms), "refined": self.core.refined,
+                "solve_ms": np.round(self.core.solve_ms, 4).tolist(),
+                "solve_cpu_ms": np.round(self.core.solve_cpu_ms, 4).tolist()}
+
+    def on_shutdown(self, code: int) -> None:
+        if self.out_dir:
+            out = Path(self.out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / f"agent_{self.i}.json").write_text(json.dumps(self.stats()))
+
+
+def main(args=None) -> int:
+    return run_node(lambda: UavAgent(), args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,55 @@
+"""Balancing coefficients C_expl, C_mt, C_mf (paper §6.2, Algorithm 1) per configuration."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+from fleet_core.params import MissionParams
+
+
+@dataclass(frozen=True)
+class Balance:
+    c_expl: float
+    c_mt: float
+    c_mf: float
+
+
+def time_bounds(distance: float, p: MissionParams) -> tuple[float, float]:
+    """Algorithm 1 step 2 (and eq. 11): T_danger = d / v_opt, T_safe = f_safe T_danger + T_margin."""
+    t_danger = distance / p.v_opt
+    return t_danger, p.f_safe * t_danger + p.t_margin_s
+
+
+def algorithm1(distance: float, remaining: float, p: MissionParams) -> Balance:
+    """Algorithm 1 step 3, read as READING_NOTES item 5 says (C_mt equals C_mf).
+
+    ``distance`` is the vehicle's distance to its exit (m), ``remaining`` the remaining
+    mission time T (s).
+    """
+    t_danger, t_safe = time_bounds(distance, p)
+    if remaining <= t_danger:
+        c_expl, c_m = 0.0, 1.0
+    elif remaining <= t_safe:
+        span = t_safe - t_danger
+        c_expl = (remaining - t_danger) / span
+        c_m = (p.c_min * (remaining - t_danger) + t_safe - remaining) / span
+    else:
+        c_expl, c_m = 1.0, p.c_min
+    return Balance(c_expl, c_m, c_m)
+
+
+def balance(config: str, distance: float, remaining: float, p: MissionParams) -> Balance:
+    """Coefficients for a configuration of Table 3.
+
+    A: no exploration term, the exit terms at full weight (join the exit at once).
+    B: constant weights: every coefficient 1, i.e. the plain Table 2 weights (our reading of
+       "weightings ... fixed throughout the mission").
+    C (and later configurations built on it): Algorithm 1.
+    """
+    if not (math.isfinite(distance) and math.isfinite(remaining)):
+        raise ValueError("distance and remaining time must be finite")
+    if config == "A":
+        return Balance(0.0, 1.0, 1.0)
+    if config == "B":
+        return Balance(1.0, 1.0, 1.0)
+    return algorithm1(distance, remaining, p)

@@ -1,0 +1,269 @@
+"""Conversions between domain values (numpy arrays, ints) and standard ROS messages.
+
+Every ``decode_*`` validates what it reads (sizes, finite numbers, known vehicle ids, tick
+stamps) and raises :class:`MessageError` with the reason; a node logs that and drops the
+message.  Encodings of the multi-array topics (all indices 0-based):
+
+* grid delta, ``Float64MultiArray``: ``data = [vehicle, tick, idx_0, level_0, idx_1, ...]``,
+  ``layout.data_offset = 2``; dims ``cells`` (n) x ``index_level`` (2).  idx is the flat
+  row-major cell index (``row * n_side + col``, as in ``nav_msgs/OccupancyGrid``), level the
+  exploration level in [0, 1] as float64, so copies of the map agree exactly.
+* exit costs (eq. 10 row), ``Float64MultiArray``: ``[vehicle, round, r_0 .. r_{m-1}]``,
+  ``data_offset = 2``.  ``round`` is the tick of the allocation round.
+* assignment, ``Int32MultiArray``: ``[round, exit_of_vehicle_0 .. exit_of_vehicle_{n-1}]``,
+  ``data_offset = 1``; -1 for a vehicle without an exit (lost).
+* exits, ``Float64MultiArray``: rows ``(x, y, capacity)``; dims ``exits`` x ``x_y_capacity``.
+* status, ``Int32MultiArray``: ``[tick, phase, live_id ...]``, ``data_offset = 2``; phase is
+  :data:`RUNNING`, :data:`ENDED` (the final tick, no command expected) or :data:`ABORTED`.
+
+Times are sim time: tick k is stamped ``k * dt``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import AccelStamped, PoseStamped
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from std_msgs.msg import Float64MultiArray, Int32MultiArray, MultiArrayDimension
+
+from . import topics
+
+RUNNING, ENDED, ABORTED = 0, 1, 2
+_NS = 1_000_000_000
+
+
+class MessageError(ValueError):
+    """A message that fails validation; the receiving node drops it."""
+
+
+# --- time ---------------------------------------------------------------------------------
+def tick_to_stamp(tick: int, dt: float) -> Time:
+    ns = int(round(tick * dt * _NS))
+    return Time(sec=ns // _NS, nanosec=ns % _NS)
+
+
+def stamp_to_tick(stamp: Time, dt: float) -> int:
+    ns = int(stamp.sec) * _NS + int(stamp.nanosec)
+    tick = int(round(ns / (dt * _NS)))
+    if tick < 0 or abs(tick * dt * _NS - ns) > 1000:
+        raise MessageError(f"stamp {stamp.sec}.{stamp.nanosec:09d} is not a tick of dt={dt}")
+    return tick
+
+
+def _finite(values, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise MessageError(f"{what} holds a non-finite number")
+    return arr
+
+
+def yaw_of(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _set_yaw(q, yaw: float) -> None:
+    q.x = q.y = 0.0
+    q.z = math.sin(0.5 * yaw)
+    q.w = math.cos(0.5 * yaw)
+
+
+# --- state and command --------------------------------------------------------------------
+def encode_odom(vehicle: int, tick: int, state: np.ndarray, dt: float) -> Odometry:
+    """State (x, y, v, psi, omega) as Odometry; twist in the body frame (v along +x)."""
+    msg = Odometry()
+    msg.header.stamp = tick_to_stamp(tick, dt)
+    msg.header.frame_id = topics.MAP_FRAME
+    msg.child_frame_id = topics.base_frame(vehicle)
+    msg.pose.pose.position.x = float(state[0])
+    msg.pose.pose.position.y = float(state[1])
+    _set_yaw(msg.pose.pose.orientation, float(state[3]))
+    msg.twist.twist.linear.x = float(state[2])
+    msg.twist.twist.angular.z = float(state[4])
+    return msg
+
+
+def decode_odom(msg: Odometry, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
+    if msg.child_frame_id != topics.base_frame(vehicle):
+        raise MessageError(f"odometry child frame {msg.child_frame_id!r} is not "
+                           f"{topics.base_frame(vehicle)!r}")
+    q = msg.pose.pose.orientation
+    vals = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, msg.twist.twist.linear.x,
+                    q.x, q.y, q.z, q.w, msg.twist.twist.angular.z], "odometry")
+    if abs(float(np.dot(vals[3:7], vals[3:7])) - 1.0) > 1e-3:
+        raise MessageError("odometry orientation is not a unit quaternion")
+    state = np.array([vals[0], vals[1], vals[2], yaw_of(q), vals[7]])
+    return stamp_to_tick(msg.header.stamp, dt), state
+
+
+def encode_cmd(vehicle: int, tick: int, u: np.ndarray, dt: float) -> AccelStamped:
+    """Inputs (u_v, u_omega) of tick ``tick`` in the body frame."""
+    msg = AccelStamped()
+    msg.header.stamp = tick_to_stamp(tick, dt)
+    msg.header.frame_id = topics.base_frame(vehicle)
+    msg.accel.linear.x = float(u[0])
+    msg.accel.angular.z = float(u[1])
+    return msg
+
+
+def decode_cmd(msg: AccelStamped, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
+    if msg.header.frame_id != topics.base_frame(vehicle):
+        raise MessageError(f"command frame {msg.header.frame_id!r} is not {topics.base_frame(vehicle)!r}")
+    u = _finite([msg.accel.linear.x, msg.accel.angular.z], "command")
+    return stamp_to_tick(msg.header.stamp, dt), u
+
+
+# --- predicted trajectory -----------------------------------------------------------------
+def encode_path(tick: int, states: np.ndarray, dt: float) -> Path:
+    """Predicted states (H+1, 5), current first, as a Path with one stamped pose per tick."""
+    msg = Path()
+    msg.header.stamp = tick_to_stamp(tick, dt)
+    msg.header.frame_id = topics.MAP_FRAME
+    for k, s in enumerate(np.asarray(states)):
+        ps = PoseStamped()
+        ps.header.stamp = tick_to_stamp(tick + k, dt)
+        ps.header.frame_id = topics.MAP_FRAME
+        ps.pose.position.x = float(s[0])
+        ps.pose.position.y = float(s[1])
+        _set_yaw(ps.pose.orientation, float(s[3]))
+        msg.poses.append(ps)
+    return msg
+
+
+def decode_path(msg: Path, dt: float, length: int) -> tuple[int, np.ndarray]:
+    """Tick and positions (length, 2) of a predicted path."""
+    if len(msg.poses) != length:
+        raise MessageError(f"path has {len(msg.poses)} poses, expected {length}")
+    if msg.header.frame_id != topics.MAP_FRAME:
+        raise MessageError(f"path frame {msg.header.frame_id!r} is not {topics.MAP_FRAME!r}")
+    xy = _finite([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], "path")
+    return stamp_to_tick(msg.header.stamp, dt), xy.reshape(length, 2)
+
+
+# --- multi-array helpers ------------------------------------------------------------------
+def _layout(msg, dims: list[tuple[str, int]], offset: int) -> None:
+    stride = 1
+    out = []
+    for label, size in reversed(dims):
+        stride *= size
+        out.append(MultiArrayDimension(label=label, size=size, stride=stride))
+    msg.layout.dim = list(reversed(out))
+    msg.layout.data_offset = offset
+
+
+def _ids(values, what: str, upper: int) -> np.ndarray:
+    arr = _finite(values, what)
+    if np.any(arr != np.round(arr)) or np.any(arr < 0) or np.any(arr >= upper):
+        raise MessageError(f"{what} must be whole numbers in [0, {upper})")
+    return arr.astype(np.int64)
+
+
+def encode_grid_delta(vehicle: int, tick: int, idx: np.ndarray, levels: np.ndarray) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    n = len(idx)
+    _layout(msg, [("cells", n), ("index_level", 2)], 2)
+    body = np.empty(2 * n)
+    body[0::2] = idx
+    body[1::2] = levels
+    msg.data = [float(vehicle), float(tick)] + body.tolist()
+    return msg
+
+
+def decode_grid_delta(msg: Float64MultiArray, n_vehicles: int, n_cells: int):
+    """(vehicle, tick, idx, levels) of a grid delta."""
+    data = np.asarray(msg.data, dtype=float)
+    if data.size < 2 or data.size % 2 or data.size > 2 + 2 * n_cells:
+        raise MessageError(f"grid delta of {data.size} numbers is malformed")
+    vehicle = int(_ids(data[:1], "grid delta vehicle", n_vehicles)[0])
+    tick = int(_ids(data[1:2], "grid delta tick", 2**31)[0])
+    idx = _ids(data[2::2], "grid delta cell index", n_cells)
+    levels = _finite(data[3::2], "grid delta level")
+    if np.any(levels < 0.0) or np.any(levels > 1.0):
+        raise MessageError("grid delta level outside [0, 1]")
+    return vehicle, tick, idx, levels
+
+
+def encode_cost_row(vehicle: int, round_tick: int, row: np.ndarray) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    _layout(msg, [("exits", len(row))], 2)
+    msg.data = [float(vehicle), float(round_tick)] + [float(r) for r in row]
+    return msg
+
+
+def decode_cost_row(msg: Float64MultiArray, n_vehicles: int, n_exits: int):
+    """(vehicle, round, row (n_exits,)) of an eq. 10 cost row."""
+    data = np.asarray(msg.data, dtype=float)
+    if data.size != 2 + n_exits:
+        raise MessageError(f"cost row of {data.size} numbers, expected {2 + n_exits}")
+    vehicle = int(_ids(data[:1], "cost row vehicle", n_vehicles)[0])
+    rnd = int(_ids(data[1:2], "cost row round", 2**31)[0])
+    return vehicle, rnd, _finite(data[2:], "cost row")
+
+
+def encode_assignment(round_tick: int, exit_of: np.ndarray) -> Int32MultiArray:
+    msg = Int32MultiArray()
+    _layout(msg, [("vehicles", len(exit_of))], 1)
+    msg.data = [int(round_tick)] + [int(e) for e in exit_of]
+    return msg
+
+
+def decode_assignment(msg: Int32MultiArray, n_vehicles: int, n_exits: int):
+    """(round, exit_of (n_vehicles,)) with -1 for an unassigned vehicle."""
+    data = np.asarray(msg.data, dtype=np.int64)
+    if data.size != 1 + n_vehicles:
+        raise MessageError(f"assignment of {data.size} numbers, expected {1 + n_vehicles}")
+    if data[0] < 0 or np.any(data[1:] < -1) or np.any(data[1:] >= n_exits):
+        raise MessageError("assignment holds an unknown exit or a negative round")
+    return int(data[0]), data[1:].copy()
+
+
+def encode_exits(exits: np.ndarray, capacities: np.ndarray) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    _layout(msg, [("exits", len(exits)), ("x_y_capacity", 3)], 0)
+    msg.data = np.column_stack([exits, capacities]).astype(float).ravel().tolist()
+    return msg
+
+
+def decode_exits(msg: Float64MultiArray) -> tuple[np.ndarray, np.ndarray]:
+    data = _finite(msg.data, "exits")
+    if data.size == 0 or data.size % 3:
+        raise MessageError(f"exits message of {data.size} numbers is not rows of (x, y, capacity)")
+    rows = data.reshape(-1, 3)
+    caps = rows[:, 2]
+    if np.any(caps < 1) or np.any(caps != np.round(caps)):
+        raise MessageError("exit capacities must be whole numbers >= 1")
+    return rows[:, :2].copy(), caps.astype(np.int64)
+
+
+def encode_status(tick: int, phase: int, live: list[int]) -> Int32MultiArray:
+    msg = Int32MultiArray()
+    _layout(msg, [("live", len(live))], 2)
+    msg.data = [int(tick), int(phase)] + [int(i) for i in live]
+    return msg
+
+
+def decode_status(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, list[int]]:
+    data = np.asarray(msg.data, dtype=np.int64)
+    if data.size < 2 or data.size > 2 + n_vehicles:
+        raise MessageError(f"status of {data.size} numbers is malformed")
+    tick, phase = int(data[0]), int(data[1])
+    live = data[2:]
+    if tick < 0 or phase not in (RUNNING, ENDED, ABORTED) or np.any(live < 0) or \
+            np.any(live >= n_vehicles) or len(set(live.tolist())) != live.size:
+        raise MessageError("status holds a negative tick, an unknown phase or bad vehicle ids")
+    return tick, phase, sorted(live.tolist())
+
+
+def encode_map(G: np.ndarray, d_grid: float, stamp: Time) -> OccupancyGrid:
+    """Exploration map for RViz: cell value = round(100 G) (0 unexplored, 100 fully)."""
+    msg = OccupancyGrid()
+    msg.header.stamp = stamp
+    msg.header.frame_id = topics.MAP_FRAME
+    msg.info.map_load_time = stamp
+    msg.info.resolution = float(d_grid)
+    msg.info.width = G.shape[1]
+    msg.info.height = G.shape[0]
+    msg.info.origin.orientation.w = 1.0
+    msg.data = np.round(100.0 * G).astype(np.int8).ravel().tolist()
+    return msg

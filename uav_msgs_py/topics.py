@@ -1,0 +1,67 @@
+"""Topic and frame names (the single definition; nodes and tools import these).
+
+Per vehicle ``i`` (namespace ``/uav_<i>``):
+
+=========================  ================================  ============  =============
+topic                      type                              publisher     QoS
+=========================  ================================  ============  =============
+/uav_<i>/odom              nav_msgs/Odometry                 fleet_sim     RELIABLE
+/uav_<i>/cmd_accel         geometry_msgs/AccelStamped        uav_agent     RELIABLE
+/uav_<i>/predicted_path    nav_msgs/Path                     uav_agent     RELIABLE
+/uav_<i>/grid_delta        std_msgs/Float64MultiArray        uav_agent     RELIABLE
+/uav_<i>/exit_costs        std_msgs/Float64MultiArray        uav_agent     RELIABLE
+=========================  ================================  ============  =============
+
+Fleet-wide:
+
+=========================  ================================  ============  =============
+/clock                     rosgraph_msgs/Clock               fleet_sim     RELIABLE
+/fleet/status              std_msgs/Int32MultiArray          fleet_sim     RELIABLE
+/fleet/exits               std_msgs/Float64MultiArray        fleet_sim     LATCHED
+/fleet/map                 nav_msgs/OccupancyGrid            fleet_sim     LATCHED
+/fleet/assignment          std_msgs/Int32MultiArray          exit_allocator LATCHED
+=========================  ================================  ============  =============
+"""
+from __future__ import annotations
+
+MAP_FRAME = "map"
+CLOCK = "/clock"
+STATUS = "/fleet/status"
+EXITS = "/fleet/exits"
+MAP = "/fleet/map"
+ASSIGNMENT = "/fleet/assignment"
+
+SIM_NODE = "fleet_sim"
+ALLOCATOR_NODE = "exit_allocator"
+
+
+def vehicle_ns(i: int) -> str:
+    return f"/uav_{i}"
+
+
+def agent_node_name(i: int) -> str:
+    return f"uav_agent_{i}"
+
+
+def base_frame(i: int) -> str:
+    return f"uav_{i}/base_link"
+
+
+def odom(i: int) -> str:
+    return f"{vehicle_ns(i)}/odom"
+
+
+def cmd_accel(i: int) -> str:
+    return f"{vehicle_ns(i)}/cmd_accel"
+
+
+def predicted_path(i: int) -> str:
+    return f"{vehicle_ns(i)}/predicted_path"
+
+
+def grid_delta(i: int) -> str:
+    return f"{vehicle_ns(i)}/grid_delta"
+
+
+def exit_costs(i: int) -> str:
+    return f"{vehicle_ns(i)}/exit_costs"
