@@ -38,7 +38,7 @@ class ExitAllocator(Node):
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
         self.row_subs = [self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row,
-                                                  qos.RELIABLE) for i in range(n)]
+                                                  qos.LATCHED) for i in range(n)]
 
     def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
         now = time.monotonic()

@@ -88,27 +88,25 @@ GL3_X = 0.5 * (GL3_X + 1.0)
 GL3_W = 0.5 * GL3_W
 
 
-def rollout(state: np.ndarray, u_seq: np.ndarray, hp: int, dt: float, cos=np.cos, sin=np.sin):
-    """Predict positions, speeds and turn rates over ``hp`` steps (the MPC model).
+def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin):
+    """Predict positions, speeds, headings and turn rates over ``hp`` steps (the MPC model).
 
     ``state`` is one state (5,), ``u_seq`` has shape (..., hc, 2); inputs after ``hc`` steps
     are 0 (paper §2.3).  No saturation: the MPC keeps v and omega in bounds through linear
     constraints on the inputs, so the prediction matches :func:`step` whenever the inputs
-    are feasible.  Works on numpy arrays and, with ``cos``/``sin`` from CasADi, on
-    symbolic ones (``u_seq`` then a list of hc (u_v, u_omega) pairs).
+    are feasible.  Each step integrates v cos(psi), v sin(psi) with 3-point Gauss-Legendre
+    quadrature.  With ``cos``/``sin`` from CasADi and ``u_seq`` a list of hc (u_v, u_omega)
+    pairs it builds the same prediction symbolically.
 
-    Returns arrays ``px, py, v, psi, omega`` each of shape (..., hp) for steps 1 .. hp
-    (lists of hp symbols in the symbolic case).
+    Returns ``px, py, v, psi, omega``, each (..., hp) for steps 1 .. hp (lists of hp symbols
+    in the symbolic case).
     """
+    symbolic = isinstance(u_seq, list)
+    hc = len(u_seq) if symbolic else u_seq.shape[-2]
     x, y, v, psi, om = state[0], state[1], state[2], state[3], state[4]
-    hc = len(u_seq) if isinstance(u_seq, list) else u_seq.shape[-2]
-    pxs, pys, vs, psis, oms = [], [], [], [], []
-    for k in range(hp):
-        if k < hc:
-            av, aw = (u_seq[k][0], u_seq[k][1]) if isinstance(u_seq, list) else (
-                u_seq[..., k, 0], u_seq[..., k, 1])
-        else:
-            av = aw = 0.0
+    out = ([], [], [], [], [])
+
+    def advance(x, y, v, psi, om, av, aw):
         dx = dy = 0.0
         for node, w in zip(GL3_X, GL3_W):
             tau = node * dt
@@ -116,18 +114,33 @@ def rollout(state: np.ndarray, u_seq: np.ndarray, hp: int, dt: float, cos=np.cos
             pt = psi + om * tau + 0.5 * aw * tau * tau
             dx = dx + w * vt * cos(pt)
             dy = dy + w * vt * sin(pt)
-        x = x + dt * dx
-        y = y + dt * dy
-        psi = psi + om * dt + 0.5 * aw * dt * dt
-        v = v + av * dt
-        om = om + aw * dt
-        pxs.append(x)
-        pys.append(y)
-        vs.append(v)
-        psis.append(psi)
-        oms.append(om)
-    if isinstance(u_seq, list):
-        return pxs, pys, vs, psis, oms
-    shape = np.broadcast_shapes(*(np.shape(a) for a in pxs))
-    stack = lambda seq: np.stack([np.broadcast_to(a, shape) for a in seq], axis=-1)
-    return stack(pxs), stack(pys), stack(vs), stack(psis), stack(oms)
+        return x + dt * dx, y + dt * dy, v + av * dt, psi + om * dt + 0.5 * aw * dt * dt, om + aw * dt
+
+    n_loop = hp if symbolic else min(hc, hp)
+    for k in range(n_loop):
+        if k < hc:
+            av, aw = (u_seq[k][0], u_seq[k][1]) if symbolic else (u_seq[..., k, 0], u_seq[..., k, 1])
+        else:
+            av = aw = 0.0
+        x, y, v, psi, om = advance(x, y, v, psi, om, av, aw)
+        for seq, val in zip(out, (x, y, v, psi, om)):
+            seq.append(val)
+    if symbolic:
+        return out
+    shape = np.broadcast_shapes(np.shape(u_seq)[:-2], ())
+    cols = [np.stack([np.broadcast_to(a, shape) for a in seq], axis=-1) if seq else np.zeros(shape + (0,))
+            for seq in out]
+    rest = hp - n_loop
+    if rest > 0:
+        # zero input from here on: v and omega hold, psi grows linearly; the same quadrature,
+        # vectorised over the remaining steps instead of a Python loop
+        x0, y0, v0, p0, w0 = (np.broadcast_to(a, shape)[..., None] for a in (x, y, v, psi, om))
+        k = np.arange(rest)
+        psi_k = p0 + w0 * (k * dt)                                # heading at each step's start
+        dx = sum(w * np.cos(psi_k + w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
+        dy = sum(w * np.sin(psi_k + w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
+        xs = x0 + np.cumsum(dt * v0 * dx, axis=-1)
+        ys = y0 + np.cumsum(dt * v0 * dy, axis=-1)
+        tail = (xs, ys, np.broadcast_to(v0, xs.shape), psi_k + w0 * dt, np.broadcast_to(w0, xs.shape))
+        cols = [np.concatenate([c, t], axis=-1) for c, t in zip(cols, tail)]
+    return tuple(cols)

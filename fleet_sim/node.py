@@ -83,16 +83,23 @@ class FleetSim(Node):
             self.get_logger().warning(text)
 
     def _fleet_ready(self) -> list[str]:
-        """What is still missing before tick 0 (empty when the fleet is ready)."""
+        """What is still missing before tick 0 (empty when the fleet is ready).
+
+        Reliable volatile topics only deliver to subscriptions matched before the publish, so
+        every link tick 0 uses must exist first: each vehicle's odometry is read by its own
+        agent and, at tick 0, by every peer; each agent's paths and grid deltas by every peer;
+        its cost row by the allocator; the status by everyone.
+        """
         n = self.p.n_vehicles
         missing = []
         for i in range(n):
-            if self.odom_pubs[i].get_subscription_count() < 1 or self.cmd_subs[i].get_publisher_count() < 1:
+            if self.odom_pubs[i].get_subscription_count() < n or self.cmd_subs[i].get_publisher_count() < 1:
                 missing.append(topics.agent_node_name(i))
             elif n > 1 and (self.count_subscribers(topics.predicted_path(i)) < n - 1
                             or self.count_subscribers(topics.grid_delta(i)) < n - 1):
                 missing.append(f"peers of {topics.agent_node_name(i)}")
-        if self.assign_sub.get_publisher_count() < 1 or self.status_pub.get_subscription_count() < n + 1:
+        if self.assign_sub.get_publisher_count() < 1 or self.status_pub.get_subscription_count() < n + 1 \
+                or any(self.count_subscribers(topics.exit_costs(i)) < 1 for i in range(n)):
             missing.append(topics.ALLOCATOR_NODE)
         return missing
 
@@ -183,7 +190,13 @@ class FleetSim(Node):
         if self._tick_wall is not None and now - self._tick_wall > self.p.agent_timeout_s:
             silent = [i for i in self.world.live_ids() if i not in self._cmds]
             if self.assignment is None:
-                self._warn("noassign", "no assignment yet; waiting for the allocator")
+                if now - self._t_run > self.p.startup_timeout_s:
+                    self.get_logger().error(f"no assignment from {topics.ALLOCATOR_NODE} within "
+                                            f"{self.p.startup_timeout_s} s: aborting the mission")
+                    self.exit_code = 3
+                    self._finish(interrupted=True)
+                else:
+                    self._warn("noassign", "no assignment yet; waiting for the allocator")
                 return
             for i in silent:
                 self.get_logger().error(f"uav_{i} silent for {self.p.agent_timeout_s} s at tick "

@@ -219,15 +219,20 @@ class MpcPlanner:
                 gv = prob.grid[rr.ravel(), cc.ravel()]
                 dist = np.hypot(cxs[:, None] - seed_px[None, :], cys[:, None] - seed_py[None, :])
                 nearest = dist.argmin(axis=1)
-                dmin = dist.min(axis=1)
-                for t in range(k_end):
-                    mine = np.flatnonzero((nearest == t) & (dmin < margin) & (gv < 1.0))
-                    mine = mine[np.argsort(dmin[mine])][:slots]
-                    # column-major slot layout: slot s of step t sits at row t * slots + s
-                    rows = t * slots + np.arange(mine.size)
-                    cells[rows, 0] = cxs[mine]
-                    cells[rows, 1] = cys[mine]
-                    cells[rows, 2] = gv[mine]
+                dmin = dist[np.arange(dist.shape[0]), nearest]
+                cand = np.flatnonzero((dmin < margin) & (gv < 1.0))
+                # group by nearest step, nearest cells first; keep `slots` per step
+                cand = cand[np.lexsort((dmin[cand], nearest[cand]))]
+                step_of = nearest[cand]
+                first = np.searchsorted(step_of, step_of, side="left")
+                rank = np.arange(cand.size) - first
+                keep = rank < slots
+                # column-major slot layout: slot s of step t sits at row t * slots + s
+                rows = step_of[keep] * slots + rank[keep]
+                sel = cand[keep]
+                cells[rows, 0] = cxs[sel]
+                cells[rows, 1] = cys[sel]
+                cells[rows, 2] = gv[sel]
         b = prob.balance
         return np.concatenate([prob.state, prob.exit_xy, ref.T.ravel(), [b.c_expl, b.c_mt, b.c_mf],
                                term, mask, oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major

@@ -59,6 +59,7 @@ class UavAgent(Node):
         self.deltas: dict[int, dict[int, tuple]] = {}           # peer -> tick -> (idx, levels)
         self.row_sent = False
         self._wait_since: float | None = None
+        self._links_since: float | None = None
         self._warned: dict[str, float] = {}
         n = self.p.n_vehicles
         peers = [j for j in range(n) if j != vid]
@@ -66,7 +67,8 @@ class UavAgent(Node):
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
         self.path_pub = self.create_publisher(PathMsg, topics.predicted_path(vid), qos.RELIABLE)
         self.delta_pub = self.create_publisher(Float64MultiArray, topics.grid_delta(vid), qos.RELIABLE)
-        self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.RELIABLE)
+        # latched: an allocator that (re)starts late still finds every agent's latest row
+        self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.LATCHED)
         self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
@@ -184,8 +186,23 @@ class UavAgent(Node):
             self._solve(k, late)
             force = False
 
+    def _links_ready(self, peers: int) -> bool:
+        """Whether every subscriber of this agent's first messages is matched (see fleet_sim)."""
+        return (self.cmd_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= peers
+                and self.delta_pub.get_subscription_count() >= peers)
+
     def _tick0_prepare(self, late: list[int]) -> bool:
-        """Send this vehicle's eq. 10 row once, then wait for the first assignment."""
+        """Send this vehicle's eq. 10 row once, then wait for the first assignment.
+
+        Before its first publication the agent also waits (up to ``peer_timeout_s``) until the
+        simulator and its live peers are matched, so that none of tick 0's messages is lost.
+        """
+        if not self._links_ready(len(self.status[0]) - 1):
+            if self._links_since is None:
+                self._links_since = time.monotonic()
+            if time.monotonic() - self._links_since < self.p.peer_timeout_s:
+                return False
+            self._warn("links", "tick 0: not every peer is matched yet; starting anyway")
         if not self.row_sent:
             live = self.status[0]
             pos = np.array([self.own[0][:2] if j == self.i else self.peer_states.get(j, self.own[0])[:2]
@@ -236,6 +253,8 @@ class UavAgent(Node):
                     del store[j][t]
 
     def _on_timer(self) -> None:
+        if self.next_tick == 0 and self._links_since is not None:
+            self._try_solve()
         if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.peer_timeout_s:
             self._try_solve(force=True)
 

@@ -9,7 +9,7 @@ topic                      type                              publisher     QoS
 /uav_<i>/cmd_accel         geometry_msgs/AccelStamped        uav_agent     RELIABLE
 /uav_<i>/predicted_path    nav_msgs/Path                     uav_agent     RELIABLE
 /uav_<i>/grid_delta        std_msgs/Float64MultiArray        uav_agent     RELIABLE
-/uav_<i>/exit_costs        std_msgs/Float64MultiArray        uav_agent     RELIABLE
+/uav_<i>/exit_costs        std_msgs/Float64MultiArray        uav_agent     LATCHED
 =========================  ================================  ============  =============
 
 Fleet-wide:
