@@ -72,9 +72,10 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
     grid = replay_map(cols, summary)
     L = summary["field_size_m"][0]
     exits = np.array([[e["x"], e["y"]] for e in summary["exits"]])
-    fig, ax = plt.subplots(figsize=(7, 7))
-    ax.imshow(grid.G, origin="lower", extent=[0, grid.n * grid.d_grid, 0, grid.n * grid.d_grid],
-              cmap="Greys", vmin=0, vmax=1.6, alpha=0.9)
+    fig, ax = plt.subplots(figsize=(8, 7))
+    im = ax.imshow(grid.G, origin="lower", extent=[0, grid.n * grid.d_grid, 0, grid.n * grid.d_grid],
+                   cmap="Greys", vmin=0.0, vmax=1.8)   # G = 1 is mid-grey: every path colour stays visible
+    fig.colorbar(im, ax=ax, shrink=0.7, label="exploration level G", ticks=[0, 0.25, 0.5, 0.75, 1.0])
     colours = plt.get_cmap("tab10")
     for v in np.unique(cols["vehicle"]).astype(int):
         sel = cols["vehicle"] == v
@@ -97,6 +98,10 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
     ax.set_xlabel("x [m] (east)")
     ax.set_ylabel("y [m] (north)")
     dex = summary.get("d_exit_mean_m")
+    ax.plot([], [], "ko", ms=5, label="start")
+    ax.plot([], [], "k^", ms=7, mfc="none", label="end")
+    ax.plot([], [], "ks", ms=9, mfc="none", label="exit (colour = assigned vehicles' paths)")
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     ax.set_title(f"config {summary['config']}, seed {summary['seed']}: Expl {summary['expl_pct']:.1f} %, "
                  f"min sep {summary['min_separation_m']:.1f} m, mean d_exit "
                  f"{dex if dex is None else round(dex, 2)} m", fontsize=9)

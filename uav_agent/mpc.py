@@ -9,17 +9,21 @@ already explored.  A local solver from one start stalls on those plateaus.  So e
    input can take without pushing v or omega out of bounds) plus the previous solution
    shifted by one step, all scored at once by the numpy evaluator.
 2. **Local solve.** CasADi's SQP method (exact Hessian of the SX graph, eigenvalue-clipped
-   to stay convex, QRQP subproblems) starts from the best candidate, with the cells and
+   to stay convex, qpOASES subproblems) starts from the best candidate, with the cells and
    neighbours that can matter near it as parameters.  Its answer is re-scored by the same
    numpy evaluator and kept only if it is better, so the refinement can never make a tick
    worse.  Measured on a typical problem: IPOPT reaches the same optimum in 15 iterations
-   and 10.7 ms, the SQP in 3 iterations and 2.2 ms.
+   and 10.7 ms, the SQP in 3 iterations and 1.4 ms (2.2 ms with QRQP subproblems).
 
 The state bounds of eq. 3 are linear in the inputs (v and omega only change during the Hc
 steps), so they are posed as linear constraints and no prediction ever saturates.
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -32,6 +36,22 @@ from fleet_core.params import MissionParams
 
 from .costs import Problem, Weights, ball_distance, collision_penalty, evaluate, reference_path, \
     smooth_norm, step_mask, terminal_step
+
+
+@contextlib.contextmanager
+def _silenced_stdout():
+    """Silence C-level stdout (qpOASES prints a licence banner on its first solve)."""
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        libc.fflush(None)            # what C code buffered must go to /dev/null, not later to fd 1
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 class CasadiOps:
@@ -115,7 +135,22 @@ class MpcPlanner:
         self.p = p
         self.w = Weights.from_params(p)
         self._prev_u: np.ndarray | None = None
-        self._solver = self._build_solver() if p.mpc_refine else None
+        self._solver = None
+        if p.mpc_refine:
+            with _silenced_stdout():
+                self._solver = self._build_solver()
+                self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One throw-away solve, so that first-call costs do not land on tick 0."""
+        from .weighting import Balance
+        p = self.p
+        state = np.array([0.5 * p.field_size_m, 0.5 * p.field_size_m, p.v_opt, 0.0, 0.0])
+        n = int(np.ceil(p.field_size_m / p.d_grid - 1e-9))
+        prob = Problem(state, state[:2] + 10.0, np.zeros((0, p.hp_steps, 2)), np.zeros((n, n)),
+                       p.duration_s, Balance(1.0, 1.0, 1.0))
+        self.solve(prob)
+        self._prev_u = None
 
     # -- local solve ---------------------------------------------------------------------
     def _build_solver(self):
@@ -177,9 +212,9 @@ class MpcPlanner:
             g.append(p.dt_s * ca.sum1(z[1:2 * (k + 1):2]))
         quiet = {"print_header": False, "print_iteration": False, "print_status": False,
                  "print_time": False, "error_on_fail": False}
-        opts = dict(quiet, qpsol="qrqp", max_iter=10, convexify_strategy="eigen-clip",
-                    qpsol_options={"print_iter": False, "print_header": False, "print_info": False,
-                                   "error_on_fail": False})
+        # qpOASES solves these 4-variable QPs in ~20 us; QRQP took ~500 us each (measured)
+        opts = dict(quiet, qpsol="qpoases", max_iter=10, convexify_strategy="eigen-clip",
+                    qpsol_options={"printLevel": "none", "error_on_fail": False})
         # the same objective as a plain function, to check it against the numpy evaluator
         self.local_objective = ca.Function("local_objective", [z, par], [J])
         return ca.nlpsol("mpc", "sqpmethod", {"x": z, "p": par, "f": J, "g": ca.vertcat(*g)}, opts)
