@@ -1,44 +1,59 @@
 """``exit_allocator`` node: collects the agents' eq. 10 rows, assigns, broadcasts (latched).
 
-Round r is the tick at which the agents computed their rows.  The allocator waits for a
-row from every live vehicle for that round, solves the assignment and publishes it on the
-latched ``/fleet/assignment`` before the first move, and again whenever it changes.
-Vehicles the simulator reports lost are dropped and their exits freed.
+Round r (``MissionParams.is_round``: tick 0, and every ``realloc_period_s`` in
+configuration D) is the tick at which the agents computed their rows.  Once a row from every
+live vehicle is in, the allocator solves ``R' = R + S`` (eq. 11; S needs each vehicle's
+position at tick r, read from its odometry), keeps the current assignment unless the new one
+is better by the hysteresis margin (:func:`exit_allocator.assignment.reallocate`), and
+publishes the result on the latched ``/fleet/assignment`` stamped with the round.  It
+publishes once per round, so every node knows round r is decided; the content changes only
+when the assignment does.  Vehicles the simulator reports lost are dropped and their exits
+freed at the next round.
 """
 from __future__ import annotations
 
 import time
 
 import numpy as np
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
-from .assignment import assign
+from .assignment import reallocate
 
 
 class ExitAllocator(Node):
     def __init__(self, **kwargs):
         super().__init__(topics.ALLOCATOR_NODE, **kwargs)
         self.p = declare_mission_params(self)
+        self.set_parameters([Parameter("use_sim_time", value=True)])
         self.done = False
         self.exit_code = 0
         n = self.p.n_vehicles
         self.n_exits = self.p.exits_count
+        self.exits: np.ndarray | None = None
         self.capacities: np.ndarray | None = None
         self.live: set[int] = set(range(n))
-        self.rows: dict[int, dict[int, np.ndarray]] = {}     # round -> vehicle -> row
+        self.rows: dict[int, dict[int, np.ndarray]] = {}        # round -> vehicle -> row
+        self.positions: dict[int, dict[int, np.ndarray]] = {}   # round -> vehicle -> (x, y)
         self.current: np.ndarray | None = None
-        self.rounds_solved: list[int] = []
+        self.last_round = -1
+        self.changes = 0
+        self.published: list[tuple[int, list[int]]] = []        # every broadcast, for tests and logs
         self._warned: dict[str, float] = {}
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
-        self.row_subs = [self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row,
-                                                  qos.LATCHED) for i in range(n)]
+        for i in range(n):
+            self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row, qos.LATCHED)
+            if self.p.round_ticks:
+                self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
+                                         qos.RELIABLE)
 
     def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
         now = time.monotonic()
@@ -46,6 +61,7 @@ class ExitAllocator(Node):
             self._warned[key] = now
             self.get_logger().warning(text)
 
+    # -- inputs --------------------------------------------------------------------------
     def _on_exits(self, msg: Float64MultiArray) -> None:
         try:
             exits, caps = codec.decode_exits(msg)
@@ -55,7 +71,7 @@ class ExitAllocator(Node):
         if len(exits) != self.n_exits:
             self._warn("exits", f"dropped exits: {len(exits)} exits, expected {self.n_exits}")
             return
-        self.capacities = caps
+        self.exits, self.capacities = exits, caps
         self._try_solve()
 
     def _on_status(self, msg: Int32MultiArray) -> None:
@@ -68,7 +84,18 @@ class ExitAllocator(Node):
             self.done = True
             return
         if set(live) != self.live:
+            self.get_logger().info(f"tick {tick}: live vehicles now {sorted(live)}")
             self.live = set(live)
+            self._try_solve()
+
+    def _on_odom(self, vehicle: int, msg: Odometry) -> None:
+        try:
+            tick, state = codec.decode_odom(msg, vehicle, self.p.dt_s)
+        except codec.MessageError as exc:
+            self._warn(f"odom{vehicle}", f"dropped odometry of uav_{vehicle}: {exc}")
+            return
+        if self.p.is_round(tick) and tick > self.last_round:
+            self.positions.setdefault(tick, {})[vehicle] = state[:2]
             self._try_solve()
 
     def _on_row(self, msg: Float64MultiArray) -> None:
@@ -77,34 +104,65 @@ class ExitAllocator(Node):
         except codec.MessageError as exc:
             self._warn("row", f"dropped cost row: {exc}")
             return
-        if vehicle not in self.live or (self.rounds_solved and rnd <= self.rounds_solved[-1]):
+        if not self.p.is_round(rnd):
+            self._warn("row", f"dropped cost row of uav_{vehicle}: {rnd} is not an allocation round")
+            return
+        if vehicle not in self.live or rnd <= self.last_round:
             return
         self.rows.setdefault(rnd, {})[vehicle] = row
         self._try_solve()
 
+    # -- rounds --------------------------------------------------------------------------
     def _try_solve(self) -> None:
         if self.capacities is None:
             return
         for rnd in sorted(self.rows):
             got = self.rows[rnd]
-            if not self.live.issubset(got):
+            pos = self.positions.get(rnd, {})
+            if not self.live.issubset(got) or (rnd > 0 and not self.live.issubset(pos)):
                 continue
-            ids = sorted(self.live)
-            exit_of = np.full(self.p.n_vehicles, -1, dtype=np.int64)
+            self._solve_round(rnd, sorted(self.live))
+
+    def _solve_round(self, rnd: int, ids: list[int]) -> None:
+        p = self.p
+        n = p.n_vehicles
+        rows = np.array([self.rows[rnd][i] for i in ids])
+        if self.p.fixed_assignment:
+            chosen = np.array(ids) % self.n_exits
+        else:
+            remaining = p.duration_s - rnd * p.dt_s
+            if rnd > 0:
+                pos = np.array([self.positions[rnd][i] for i in ids])
+                dist = np.hypot(pos[:, None, 0] - self.exits[None, :, 0], pos[:, None, 1] - self.exits[None, :, 1])
+            else:
+                dist = np.zeros_like(rows)               # no reachability question at the start
+            current = None if self.current is None else self.current[ids]
+            if current is not None and np.any(current < 0):
+                current = None
             try:
-                if self.p.fixed_assignment:
-                    exit_of[ids] = np.array(ids) % self.n_exits
-                else:
-                    exit_of[ids] = assign(np.array([got[i] for i in ids]), self.capacities)
+                chosen, _ = reallocate(rows, dist, remaining, current, self.capacities, p.v_opt, p.v_max,
+                                       p.f_safe, p.t_margin_s, p.realloc_hysteresis, p.allocation_method)
             except ValueError as exc:
                 self.get_logger().error(f"round {rnd}: {exc}")
                 return
-            self.rounds_solved.append(rnd)
-            self.rows = {r: v for r, v in self.rows.items() if r > rnd}
-            if self.current is None or not np.array_equal(exit_of, self.current):
-                self.current = exit_of
-                self.pub.publish(codec.encode_assignment(rnd, exit_of))
-                self.get_logger().info(f"round {rnd}: assignment {exit_of.tolist()}")
+        exit_of = np.full(n, -1, dtype=np.int64)
+        exit_of[ids] = chosen
+        load = np.bincount(exit_of[exit_of >= 0], minlength=self.n_exits)
+        if np.any(load > self.capacities):          # never broadcast an over-capacity assignment
+            self.get_logger().error(f"round {rnd}: assignment {exit_of.tolist()} exceeds a capacity; "
+                                    f"keeping the current one")
+            exit_of = self.current if self.current is not None else exit_of
+        changed = self.current is None or not np.array_equal(exit_of, self.current)
+        if changed:
+            if self.current is not None:
+                self.changes += 1
+            self.get_logger().info(f"round {rnd}: assignment {exit_of.tolist()}")
+        self.current = exit_of
+        self.last_round = rnd
+        self.pub.publish(codec.encode_assignment(rnd, exit_of))
+        self.published.append((rnd, exit_of.tolist()))
+        self.rows = {r: v for r, v in self.rows.items() if r > rnd}
+        self.positions = {r: v for r, v in self.positions.items() if r > rnd}
 
     def on_shutdown(self, code: int) -> None:
         pass

@@ -90,6 +90,8 @@ class MissionParams:
     n_vehicles: int = _p(4, "", "number of UAVs n_v", 1, 256)
     n_exits: int = _p(0, "", "number of exits n_t (0: one per vehicle)", 0, 256)
     exit_capacity: int = _p(1, "", "vehicles each exit can shelter (n_max)", 1, 256)
+    exit_capacities: str = _p("", "", "per-exit capacities, comma-separated (overrides exit_capacity; "
+                              "'' uses exit_capacity for every exit)")
     field_size_m: float = _p(78.0, "m", "side of the square field, from 0 to this on x and y", 10.0, 2000.0)
     duration_s: float = _p(300.0, "s", "mission time T_end", 1.0, 36000.0)
     seed: int = _p(1, "", "scenario seed (starts, headings, exits)", 0, 2**31 - 1)
@@ -98,8 +100,8 @@ class MissionParams:
     allocation: str = _p("hungarian", "", "hungarian: optimal assignment of eq. 10 rows; fixed: "
                          "vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)",
                          choices=("hungarian", "fixed"))
-    config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1)",
-                     choices=("A", "B", "C"))
+    config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), "
+                     "D: C with dynamic reallocation", choices=("A", "B", "C", "D"))
     dt_s: float = _p(1.0, "s", "sampling time of the MPC and of the lockstep simulator", 0.05, 10.0)
     # --- vehicle model, eq. 3 --------------------------------------------------------------
     v_min: float = _p(0.3, "m/s", "minimum speed", 0.0, 100.0)
@@ -125,6 +127,19 @@ class MissionParams:
     # --- allocation, eq. 10-11 -------------------------------------------------------------
     w_d: float = _p(2.0, "", "weight w_d of the distance term of eq. 10", 0.0, 1e6)
     w_u: float = _p(0.5, "", "weight w_u of the input term of eq. 10", 0.0, 1e6)
+    allocation_method: str = _p("exact", "", "exact: optimal capacitated assignment (repeated columns); "
+                                "wishlist: the paper's §5.2 heuristic", choices=("exact", "wishlist"))
+    realloc_period_s: float = _p(10.0, "s", "period of the reallocation rounds (configuration D)", 0.0, 36000.0)
+    realloc_hysteresis: float = _p(0.05, "", "a new assignment must lower the total cost of R' by this "
+                                   "fraction of the current one's to replace it", 0.0, 10.0)
+    slot_spacing_m: float = _p(6.9, "m", "spacing of the loiter points of vehicles sharing an exit "
+                               "(fleet_core.slots)", 0.0, 1000.0)
+    slot_ball_m: float = _p(0.5, "m", "reference ball radius around a loiter point of a shared exit",
+                            0.0, 100.0)
+    slot_pull: float = _p(3.0, "", "factor on Phi_mf for a vehicle sharing an exit (holds its loiter "
+                          "point against its partners' collision penalty)", 1.0, 100.0)
+    slot_settle_s: float = _p(20.0, "s", "vehicles sharing an exit plan to reach their ring this long "
+                              "before the end", 0.0, 3600.0)
     # --- dynamic weighting, Algorithm 1 ----------------------------------------------------
     f_safe: float = _p(1.1, "", "T_safe = f_safe T_danger + T_margin", 1.0, 100.0)
     t_margin_s: float = _p(15.0, "s", "T_margin of Algorithm 1 and eq. 11", 0.0, 36000.0)
@@ -154,9 +169,16 @@ class MissionParams:
             problems.append(f"need d_danger < d_safe, got {self.d_danger}, {self.d_safe}")
         if self.hc_steps > self.hp_steps:
             problems.append(f"need hc_steps <= hp_steps, got {self.hc_steps}, {self.hp_steps}")
-        if self.total_capacity < self.n_vehicles:
-            problems.append(f"{self.exits_count} exits x capacity {self.exit_capacity} cannot shelter "
-                            f"{self.n_vehicles} vehicles")
+        try:
+            caps = self.capacities
+        except ValueError as exc:
+            problems.append(str(exc))
+        else:
+            if sum(caps) < self.n_vehicles:
+                problems.append(f"{self.exits_count} exits with capacities {','.join(map(str, caps))} "
+                                f"(total {sum(caps)}) cannot shelter {self.n_vehicles} vehicles")
+        if self.config == "D" and self.realloc_period_s < self.dt_s:
+            problems.append(f"realloc_period_s={self.realloc_period_s} must be at least dt_s={self.dt_s}")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -171,8 +193,47 @@ class MissionParams:
         return self.allocation == "fixed" or self.scenario == "crossing"
 
     @property
+    def capacities(self) -> list[int]:
+        """n_max of each exit: ``exit_capacities`` if given, else ``exit_capacity`` for all."""
+        if not self.exit_capacities.strip():
+            return [self.exit_capacity] * self.exits_count
+        try:
+            caps = [int(c) for c in self.exit_capacities.split(",")]
+        except ValueError:
+            raise ValueError(f"exit_capacities={self.exit_capacities!r}: expected whole numbers "
+                             f"separated by commas") from None
+        if len(caps) != self.exits_count or min(caps) < 1:
+            raise ValueError(f"exit_capacities={self.exit_capacities!r}: expected {self.exits_count} "
+                             f"whole numbers >= 1, one per exit")
+        return caps
+
+    @property
     def total_capacity(self) -> int:
-        return self.exits_count * self.exit_capacity
+        return sum(self.capacities)
+
+    @property
+    def round_ticks(self) -> int:
+        """Ticks between allocation rounds (0: only the initial round)."""
+        if self.config != "D" or self.fixed_assignment:
+            return 0
+        return max(int(round(self.realloc_period_s / self.dt_s)), 1)
+
+    def is_round(self, tick: int) -> bool:
+        """Whether an allocation round happens at ``tick`` (tick 0 always; D every period).
+
+        Every node uses this one rule: at a round tick the agents send their rows and wait
+        for that round's assignment before solving, so the new exits apply from that very
+        tick and the outcome does not depend on message timing.
+        """
+        if tick == 0:
+            return True
+        r = self.round_ticks
+        return r > 0 and tick % r == 0 and tick < self.n_ticks
+
+    def round_of(self, tick: int) -> int:
+        """The allocation round in force at ``tick``."""
+        r = self.round_ticks
+        return 0 if r == 0 else (min(tick, self.n_ticks - 1) // r) * r
 
     @property
     def n_ticks(self) -> int:

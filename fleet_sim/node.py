@@ -55,7 +55,8 @@ class FleetSim(Node):
         self._t_start = time.monotonic()
         self._tick_wall = None
         self._cmds: dict[int, np.ndarray] = {}
-        self.assignment: np.ndarray | None = None
+        self.assignments: dict[int, np.ndarray] = {}      # allocation round -> exit of every vehicle
+        self._ready_at = None                              # when tick k's commands were all in
         self._pending_publish = False
         self._warned: dict[str, float] = {}
 
@@ -121,12 +122,21 @@ class FleetSim(Node):
     # -- callbacks -----------------------------------------------------------------------
     def _on_assignment(self, msg: Int32MultiArray) -> None:
         try:
-            _, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, len(self.scenario.exits))
+            rnd, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, len(self.scenario.exits))
         except codec.MessageError as exc:
             self._warn("assignment", f"dropped assignment: {exc}")
             return
-        self.assignment = exit_of
+        load = np.bincount(exit_of[exit_of >= 0], minlength=len(self.scenario.exits))
+        if np.any(load > self.scenario.capacities):
+            self._warn("assignment", f"dropped assignment of round {rnd}: it exceeds a capacity")
+            return
+        self.assignments[rnd] = exit_of
         self._try_advance()
+
+    @property
+    def assignment(self) -> np.ndarray | None:
+        """The latest assignment received (None before the first)."""
+        return self.assignments[max(self.assignments)] if self.assignments else None
 
     def _on_cmd(self, vehicle: int, msg: AccelStamped) -> None:
         try:
@@ -139,16 +149,29 @@ class FleetSim(Node):
         self._cmds[vehicle] = u
         self._try_advance()
 
-    def _try_advance(self) -> None:
+    def _try_advance(self, late_ok: bool = False) -> None:
+        """Advance once every live command of this tick is in and the tick's round is decided.
+
+        The agents solve a round tick only with that round's assignment, so the simulator
+        waits for it too before recording the tick; if the allocator is silent it records
+        the latest it has (``late_ok``, from the timer).
+        """
         if self.phase != "running" or self.assignment is None:
             return
         if not all(i in self._cmds for i in self.world.live):
+            return
+        if self.p.round_of(self.world.tick) not in self.assignments and not late_ok:
+            if self._ready_at is None:
+                self._ready_at = time.monotonic()
             return
         self._advance()
 
     def _advance(self) -> None:
         w = self.world
-        w.exit_of = np.where(self.assignment >= 0, self.assignment, -1)
+        rnd = self.p.round_of(w.tick)
+        exit_of = self.assignments.get(rnd, self.assignment)
+        w.exit_of = np.where(exit_of >= 0, exit_of, -1)
+        self._ready_at = None
         w.advance(self._cmds)
         if w.tick % MAP_EVERY_TICKS == 0 or w.finished:
             self._publish_map()
@@ -186,6 +209,11 @@ class FleetSim(Node):
             if now - self._t_run >= self.world.tick * self.p.dt_s:
                 self._pending_publish = False
                 self._publish_tick()
+            return
+        if self._ready_at is not None and now - self._ready_at > self.p.peer_timeout_s:
+            self._warn("lateround", f"tick {self.world.tick}: no assignment for round "
+                       f"{self.p.round_of(self.world.tick)}; recording the latest one")
+            self._try_advance(late_ok=True)
             return
         if self._tick_wall is not None and now - self._tick_wall > self.p.agent_timeout_s:
             silent = [i for i in self.world.live_ids() if i not in self._cmds]

@@ -80,10 +80,14 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
     for v in np.unique(cols["vehicle"]).astype(int):
         sel = cols["vehicle"] == v
         x, y, ex = cols["x"][sel], cols["y"][sel], cols["exit"][sel].astype(int)
+        # colour by the exit assigned at each tick; a segment joins ticks k and k+1
         for e in np.unique(ex):
             seg = ex == e
+            seg = seg | np.concatenate([[False], seg[:-1]])
             ax.plot(np.where(seg, x, np.nan), np.where(seg, y, np.nan), "-", lw=1.4,
                     color=colours(int(e) % 10) if e >= 0 else "k")
+        switch = np.flatnonzero(np.diff(ex) != 0) + 1
+        ax.plot(x[switch], y[switch], "x", color="k", ms=8, mew=2)
         ax.plot(x[0], y[0], "o", color="k", ms=5)
         ax.plot(x[-1], y[-1], "^", color=colours(int(ex[-1]) % 10) if ex[-1] >= 0 else "k", ms=7,
                 mec="k")
@@ -101,6 +105,8 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
     ax.plot([], [], "ko", ms=5, label="start")
     ax.plot([], [], "k^", ms=7, mfc="none", label="end")
     ax.plot([], [], "ks", ms=9, mfc="none", label="exit (colour = assigned vehicles' paths)")
+    if cols["exit"].size and np.any(np.diff(cols["exit"][np.argsort(cols["vehicle"], kind="stable")]) != 0):
+        ax.plot([], [], "kx", ms=8, mew=2, label="reassignment")
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     ax.set_title(f"config {summary['config']}, seed {summary['seed']}: Expl {summary['expl_pct']:.1f} %, "
                  f"min sep {summary['min_separation_m']:.1f} m, mean d_exit "

@@ -8,6 +8,7 @@ import numpy as np
 
 from fleet_core.dynamics import wrap_angle
 from fleet_core.params import MissionParams
+from fleet_core.slots import slot_radius
 
 
 @dataclass(frozen=True)
@@ -26,12 +27,14 @@ class Scenario:
 def min_exit_separation(p: MissionParams) -> float:
     """Exits closer than this could put two sheltering vehicles in each other's danger zone.
 
-    A sheltering vehicle loiters within the reference ball (radius r_B) plus the 1.5 m end
-    tolerance; two of them at different exits stay d_safe apart when the exits are
-    ``d_safe + 2 (r_B + 0.5)`` apart.  We use d_safe rather than d_danger so that they do
-    not even see each other's collision cost while loitering.
+    A sheltering vehicle loiters within the reference ball (radius r_B) plus 0.5 m around
+    its loiter point (:mod:`fleet_core.slots`; the exit itself when alone); two of them at
+    different exits stay d_safe apart when the exits are ``d_safe + 2 (rho + r_B + 0.5)``
+    apart, rho the largest slot radius.  d_safe rather than d_danger, so that they do not
+    even see each other's collision cost while loitering.
     """
-    return p.d_safe + 2.0 * (p.exit_ball_radius_m + 0.5)
+    rho = slot_radius(max(p.capacities), p.slot_spacing_m)
+    return p.d_safe + 2.0 * (rho + p.exit_ball_radius_m + 0.5)
 
 
 def _draw_separated(rng: np.random.Generator, k: int, lo: float, hi: float, sep: float,
@@ -64,7 +67,7 @@ def make_scenario(p: MissionParams) -> Scenario:
     symmetric stand-off, which hand-placed vehicles (as in the paper's figure) never meet.
     """
     n, m, L = p.n_vehicles, p.exits_count, p.field_size_m
-    caps = np.full(m, p.exit_capacity, dtype=np.int64)
+    caps = np.array(p.capacities, dtype=np.int64)
     if p.scenario == "crossing":
         if m != n:
             raise ValueError("the crossing scenario has one exit per vehicle (n_exits 0 or n_vehicles)")

@@ -85,6 +85,33 @@ class FleetWorld:
             x, y, v, psi, om = self.states[i]
             self.rows.append((self.tick, t, i, x, y, v, psi, om, u[i, 0], u[i, 1], int(self.exit_of[i])))
 
+    def allocation_stats(self) -> dict:
+        """Reassignments per vehicle and exit occupancy, from the recorded ``exit`` column."""
+        n, m = self.scenario.n_vehicles, len(self.scenario.exits)
+        last = np.full(n, -2)
+        changes = np.zeros(n, dtype=int)
+        occ_max = np.zeros(m, dtype=int)
+        tick, counts = None, np.zeros(m, dtype=int)
+        for r in self.rows:
+            if r[0] != tick:
+                occ_max = np.maximum(occ_max, counts)
+                tick, counts = r[0], np.zeros(m, dtype=int)
+            i, e = r[2], r[10]
+            if last[i] != -2 and e != last[i]:
+                changes[i] += 1
+            last[i] = e
+            if e >= 0:
+                counts[e] += 1
+        occ_max = np.maximum(occ_max, counts)
+        final = np.bincount(self.exit_of[[i for i in self.live_ids() if self.exit_of[i] >= 0]], minlength=m)
+        return {
+            "reassignments": changes.tolist(),
+            "exit_occupancy_final": final.tolist(),
+            "exit_occupancy_max": occ_max.tolist(),
+            "capacity_exceeded": bool(np.any(occ_max > self.scenario.capacities)),
+            "shares_exit": [bool(self.exit_of[i] >= 0 and final[self.exit_of[i]] > 1) for i in range(n)],
+        }
+
     def metrics(self) -> dict:
         """Expl %, minimum separation and danger flag, d_exit per vehicle (survivors)."""
         ids = self.live_ids()
@@ -101,4 +128,5 @@ class FleetWorld:
             "lost_vehicles": [{"vehicle": i, "tick": t} for i, t in sorted(self.lost.items())],
             "ticks": self.tick,
             "survivors": ids,
+            **self.allocation_stats(),
         }

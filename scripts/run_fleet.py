@@ -39,7 +39,10 @@ def parse_args(argv):
     ap.add_argument("--n", type=int, default=None, help="number of UAVs (default 4)")
     ap.add_argument("--seed", type=int, default=None, help="scenario seed (default 1)")
     ap.add_argument("--duration", type=float, default=None, help="mission time in s (default 300)")
-    ap.add_argument("--config", default=None, help="A, B or C (default C)")
+    ap.add_argument("--config", default=None, help="A, B, C or D (default C); D = C with reallocation")
+    ap.add_argument("--exits", type=int, default=None, help="number of exits (default: one per UAV)")
+    ap.add_argument("--capacity", type=int, default=None, help="vehicles each exit can shelter (default 1)")
+    ap.add_argument("--realloc-period", type=float, default=None, help="s between reallocations in D (default 10)")
     ap.add_argument("--scenario", default=None, help="random (default) or crossing (Fig. 4)")
     ap.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
     ap.add_argument("--out", default=None, help="output directory (default runs/<config>_seed<seed>_n<n>)")
@@ -53,7 +56,8 @@ def parse_args(argv):
 def build_params(a) -> MissionParams:
     values = parse_overrides(a.set)
     for flag, name in (("n", "n_vehicles"), ("seed", "seed"), ("duration", "duration_s"),
-                       ("config", "config"), ("scenario", "scenario")):
+                       ("config", "config"), ("scenario", "scenario"), ("exits", "n_exits"),
+                       ("capacity", "exit_capacity"), ("realloc_period", "realloc_period_s")):
         v = getattr(a, flag)
         if v is not None:
             values[name] = all_specs()[name].check(v)
@@ -63,10 +67,13 @@ def build_params(a) -> MissionParams:
 
 
 def ros_value(v) -> str:
+    """A value as rcl parses ``-p name:=value`` (YAML), keeping the declared type."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):
         return repr(v)
+    if isinstance(v, str):
+        return "'" + v.replace("'", "''") + "'"     # YAML: '' is empty, '2' stays a string
     return str(v)
 
 
@@ -163,6 +170,12 @@ def print_summary(s: dict, out: Path) -> None:
           f"{'YES' if s['danger'] else 'no'})")
     print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +
           f"   mean {fmt(s['d_exit_mean_m'])} m")
+    if s.get("config") == "D" or max(s.get("exit_occupancy_final", [1])) > 1:
+        print("exits    " + "  ".join(f"#{j} {e['x']:.0f},{e['y']:.0f} cap {e['capacity']} holds "
+                                      f"{s['exit_occupancy_final'][j]} (max {s['exit_occupancy_max'][j]})"
+                                      for j, e in enumerate(s["exits"])))
+        print("reassign " + "  ".join(f"uav_{i} {c}" for i, c in enumerate(s["reassignments"])) +
+              f"   capacity exceeded: {'YES' if s['capacity_exceeded'] else 'never'}")
     if s.get("lost_vehicles"):
         print("lost     " + ", ".join(f"uav_{x['vehicle']} at tick {x['tick']}" for x in s["lost_vehicles"]))
     c = s["mpc_solve_cpu_ms"]

@@ -56,3 +56,30 @@ def test_same_seed_same_trajectories(ros_domain, tmp_path):
     a = (tmp_path / "a" / "trajectories.csv").read_text()
     assert a == (tmp_path / "b" / "trajectories.csv").read_text()
     assert len(a.splitlines()) == 1 + 3 * 26
+
+
+def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain, tmp_path):
+    seen = {}
+
+    def grab(sim, alloc, agents):
+        seen["published"] = list(alloc.published)
+        seen["recorded"] = dict(sim.assignments)
+
+    p = MissionParams(config="D", n_vehicles=6, n_exits=3, exit_capacity=2, duration_s=120.0, seed=5,
+                      realloc_period_s=10.0)
+    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain, inspect=grab)
+    rounds = [r for r, _ in seen["published"]]
+    assert rounds == list(range(0, 120, 10))              # one broadcast per round, in order
+    for _, exit_of in seen["published"]:
+        assert max(np.bincount(exit_of, minlength=3)) <= 2
+        assert min(exit_of) >= 0
+    assert not s["capacity_exceeded"] and max(s["exit_occupancy_max"]) <= 2
+    assert not s["danger"]
+    cols = read_trajectories(tmp_path / "trajectories.csv")
+    for t in np.unique(cols["tick"]):
+        assert max(np.bincount(cols["exit"][cols["tick"] == t].astype(int), minlength=3)) <= 2
+    # the recorded exit column follows the rounds: it changes only at round ticks
+    for v in range(6):
+        ex = cols["exit"][cols["vehicle"] == v]
+        ticks = cols["tick"][cols["vehicle"] == v]
+        assert all(int(ticks[k]) % 10 == 0 for k in np.flatnonzero(np.diff(ex) != 0) + 1)

@@ -44,3 +44,21 @@ def test_parse_overrides_types_and_errors():
 
 def test_int_accepted_for_float():
     assert spec("duration_s").check(100) == 100.0
+
+
+def test_capacities_per_exit_and_rounds():
+    p = MissionParams(n_vehicles=6, n_exits=3, exit_capacity=2, config="D")
+    assert p.capacities == [2, 2, 2] and p.total_capacity == 6
+    assert MissionParams(n_vehicles=5, n_exits=3, exit_capacities="3,1,1").capacities == [3, 1, 1]
+    with pytest.raises(ValueError, match="total 5\\) cannot shelter 6 vehicles"):
+        MissionParams(n_vehicles=6, n_exits=3, exit_capacities="2,1,2")
+    with pytest.raises(ValueError, match="expected 3 whole numbers"):
+        MissionParams(n_vehicles=2, n_exits=3, exit_capacities="1,1")
+    with pytest.raises(ValueError, match="whole numbers separated by commas"):
+        MissionParams(n_vehicles=2, n_exits=3, exit_capacities="a,b,c")
+    # rounds: tick 0 always; in D every period, never at the final tick
+    assert [t for t in range(300) if p.is_round(t)] == list(range(0, 300, 10))
+    assert p.round_of(0) == 0 and p.round_of(19) == 10 and p.round_of(300) == 290
+    c = MissionParams(config="C")
+    assert c.round_ticks == 0 and [t for t in range(300) if c.is_round(t)] == [0] and c.round_of(250) == 0
+    assert MissionParams(config="D", scenario="crossing").round_ticks == 0     # fixed exits

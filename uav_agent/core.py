@@ -7,6 +7,7 @@ from fleet_core.dynamics import rollout
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
 
+from .cost_to_go import DoubleIntegratorRows
 from .costs import Problem, allocation_row, k_d, mean_distance
 from .mpc import MpcPlanner, Solution, candidate_inputs
 from .weighting import balance
@@ -41,6 +42,7 @@ class AgentCore:
         self.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
         self.planner = MpcPlanner(p)
         self.kd: float | None = None
+        self.di_rows: DoubleIntegratorRows | None = None
         self.solve_ms: list[float] = []
         self.solve_cpu_ms: list[float] = []
         self.refined = 0
@@ -48,6 +50,7 @@ class AgentCore:
     def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray) -> None:
         """Fix k_d from eq. 13 with every vehicle's start and every exit."""
         self.kd = k_d(mean_distance(positions, exits), self.p)
+        self.di_rows = DoubleIntegratorRows(self.p, self.kd)
 
     def observe(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Own map update at the current position; returns the delta to publish."""
@@ -56,17 +59,30 @@ class AgentCore:
     def merge(self, idx: np.ndarray, levels: np.ndarray) -> None:
         self.grid.apply_delta(idx, levels)
 
-    def cost_row(self, state: np.ndarray, exits: np.ndarray) -> np.ndarray:
-        """This vehicle's row r_i of the assignment matrix (eq. 10)."""
+    def cost_row(self, state: np.ndarray, exits: np.ndarray, tick: int = 0) -> np.ndarray:
+        """This vehicle's row r_i of the assignment matrix (eq. 10).
+
+        The initial round minimises eq. 10 with the MPC's own model (the coarse lattice);
+        reallocation rounds use the double-integrator approximation (§5.3).
+        """
         if self.kd is None:
             raise RuntimeError("set_fleet_start must come before cost_row")
-        return allocation_row(candidate_inputs(state, self.p), state, exits, self.kd, self.p)
+        if tick == 0:
+            return allocation_row(candidate_inputs(state, self.p), state, exits, self.kd, self.p)
+        return self.di_rows.row(state, exits)
 
-    def plan(self, tick: int, state: np.ndarray, others: np.ndarray, exit_xy: np.ndarray) -> Solution:
+    def plan(self, tick: int, state: np.ndarray, others: np.ndarray, target_xy: np.ndarray,
+             shared: bool = False) -> Solution:
+        """Solve tick ``tick`` towards ``target_xy``: the exit, or the loiter point of a shared
+        exit (``shared``; fleet_core.slots)."""
         remaining = self.p.duration_s - tick * self.p.dt_s
-        dist = float(np.hypot(*(np.asarray(exit_xy) - state[:2])))
-        prob = Problem(np.asarray(state, float), np.asarray(exit_xy, float), others, self.grid.G,
-                       remaining, balance(self.p.config, dist, remaining, self.p))
+        dist = float(np.hypot(*(np.asarray(target_xy) - state[:2])))
+        # a vehicle sharing its exit plans to be there slot_settle_s early, so that the group
+        # has settled before the end (fleet_core.slots); the end itself stays where it is
+        plan_t = max(remaining - self.p.slot_settle_s, self.p.dt_s) if shared else remaining
+        prob = Problem(np.asarray(state, float), np.asarray(target_xy, float), others, self.grid.G,
+                       remaining, balance(self.p.config, dist, plan_t, self.p), plan_t,
+                       self.p.slot_ball_m if shared else None, self.p.slot_pull if shared else 1.0)
         sol = self.planner.solve(prob)
         self.solve_ms.append(sol.solve_ms)
         self.solve_cpu_ms.append(sol.solve_cpu_ms)

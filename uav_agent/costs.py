@@ -107,7 +107,7 @@ def smooth_norm(dx, dy, ops=NUMPY):
 
 
 def ball_distance(dx, dy, radius: float, ops=NUMPY):
-    """D(p - B) of eq. 9: distance from a point to the ball of ``radius`` (0 inside)."""
+    """D(p - B) of eq. 9: distance from a point (dx, dy from the ball's centre) to the ball."""
     return ops.fmax(smooth_norm(dx, dy, ops) - radius, 0.0)
 
 
@@ -153,7 +153,10 @@ class Problem:
     """One vehicle's MPC problem at one tick (all SI, map frame).
 
     ``others`` holds the neighbours' predicted positions at steps 1..Hp, shape (J, Hp, 2).
-    ``grid`` is the agent's copy of the exploration map G (n x n), ``d_grid`` its spacing.
+    ``grid`` is the agent's copy of the exploration map G (n x n).  ``exit_xy`` is the point
+    the vehicle shelters at: its exit, or its loiter point when it shares the exit
+    (fleet_core.slots).  ``arrive_in`` is the time phi_mt's reference takes to get there
+    (default: the remaining time).
     """
 
     state: np.ndarray
@@ -162,6 +165,13 @@ class Problem:
     grid: np.ndarray
     remaining: float
     balance: Balance
+    arrive_in: float | None = None
+    ball: float | None = None          # reference ball radius (default: exit_ball_radius_m)
+    pull: float = 1.0                  # factor on Phi_mf (vehicles sharing an exit, fleet_core.slots)
+
+    @property
+    def arrival_time(self) -> float:
+        return self.remaining if self.arrive_in is None else self.arrive_in
 
 
 def footprint_offsets(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarray]:
@@ -240,12 +250,12 @@ def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,
     # eq. 8-9
     j_mv = w.mv * (((v - p.v_opt) ** 2) * mask).sum(axis=1)
     j_mom = w.momega * ((om**2) * mask).sum(axis=1)
-    ref = reference_path(prob.state, prob.exit_xy, p, prob.remaining)
+    ref = reference_path(prob.state, prob.exit_xy, p, prob.arrival_time)
     steps = np.arange(1, p.hp_steps + 1)
     j_mt = w.mt * bal.c_mt * (smooth_norm(px - ref[:, 0], py - ref[:, 1]) * (mask / steps)).sum(axis=1)
     k = terminal_step(prob.remaining, p) - 1
-    j_mf = w.mf * bal.c_mf * ball_distance(px[:, k] - prob.exit_xy[0], py[:, k] - prob.exit_xy[1],
-                                            p.exit_ball_radius_m)
+    j_mf = prob.pull * w.mf * bal.c_mf * ball_distance(px[:, k] - prob.exit_xy[0], py[:, k] - prob.exit_xy[1],
+                                            p.exit_ball_radius_m if prob.ball is None else prob.ball)
     total = j_coll + j_expl + j_mv + j_mom + j_mt + j_mf
     if not with_parts:
         return total

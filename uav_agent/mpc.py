@@ -157,7 +157,7 @@ class MpcPlanner:
         p, w = self.p, self.w
         hp, hc = p.hp_steps, p.hc_steps
         z = ca.SX.sym("u", 2 * hc)
-        n_par = 5 + 2 + 2 * hp + 3 + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
+        n_par = 5 + 3 + 2 * hp + 3 + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
         par = ca.SX.sym("p", n_par)
         i = 0
 
@@ -169,8 +169,9 @@ class MpcPlanner:
 
         st = take(5)
         ex = take(2)
+        radius = take(1)
         ref = ca.reshape(take(2 * hp), hp, 2)
-        c_expl, c_mt, c_mf = ca.vertsplit(take(3))
+        c_expl, c_mt, c_mf = ca.vertsplit(take(3))           # c_mf already carries Problem.pull
         term = take(hp)                     # one-hot selector of the Phi_mf step
         mask = take(hp).T                   # 1 for the steps up to T_end
         oth = ca.reshape(take(2 * MAX_NEIGHBOURS * hp), MAX_NEIGHBOURS, 2 * hp)
@@ -203,7 +204,7 @@ class MpcPlanner:
         j_mt = w.mt * c_mt * ca.sum2(smooth_norm(PX - ref[:, 0].T, PY - ref[:, 1].T, CASADI) * mask / steps)
         pxf = ca.dot(PX.T, term)
         pyf = ca.dot(PY.T, term)
-        j_mf = w.mf * c_mf * ball_distance(pxf - ex[0], pyf - ex[1], p.exit_ball_radius_m, CASADI)
+        j_mf = w.mf * c_mf * ball_distance(pxf - ex[0], pyf - ex[1], radius, CASADI)
         J = j_coll + j_expl + j_mv + j_mom + j_mt + j_mf
         # cumulative speed / turn-rate changes, bounded per call (eq. 3)
         g = []
@@ -222,7 +223,7 @@ class MpcPlanner:
     def _local_params(self, prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray) -> np.ndarray:
         p = self.p
         hp = p.hp_steps
-        ref = reference_path(prob.state, prob.exit_xy, p, prob.remaining)
+        ref = reference_path(prob.state, prob.exit_xy, p, prob.arrival_time)
         term = np.zeros(hp)
         term[terminal_step(prob.remaining, p) - 1] = 1.0
         mask = step_mask(prob.remaining, p)
@@ -269,7 +270,8 @@ class MpcPlanner:
                 cells[rows, 1] = cys[sel]
                 cells[rows, 2] = gv[sel]
         b = prob.balance
-        return np.concatenate([prob.state, prob.exit_xy, ref.T.ravel(), [b.c_expl, b.c_mt, b.c_mf],
+        ball = p.exit_ball_radius_m if prob.ball is None else prob.ball
+        return np.concatenate([prob.state, prob.exit_xy, [ball], ref.T.ravel(), [b.c_expl, b.c_mt, prob.pull * b.c_mf],
                                term, mask, oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major
 
     def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py) -> np.ndarray | None:

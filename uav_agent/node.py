@@ -23,11 +23,13 @@ from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from fleet_core.slots import group_aims
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
 from .core import AgentCore, predict_from_path, predict_from_state
+from .weighting import time_bounds
 
 
 class UavAgent(Node):
@@ -50,16 +52,20 @@ class UavAgent(Node):
         self.exit_code = 0
         self.next_tick = 0
         self.exits: np.ndarray | None = None
-        self.exit_of: np.ndarray | None = None
+        self.assignments: dict[int, np.ndarray] = {}           # round -> exit of every vehicle
+        self.exit_of: np.ndarray | None = None                  # the assignment in force
         self.own: dict[int, np.ndarray] = {}
         self.status: dict[int, list[int]] = {}
         self.peer_states: dict[int, np.ndarray] = {}
         self.paths: dict[int, dict[int, np.ndarray]] = {}      # peer -> tick -> xy
         self.last_path: dict[int, tuple[int, np.ndarray]] = {}
         self.deltas: dict[int, dict[int, tuple]] = {}           # peer -> tick -> (idx, levels)
-        self.row_sent = False
+        self.row_sent: set[int] = set()                         # rounds whose row was sent
         self._wait_since: float | None = None
         self._links_since: float | None = None
+        self._round_since = 0.0
+        self._aims_key = None
+        self._aims: np.ndarray | None = None
         self._warned: dict[str, float] = {}
         n = self.p.n_vehicles
         peers = [j for j in range(n) if j != vid]
@@ -129,11 +135,11 @@ class UavAgent(Node):
 
     def _on_assignment(self, msg: Int32MultiArray) -> None:
         try:
-            _, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, self.p.exits_count)
+            rnd, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, self.p.exits_count)
         except codec.MessageError as exc:
             self._warn("assign", f"dropped assignment: {exc}")
             return
-        self.exit_of = exit_of
+        self.assignments[rnd] = exit_of
         self._try_solve()
 
     def _on_path(self, peer: int, msg: PathMsg) -> None:
@@ -181,7 +187,7 @@ class UavAgent(Node):
                 if self._wait_since is None:
                     self._wait_since = time.monotonic()
                 return
-            if k == 0 and not self._tick0_prepare(late):
+            if not self._round_prepare(k):
                 return
             self._solve(k, late)
             force = False
@@ -191,26 +197,39 @@ class UavAgent(Node):
         return (self.cmd_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= peers
                 and self.delta_pub.get_subscription_count() >= peers)
 
-    def _tick0_prepare(self, late: list[int]) -> bool:
-        """Send this vehicle's eq. 10 row once, then wait for the first assignment.
+    def _round_prepare(self, k: int) -> bool:
+        """At an allocation round: send this vehicle's eq. 10 row once, then wait for the round's
+        assignment (``MissionParams.is_round``).  Returns whether tick k can be solved.
 
         Before its first publication the agent also waits (up to ``peer_timeout_s``) until the
         simulator and its live peers are matched, so that none of tick 0's messages is lost.
+        After tick 0, an allocator silent for ``peer_timeout_s`` is not waited for: the agent
+        keeps the assignment it has.
         """
-        if not self._links_ready(len(self.status[0]) - 1):
+        if k == 0 and not self._links_ready(len(self.status[0]) - 1):
             if self._links_since is None:
                 self._links_since = time.monotonic()
             if time.monotonic() - self._links_since < self.p.peer_timeout_s:
                 return False
             self._warn("links", "tick 0: not every peer is matched yet; starting anyway")
-        if not self.row_sent:
-            live = self.status[0]
-            pos = np.array([self.own[0][:2] if j == self.i else self.peer_states.get(j, self.own[0])[:2]
-                            for j in live if j == self.i or j in self.peer_states])
-            self.core.set_fleet_start(pos, self.exits)
-            row = self.core.cost_row(self.own[0], self.exits)
-            self.row_pub.publish(codec.encode_cost_row(self.i, 0, row))
-            self.row_sent = True
+        if self.p.is_round(k) and k not in self.row_sent:
+            if k == 0:
+                live = self.status[0]
+                pos = np.array([self.own[0][:2] if j == self.i else self.peer_states[j][:2]
+                                for j in live if j == self.i or j in self.peer_states])
+                self.core.set_fleet_start(pos, self.exits)
+            row = self.core.cost_row(self.own[k], self.exits, k)
+            self.row_pub.publish(codec.encode_cost_row(self.i, k, row))
+            self.row_sent.add(k)
+            self._round_since = time.monotonic()
+        rnd = self.p.round_of(k)
+        if rnd in self.assignments:
+            self.exit_of = self.assignments[rnd]
+        elif k > 0 and self.exit_of is not None and \
+                time.monotonic() - self._round_since > self.p.peer_timeout_s:
+            self._warn("noassign", f"tick {k}: no assignment for round {rnd}; keeping the last one")
+        else:
+            return False
         return self.exit_of is not None and self.exit_of[self.i] >= 0
 
     def _solve(self, k: int, late: list[int]) -> None:
@@ -235,8 +254,8 @@ class UavAgent(Node):
             elif j in self.peer_states:
                 others.append(predict_from_state(self.peer_states[j], self.p))
         others_arr = np.array(others).reshape(-1, self.p.hp_steps, 2)
-        exit_xy = self.exits[self.exit_of[self.i]]
-        sol = self.core.plan(k, state, others_arr, exit_xy)
+        target, shared = self._target(k, state, live)
+        sol = self.core.plan(k, state, others_arr, target, shared)
         dt = self.p.dt_s
         self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         self.delta_pub.publish(codec.encode_grid_delta(self.i, k, *delta))
@@ -246,14 +265,47 @@ class UavAgent(Node):
                 self.destroy_subscription(sub)
             self.peer_odom_subs = []
         self.next_tick = k + 1
+        for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
+            del self.assignments[rnd]
         # drop anything older than what tick k+1 can use
         for store in (self.paths, self.deltas):
             for j in store:
                 for t in [t for t in store[j] if t < k]:
                     del store[j][t]
 
+    def _target(self, k: int, state: np.ndarray, live: list[int]) -> tuple[np.ndarray, bool]:
+        """Where this vehicle shelters: its exit, or its group's loiter point (fleet_core.slots)."""
+        e = int(self.exit_of[self.i])
+        mates = [int(j) for j in np.flatnonzero(self.exit_of == e) if j in live]
+        if len(mates) < 2:
+            return self.exits[e], False
+        key = (e, tuple(mates))
+        if self._aims_key != key:
+            self._aims_key, self._aims = key, None
+        if self._aims is None:
+            pos = [state[:2] if j == self.i else self._position_of(j, k) for j in mates]
+            if any(q is None for q in pos):
+                return self.exits[e], True
+            remaining = self.p.duration_s - k * self.p.dt_s - self.p.slot_settle_s
+            dists = np.hypot(*(np.array(pos) - self.exits[e]).T)
+            if remaining > max(time_bounds(float(d), self.p)[1] for d in dists):
+                # still exploring: the group's points are not fixed yet, all lie around the exit
+                return self.exits[e], True
+            self._aims = group_aims(self.exits[e], np.array(pos), self.p.slot_spacing_m)
+        return self._aims[mates.index(self.i)], True
+
+    def _position_of(self, peer: int, k: int):
+        """A peer's position at tick k from its latest predicted path (None if unknown)."""
+        if peer in self.last_path:
+            stamp, xy = self.last_path[peer]
+            return predict_from_path(stamp, xy, k - 1, 1)[0]
+        if peer in self.peer_states:
+            return self.peer_states[peer][:2]
+        return None
+
     def _on_timer(self) -> None:
-        if self.next_tick == 0 and self._links_since is not None:
+        # waits that only time can end: links at tick 0, a silent allocator at a round
+        if (self.next_tick == 0 and self._links_since is not None) or self.next_tick in self.row_sent:
             self._try_solve()
         if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.peer_timeout_s:
             self._try_solve(force=True)
