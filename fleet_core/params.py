@@ -132,11 +132,11 @@ class MissionParams:
     realloc_period_s: float = _p(10.0, "s", "period of the reallocation rounds (configuration D)", 0.0, 36000.0)
     realloc_hysteresis: float = _p(0.05, "", "a new assignment must lower the total cost of R' by this "
                                    "fraction of the current one's to replace it", 0.0, 10.0)
-    slot_spacing_m: float = _p(6.9, "m", "spacing of the loiter points of vehicles sharing an exit "
+    slot_spacing_m: float = _p(6.2, "m", "spacing of the loiter points of vehicles sharing an exit "
                                "(fleet_core.slots)", 0.0, 1000.0)
     slot_ball_m: float = _p(0.5, "m", "reference ball radius around a loiter point of a shared exit",
                             0.0, 100.0)
-    slot_pull: float = _p(3.0, "", "factor on Phi_mf for a vehicle sharing an exit (holds its loiter "
+    slot_pull: float = _p(5.0, "", "factor on Phi_mf for a vehicle sharing an exit (holds its loiter "
                           "point against its partners' collision penalty)", 1.0, 100.0)
     slot_settle_s: float = _p(20.0, "s", "vehicles sharing an exit plan to reach their ring this long "
                               "before the end", 0.0, 3600.0)

@@ -3,27 +3,30 @@
 A vehicle cannot hover, and vehicles at one exit must stay out of each other's danger zone,
 so they cannot all aim at its centre.  A vehicle alone at its exit aims at the exit (the
 paper's reference ball around it).  The k > 1 vehicles assigned to one exit (a *group*) each
-aim at their own loiter point, with the same reference ball around it: k points evenly
-spread on a circle of radius ``slot_spacing_m / (2 sin(pi / k))`` about the exit (2.9 m for
-a pair: with the 1 m ball a vehicle may sit anywhere from 1.9 to 3.9 m from the exit, and a
-pair at opposite points is pushed apart by eq. 5 only within that slack).
+aim at their own loiter point: k points evenly spread on a circle of radius
+``slot_spacing_m / (2 sin(pi / k))`` about the exit (3.1 m for a pair), with a reference
+ball of ``slot_ball_m`` (0.5 m) around each.
 
-The points are fanned out a quarter turn either side of the direction in which the group
-lies (seen from the exit), so that vehicles arriving together from one side split to both
-sides instead of queueing for one point, and matched to the members by least total
-distance.  They are fixed once, when the group's homing begins (the first tick at which some
-member's Algorithm 1 no longer gives exploration its full weight, counting the settling
-time below), and kept while the group stays the same: points that follow the vehicles let a
-pair orbit the exit without settling, and points fixed at the start of the mission (many
-vehicles start near their exit) bear no relation to the final approach.
+* The points are fanned out a quarter turn either side of the direction in which the group
+  lies (seen from the exit), so that vehicles arriving together from one side split to both
+  sides instead of queueing, and are matched to the members by least total distance.
+* They are fixed once, when the group's homing begins (the first tick at which some member's
+  Algorithm 1 no longer gives exploration its full weight, counting the settling time), and
+  kept while the group stays the same.
+* Members plan (Algorithm 1 and phi_mt's reference) to arrive ``slot_settle_s`` (20 s) early.
+* Once its point is fixed, a member weights Phi_mf by ``slot_pull`` (5).  At the last step,
+  eq. 5's pull between two vehicles is at most 0.18 per m (its steepest, at 6 m); 5 x W_mf =
+  0.24 per m exceeds it, so a partner can no longer push a vehicle off its point.
+
 Each member evaluates this with its own state and its partners' positions predicted from
 their paths of the previous tick (exact to 1e-7 m), so they agree without any message.
-Members also plan to arrive ``slot_settle_s`` (20 s) before the end, so that a late partner
-does not push the first one outward in the last seconds.
 
-What was measured before this design (6 vehicles, 3 exits of capacity 2, seeds 1-3): fixed
-points towards +x: whoever arrived second was pushed 2.2 m off its point; a ring anywhere
-on which they could sit: pairs orbited at different speeds and one ended 5.5 m out.
+Measured on the way (6 vehicles, 3 exits of capacity 2, config D, seeds 1-4; worst distance to
+the exit at the end): fixed points towards +x, 1 m ball: 4.3 m (the second to arrive was
+pushed 2.2 m off its point); a ring anywhere on which they could sit: 5.5 m (pairs orbited
+without settling); points fixed at the first approach (at tick 0, as many start near their
+exit): 4.8 m; points fixed at homing, 0.5 m ball: 4.4 m; with a pull of 3: 4.2 m, and of 5
+with points 3.1 m out: 3.66 m, no pair closer than 6.5 m.
 """
 from __future__ import annotations
 

@@ -72,9 +72,9 @@ class AgentCore:
         return self.di_rows.row(state, exits)
 
     def plan(self, tick: int, state: np.ndarray, others: np.ndarray, target_xy: np.ndarray,
-             shared: bool = False) -> Solution:
-        """Solve tick ``tick`` towards ``target_xy``: the exit, or the loiter point of a shared
-        exit (``shared``; fleet_core.slots)."""
+             shared: bool = False, loiter: bool = False) -> Solution:
+        """Solve tick ``tick`` towards ``target_xy``: the exit, or (``loiter``) the fixed loiter
+        point of a vehicle sharing its exit (``shared``; fleet_core.slots)."""
         remaining = self.p.duration_s - tick * self.p.dt_s
         dist = float(np.hypot(*(np.asarray(target_xy) - state[:2])))
         # a vehicle sharing its exit plans to be there slot_settle_s early, so that the group
@@ -82,7 +82,7 @@ class AgentCore:
         plan_t = max(remaining - self.p.slot_settle_s, self.p.dt_s) if shared else remaining
         prob = Problem(np.asarray(state, float), np.asarray(target_xy, float), others, self.grid.G,
                        remaining, balance(self.p.config, dist, plan_t, self.p), plan_t,
-                       self.p.slot_ball_m if shared else None, self.p.slot_pull if shared else 1.0)
+                       self.p.slot_ball_m if loiter else None, self.p.slot_pull if loiter else 1.0)
         sol = self.planner.solve(prob)
         self.solve_ms.append(sol.solve_ms)
         self.solve_cpu_ms.append(sol.solve_cpu_ms)

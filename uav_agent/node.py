@@ -254,8 +254,8 @@ class UavAgent(Node):
             elif j in self.peer_states:
                 others.append(predict_from_state(self.peer_states[j], self.p))
         others_arr = np.array(others).reshape(-1, self.p.hp_steps, 2)
-        target, shared = self._target(k, state, live)
-        sol = self.core.plan(k, state, others_arr, target, shared)
+        target, shared, loiter = self._target(k, state, live)
+        sol = self.core.plan(k, state, others_arr, target, shared, loiter)
         dt = self.p.dt_s
         self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         self.delta_pub.publish(codec.encode_grid_delta(self.i, k, *delta))
@@ -273,26 +273,27 @@ class UavAgent(Node):
                 for t in [t for t in store[j] if t < k]:
                     del store[j][t]
 
-    def _target(self, k: int, state: np.ndarray, live: list[int]) -> tuple[np.ndarray, bool]:
-        """Where this vehicle shelters: its exit, or its group's loiter point (fleet_core.slots)."""
+    def _target(self, k: int, state: np.ndarray, live: list[int]) -> tuple[np.ndarray, bool, bool]:
+        """Where this vehicle shelters, whether it shares the exit, whether its loiter point is
+        fixed yet (fleet_core.slots)."""
         e = int(self.exit_of[self.i])
         mates = [int(j) for j in np.flatnonzero(self.exit_of == e) if j in live]
         if len(mates) < 2:
-            return self.exits[e], False
+            return self.exits[e], False, False
         key = (e, tuple(mates))
         if self._aims_key != key:
             self._aims_key, self._aims = key, None
         if self._aims is None:
             pos = [state[:2] if j == self.i else self._position_of(j, k) for j in mates]
             if any(q is None for q in pos):
-                return self.exits[e], True
+                return self.exits[e], True, False
             remaining = self.p.duration_s - k * self.p.dt_s - self.p.slot_settle_s
             dists = np.hypot(*(np.array(pos) - self.exits[e]).T)
             if remaining > max(time_bounds(float(d), self.p)[1] for d in dists):
                 # still exploring: the group's points are not fixed yet, all lie around the exit
-                return self.exits[e], True
+                return self.exits[e], True, False
             self._aims = group_aims(self.exits[e], np.array(pos), self.p.slot_spacing_m)
-        return self._aims[mates.index(self.i)], True
+        return self._aims[mates.index(self.i)], True, True
 
     def _position_of(self, peer: int, k: int):
         """A peer's position at tick k from its latest predicted path (None if unknown)."""
