@@ -96,10 +96,25 @@ def child_env() -> dict:
     return env
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM if the orchestrator dies, even by SIGKILL (Linux).
+
+    Each child has its own session (so that a terminal's Ctrl-C reaches only the
+    orchestrator, which then stops them in order); without this, an orchestrator killed
+    outright would leave them running.
+    """
+    try:
+        import ctypes
+        ctypes.CDLL(None).prctl(1, int(signal.SIGTERM))      # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def start(name: str, module: str, args: list[str], logs: Path, env: dict) -> subprocess.Popen:
     log = open(logs / f"{name}.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, env=env, start_new_session=True, cwd=str(ROOT))
+                            stdin=subprocess.DEVNULL, env=env, start_new_session=True, cwd=str(ROOT),
+                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     proc.node_name = name
     proc.log = log
     return proc
