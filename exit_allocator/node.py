@@ -16,24 +16,22 @@ import time
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
 from .assignment import reallocate
 
 
-class ExitAllocator(Node):
+class ExitAllocator(FleetNode):
     def __init__(self, **kwargs):
         super().__init__(topics.ALLOCATOR_NODE, **kwargs)
         self.p = declare_mission_params(self)
         self.set_parameters([Parameter("use_sim_time", value=True)])
-        self.done = False
-        self.exit_code = 0
         n = self.p.n_vehicles
         self.n_exits = self.p.exits_count
         self.exits: np.ndarray | None = None
@@ -45,7 +43,6 @@ class ExitAllocator(Node):
         self.last_round = -1
         self.changes = 0
         self.published: list[tuple[int, list[int]]] = []        # every broadcast, for tests and logs
-        self._warned: dict[str, float] = {}
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
@@ -55,31 +52,23 @@ class ExitAllocator(Node):
                 self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
                                          qos.RELIABLE)
 
-    def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
-        now = time.monotonic()
-        if now - self._warned.get(key, -1e9) >= every_s:
-            self._warned[key] = now
-            self.get_logger().warning(text)
-
     # -- inputs --------------------------------------------------------------------------
     def _on_exits(self, msg: Float64MultiArray) -> None:
-        try:
-            exits, caps = codec.decode_exits(msg)
-        except codec.MessageError as exc:
-            self._warn("exits", f"dropped exits: {exc}")
+        got = self.decode("exits", "exits", codec.decode_exits, msg)
+        if got is None:
             return
+        exits, caps = got
         if len(exits) != self.n_exits:
-            self._warn("exits", f"dropped exits: {len(exits)} exits, expected {self.n_exits}")
+            self.warn("exits", f"dropped exits: {len(exits)} exits, expected {self.n_exits}")
             return
         self.exits, self.capacities = exits, caps
         self._try_solve()
 
     def _on_status(self, msg: Int32MultiArray) -> None:
-        try:
-            tick, phase, live = codec.decode_status(msg, self.p.n_vehicles)
-        except codec.MessageError as exc:
-            self._warn("status", f"dropped status: {exc}")
+        got = self.decode("status", "status", codec.decode_status, msg, self.p.n_vehicles)
+        if got is None:
             return
+        tick, phase, live = got
         if phase != codec.RUNNING:
             self.done = True
             return
@@ -89,23 +78,21 @@ class ExitAllocator(Node):
             self._try_solve()
 
     def _on_odom(self, vehicle: int, msg: Odometry) -> None:
-        try:
-            tick, state = codec.decode_odom(msg, vehicle, self.p.dt_s)
-        except codec.MessageError as exc:
-            self._warn(f"odom{vehicle}", f"dropped odometry of uav_{vehicle}: {exc}")
+        got = self.decode(f"odom{vehicle}", f"odometry of uav_{vehicle}", codec.decode_odom, msg, vehicle, self.p.dt_s)
+        if got is None:
             return
+        tick, state = got
         if self.p.is_round(tick) and tick > self.last_round:
             self.positions.setdefault(tick, {})[vehicle] = state[:2]
             self._try_solve()
 
     def _on_row(self, msg: Float64MultiArray) -> None:
-        try:
-            vehicle, rnd, row = codec.decode_cost_row(msg, self.p.n_vehicles, self.n_exits)
-        except codec.MessageError as exc:
-            self._warn("row", f"dropped cost row: {exc}")
+        got = self.decode("row", "cost row", codec.decode_cost_row, msg, self.p.n_vehicles, self.n_exits)
+        if got is None:
             return
+        vehicle, rnd, row = got
         if not self.p.is_round(rnd):
-            self._warn("row", f"dropped cost row of uav_{vehicle}: {rnd} is not an allocation round")
+            self.warn("row", f"dropped cost row of uav_{vehicle}: {rnd} is not an allocation round")
             return
         if vehicle not in self.live or rnd <= self.last_round:
             return

@@ -20,13 +20,13 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.node import Node
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
@@ -38,7 +38,7 @@ MAP_EVERY_TICKS = 10
 SETTLE_S = 0.3
 
 
-class FleetSim(Node):
+class FleetSim(FleetNode):
     def __init__(self, **kwargs):
         super().__init__(topics.SIM_NODE, **kwargs)
         self.p = declare_mission_params(self)
@@ -48,8 +48,6 @@ class FleetSim(Node):
         self.scenario = make_scenario(self.p)
         self.world = FleetWorld(self.p, self.scenario)
         n = self.p.n_vehicles
-        self.done = False
-        self.exit_code = 0
         self.phase = "startup"
         self._ready_since = None
         self._t_start = time.monotonic()
@@ -58,7 +56,6 @@ class FleetSim(Node):
         self.assignments: dict[int, np.ndarray] = {}      # allocation round -> exit of every vehicle
         self._ready_at = None                              # when tick k's commands were all in
         self._pending_publish = False
-        self._warned: dict[str, float] = {}
 
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.status_pub = self.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
@@ -77,12 +74,6 @@ class FleetSim(Node):
                                f"{self.p.n_ticks} ticks of {self.p.dt_s} s; waiting for the fleet")
 
     # -- helpers -------------------------------------------------------------------------
-    def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
-        now = time.monotonic()
-        if now - self._warned.get(key, -1e9) >= every_s:
-            self._warned[key] = now
-            self.get_logger().warning(text)
-
     def _fleet_ready(self) -> list[str]:
         """What is still missing before tick 0 (empty when the fleet is ready).
 
@@ -121,14 +112,13 @@ class FleetSim(Node):
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_assignment(self, msg: Int32MultiArray) -> None:
-        try:
-            rnd, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, len(self.scenario.exits))
-        except codec.MessageError as exc:
-            self._warn("assignment", f"dropped assignment: {exc}")
+        got = self.decode("assignment", "assignment", codec.decode_assignment, msg, self.p.n_vehicles, len(self.scenario.exits))
+        if got is None:
             return
+        rnd, exit_of = got
         load = np.bincount(exit_of[exit_of >= 0], minlength=len(self.scenario.exits))
         if np.any(load > self.scenario.capacities):
-            self._warn("assignment", f"dropped assignment of round {rnd}: it exceeds a capacity")
+            self.warn("assignment", f"dropped assignment of round {rnd}: it exceeds a capacity")
             return
         self.assignments[rnd] = exit_of
         self._try_advance()
@@ -139,11 +129,10 @@ class FleetSim(Node):
         return self.assignments[max(self.assignments)] if self.assignments else None
 
     def _on_cmd(self, vehicle: int, msg: AccelStamped) -> None:
-        try:
-            tick, u = codec.decode_cmd(msg, vehicle, self.p.dt_s)
-        except codec.MessageError as exc:
-            self._warn(f"cmd{vehicle}", f"dropped command for uav_{vehicle}: {exc}")
+        got = self.decode(f"cmd{vehicle}", f"command for uav_{vehicle}", codec.decode_cmd, msg, vehicle, self.p.dt_s)
+        if got is None:
             return
+        tick, u = got
         if self.phase != "running" or vehicle not in self.world.live or tick != self.world.tick:
             return
         self._cmds[vehicle] = u
@@ -211,7 +200,7 @@ class FleetSim(Node):
                 self._publish_tick()
             return
         if self._ready_at is not None and now - self._ready_at > self.p.peer_timeout_s:
-            self._warn("lateround", f"tick {self.world.tick}: no assignment for round "
+            self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
                        f"{self.p.round_of(self.world.tick)}; recording the latest one")
             self._try_advance(late_ok=True)
             return
@@ -224,7 +213,7 @@ class FleetSim(Node):
                     self.exit_code = 3
                     self._finish(interrupted=True)
                 else:
-                    self._warn("noassign", "no assignment yet; waiting for the allocator")
+                    self.warn("noassign", "no assignment yet; waiting for the allocator")
                 return
             for i in silent:
                 self.get_logger().error(f"uav_{i} silent for {self.p.agent_timeout_s} s at tick "

@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
@@ -25,6 +24,7 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_core.slots import group_aims
 from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
@@ -32,7 +32,7 @@ from .core import AgentCore, predict_from_path, predict_from_state
 from .weighting import time_bounds
 
 
-class UavAgent(Node):
+class UavAgent(FleetNode):
     def __init__(self, vehicle_id: int | None = None, **kwargs):
         name = topics.agent_node_name(vehicle_id) if vehicle_id is not None else "uav_agent"
         super().__init__(name, **kwargs)
@@ -48,8 +48,6 @@ class UavAgent(Node):
         self.set_parameters([Parameter("use_sim_time", value=True)])
         self.i = vid
         self.core = AgentCore(self.p, vid)
-        self.done = False
-        self.exit_code = 0
         self.next_tick = 0
         self.exits: np.ndarray | None = None
         self.assignments: dict[int, np.ndarray] = {}           # round -> exit of every vehicle
@@ -66,7 +64,6 @@ class UavAgent(Node):
         self._round_since = 0.0
         self._aims_key = None
         self._aims: np.ndarray | None = None
-        self._warned: dict[str, float] = {}
         n = self.p.n_vehicles
         peers = [j for j in range(n) if j != vid]
 
@@ -89,19 +86,12 @@ class UavAgent(Node):
             self.create_subscription(Float64MultiArray, topics.grid_delta(j), self._on_delta, qos.RELIABLE)
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def _warn(self, key: str, text: str, every_s: float = 2.0) -> None:
-        now = time.monotonic()
-        if now - self._warned.get(key, -1e9) >= every_s:
-            self._warned[key] = now
-            self.get_logger().warning(text)
-
     # -- inputs --------------------------------------------------------------------------
     def _on_odom(self, vehicle: int, msg: Odometry) -> None:
-        try:
-            tick, state = codec.decode_odom(msg, vehicle, self.p.dt_s)
-        except codec.MessageError as exc:
-            self._warn(f"odom{vehicle}", f"dropped odometry of uav_{vehicle}: {exc}")
+        got = self.decode(f"odom{vehicle}", f"odometry of uav_{vehicle}", codec.decode_odom, msg, vehicle, self.p.dt_s)
+        if got is None:
             return
+        tick, state = got
         if tick < self.next_tick:
             return
         if vehicle == self.i:
@@ -111,11 +101,10 @@ class UavAgent(Node):
         self._try_solve()
 
     def _on_status(self, msg: Int32MultiArray) -> None:
-        try:
-            tick, phase, live = codec.decode_status(msg, self.p.n_vehicles)
-        except codec.MessageError as exc:
-            self._warn("status", f"dropped status: {exc}")
+        got = self.decode("status", "status", codec.decode_status, msg, self.p.n_vehicles)
+        if got is None:
             return
+        tick, phase, live = got
         if phase != codec.RUNNING:
             self.get_logger().info(f"mission {'ended' if phase == codec.ENDED else 'aborted'} at tick {tick}")
             self.done = True
@@ -125,41 +114,37 @@ class UavAgent(Node):
             self._try_solve()
 
     def _on_exits(self, msg: Float64MultiArray) -> None:
-        try:
-            exits, _ = codec.decode_exits(msg)
-        except codec.MessageError as exc:
-            self._warn("exits", f"dropped exits: {exc}")
+        got = self.decode("exits", "exits", codec.decode_exits, msg)
+        if got is None:
             return
+        exits, _ = got
         self.exits = exits
         self._try_solve()
 
     def _on_assignment(self, msg: Int32MultiArray) -> None:
-        try:
-            rnd, exit_of = codec.decode_assignment(msg, self.p.n_vehicles, self.p.exits_count)
-        except codec.MessageError as exc:
-            self._warn("assign", f"dropped assignment: {exc}")
+        got = self.decode("assign", "assignment", codec.decode_assignment, msg, self.p.n_vehicles, self.p.exits_count)
+        if got is None:
             return
+        rnd, exit_of = got
         self.assignments[rnd] = exit_of
         self._try_solve()
 
     def _on_path(self, peer: int, msg: PathMsg) -> None:
-        try:
-            tick, xy = codec.decode_path(msg, self.p.dt_s, self.p.hp_steps + 1)
-        except codec.MessageError as exc:
-            self._warn(f"path{peer}", f"dropped path of uav_{peer}: {exc}")
+        got = self.decode(f"path{peer}", f"path of uav_{peer}", codec.decode_path, msg, self.p.dt_s, self.p.hp_steps + 1)
+        if got is None:
             return
+        tick, xy = got
         if tick >= self.next_tick - 1:
             self.paths.setdefault(peer, {})[tick] = xy
             self._try_solve()
 
     def _on_delta(self, msg: Float64MultiArray) -> None:
-        try:
-            peer, tick, idx, levels = codec.decode_grid_delta(msg, self.p.n_vehicles, self.core.grid.n_cells)
-        except codec.MessageError as exc:
-            self._warn("delta", f"dropped grid delta: {exc}")
+        got = self.decode("delta", "grid delta", codec.decode_grid_delta, msg, self.p.n_vehicles, self.core.grid.n_cells)
+        if got is None:
             return
+        peer, tick, idx, levels = got
         if peer == self.i:
-            self._warn("delta", "dropped grid delta claiming to be this vehicle's own")
+            self.warn("delta", "dropped grid delta claiming to be this vehicle's own")
             return
         if tick >= self.next_tick - 1:
             self.deltas.setdefault(peer, {})[tick] = (idx, levels)
@@ -211,7 +196,7 @@ class UavAgent(Node):
                 self._links_since = time.monotonic()
             if time.monotonic() - self._links_since < self.p.peer_timeout_s:
                 return False
-            self._warn("links", "tick 0: not every peer is matched yet; starting anyway")
+            self.warn("links", "tick 0: not every peer is matched yet; starting anyway")
         if self.p.is_round(k) and k not in self.row_sent:
             if k == 0:
                 live = self.status[0]
@@ -227,7 +212,7 @@ class UavAgent(Node):
             self.exit_of = self.assignments[rnd]
         elif k > 0 and self.exit_of is not None and \
                 time.monotonic() - self._round_since > self.p.peer_timeout_s:
-            self._warn("noassign", f"tick {k}: no assignment for round {rnd}; keeping the last one")
+            self.warn("noassign", f"tick {k}: no assignment for round {rnd}; keeping the last one")
         else:
             return False
         return self.exit_of is not None and self.exit_of[self.i] >= 0
@@ -235,7 +220,7 @@ class UavAgent(Node):
     def _solve(self, k: int, late: list[int]) -> None:
         self._wait_since = None
         if late:
-            self._warn("late", f"tick {k}: planning without fresh data from {['uav_%d' % j for j in late]}")
+            self.warn("late", f"tick {k}: planning without fresh data from {['uav_%d' % j for j in late]}")
         state = self.own.pop(k)
         live = self.status.pop(k)
         for j in [j for j in live if j != self.i]:
