@@ -44,13 +44,15 @@ class ExitAllocator(FleetNode):
         self.changes = 0
         self.published: list[tuple[int, list[int]]] = []        # every broadcast, for tests and logs
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
-        self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
+        self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
         for i in range(n):
-            self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row, qos.LATCHED)
+            self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row, qos.LATCHED_READER)
             if self.p.round_ticks:
                 self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
                                          qos.RELIABLE)
+        self.last_tick = -1
+        self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
 
     # -- inputs --------------------------------------------------------------------------
     def _on_exits(self, msg: Float64MultiArray) -> None:
@@ -69,12 +71,22 @@ class ExitAllocator(FleetNode):
         if got is None:
             return
         tick, phase, live = got
+        # the simulator's status comes tick after tick: only the current or the next is legal
+        # (the first one, for an allocator started late, must be a running tick of the mission)
+        legal = (phase == codec.RUNNING and 0 <= tick < self.p.n_ticks) if self.last_tick < 0 \
+            else self.last_tick <= tick <= self.last_tick + 1
+        if not legal:
+            self.warn("statustick", f"dropped status for tick {tick} (phase {phase}) after tick {self.last_tick}")
+            return
+        self.last_tick = tick
+        self.heard_tick(tick)
         if phase != codec.RUNNING:
             self.done = True
             return
         if set(live) != self.live:
             self.get_logger().info(f"tick {tick}: live vehicles now {sorted(live)}")
             self.live = set(live)
+            self._free_lost_exits()
             self._try_solve()
 
     def _on_odom(self, vehicle: int, msg: Odometry) -> None:
@@ -96,8 +108,25 @@ class ExitAllocator(FleetNode):
             return
         if vehicle not in self.live or rnd <= self.last_round:
             return
+        if rnd > self.last_tick + max(self.p.round_ticks, 1):
+            self.warn("rowfuture", f"dropped cost row of uav_{vehicle} for round {rnd}: beyond tick "
+                      f"{self.last_tick}")
+            return
         self.rows.setdefault(rnd, {})[vehicle] = row
         self._try_solve()
+
+    def _free_lost_exits(self) -> None:
+        """A lost vehicle's exit is freed at once: the current assignment is republished (same
+        round) with -1 for it, and the next round assigns among the survivors."""
+        if self.current is None or self.last_round < 0:
+            return
+        freed = [i for i in range(self.p.n_vehicles) if i not in self.live and self.current[i] >= 0]
+        if freed:
+            self.current = self.current.copy()
+            self.current[freed] = -1
+            self.pub.publish(codec.encode_assignment(self.last_round, self.current))
+            self.published.append((self.last_round, self.current.tolist()))
+            self.get_logger().info(f"exits of lost {['uav_%d' % i for i in freed]} freed: {self.current.tolist()}")
 
     # -- rounds --------------------------------------------------------------------------
     def _try_solve(self) -> None:

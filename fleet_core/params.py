@@ -157,6 +157,8 @@ class MissionParams:
                                   "before tick 0", 1.0, 3600.0)
     peer_timeout_s: float = _p(2.0, "s", "wall time an agent waits for a peer's tick data "
                                "before solving without it", 0.01, 600.0)
+    sim_timeout_s: float = _p(10.0, "s", "wall time without a tick after which agents and allocator "
+                              "take the simulator for dead and leave", 0.5, 3600.0)
     realtime: bool = _p(False, "", "pace the simulator to the wall clock")
 
     def __post_init__(self) -> None:
@@ -177,6 +179,9 @@ class MissionParams:
             if sum(caps) < self.n_vehicles:
                 problems.append(f"{self.exits_count} exits with capacities {','.join(map(str, caps))} "
                                 f"(total {sum(caps)}) cannot shelter {self.n_vehicles} vehicles")
+        if self.sim_timeout_s <= self.agent_timeout_s:
+            problems.append(f"sim_timeout_s={self.sim_timeout_s} must exceed agent_timeout_s="
+                            f"{self.agent_timeout_s} (a tick may legally wait that long for a silent agent)")
         if self.config == "D" and self.realloc_period_s < self.dt_s:
             problems.append(f"realloc_period_s={self.realloc_period_s} must be at least dt_s={self.dt_s}")
         if problems:

@@ -30,7 +30,7 @@ from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
-from .report import write_json, write_trajectories
+from .report import TrajectoryWriter, mission_summary, write_json
 from .scenario import make_scenario
 from .world import FleetWorld
 
@@ -66,7 +66,12 @@ class FleetSim(FleetNode):
                                                   lambda m, i=i: self._on_cmd(i, m), qos.RELIABLE)
                          for i in range(n)]
         self.assign_sub = self.create_subscription(Int32MultiArray, topics.ASSIGNMENT,
-                                                   self._on_assignment, qos.LATCHED)
+                                                   self._on_assignment, qos.LATCHED_READER)
+        self._csv = None
+        self._rows_written = 0
+        if self.out_dir:
+            Path(self.out_dir).mkdir(parents=True, exist_ok=True)
+            self._csv = TrajectoryWriter(Path(self.out_dir) / "trajectories.csv")
         self.exits_pub.publish(codec.encode_exits(self.scenario.exits, self.scenario.capacities))
         self._publish_map()
         self.timer = self.create_timer(0.01, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -120,6 +125,10 @@ class FleetSim(FleetNode):
         if np.any(load > self.scenario.capacities):
             self.warn("assignment", f"dropped assignment of round {rnd}: it exceeds a capacity")
             return
+        if not self.p.is_round(rnd) or rnd > self.world.tick:
+            self.warn("assignment", f"dropped assignment for round {rnd}: not an allocation round up to "
+                      f"tick {self.world.tick}")
+            return
         self.assignments[rnd] = exit_of
         self._try_advance()
 
@@ -162,6 +171,7 @@ class FleetSim(FleetNode):
         w.exit_of = np.where(exit_of >= 0, exit_of, -1)
         self._ready_at = None
         w.advance(self._cmds)
+        self._stream_rows()
         if w.tick % MAP_EVERY_TICKS == 0 or w.finished:
             self._publish_map()
         if w.finished:
@@ -223,22 +233,7 @@ class FleetSim(FleetNode):
 
     # -- end of mission ------------------------------------------------------------------
     def summary(self, interrupted: bool) -> dict:
-        p, sc = self.p, self.scenario
-        out = {
-            "config": p.config, "seed": p.seed, "scenario": p.scenario,
-            "n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "dt_s": p.dt_s,
-            "field_size_m": [p.field_size_m, p.field_size_m], "grid_spacing_m": p.d_grid,
-            "r_max_m": p.r_max, "d_danger_m": p.d_danger, "d_safe_m": p.d_safe,
-            "exit_ball_radius_m": p.exit_ball_radius_m,
-            "exits": [{"x": float(x), "y": float(y), "capacity": int(c)}
-                      for (x, y), c in zip(sc.exits, sc.capacities)],
-            "starts": [{"x": float(s[0]), "y": float(s[1]), "psi": float(s[3])} for s in sc.states],
-            "interrupted": interrupted,
-            "final_assignment": [int(e) for e in self.world.exit_of],
-            "params": p.to_dict(),
-        }
-        out.update(self.world.metrics())
-        return out
+        return mission_summary(self.p, self.scenario, self.world, interrupted)
 
     def _finish(self, interrupted: bool) -> None:
         if self.phase == "done":
@@ -255,13 +250,19 @@ class FleetSim(FleetNode):
                                f"{m['min_separation_m']:.2f} m, mean d_exit {m['d_exit_mean_m']}")
         self.done = True
 
+    def _stream_rows(self) -> None:
+        if self._csv is not None:
+            self._csv.append(self.world.rows[self._rows_written:])
+            self._rows_written = len(self.world.rows)
+
     def write_outputs(self, interrupted: bool) -> None:
         if not self.out_dir:
             return
-        out = Path(self.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        write_trajectories(self.world.rows, out / "trajectories.csv")
-        write_json(self.summary(interrupted), out / "summary.json")
+        self._stream_rows()
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None
+        write_json(self.summary(interrupted), Path(self.out_dir) / "summary.json")
 
     def on_shutdown(self, code: int) -> None:
         if self.phase != "done":

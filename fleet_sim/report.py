@@ -19,12 +19,28 @@ from fleet_core.grid import ExplorationGrid
 from .world import CSV_HEADER
 
 
-def write_trajectories(rows, path: str | os.PathLike) -> None:
-    with open(path, "w", newline="") as fh:
-        fh.write(CSV_HEADER + "\n")
-        w = csv.writer(fh, lineterminator="\n")
+class TrajectoryWriter:
+    """``trajectories.csv``, appended and flushed tick by tick, so that whatever happens to the
+    simulator the file holds every tick it finished."""
+
+    def __init__(self, path: str | os.PathLike):
+        self._fh = open(path, "w", newline="")
+        self._fh.write(CSV_HEADER + "\n")
+        self._csv = csv.writer(self._fh, lineterminator="\n")
+
+    def append(self, rows) -> None:
         for r in rows:
-            w.writerow([r[0], f"{r[1]:.6f}", r[2]] + [repr(float(v)) for v in r[3:10]] + [r[10]])
+            self._csv.writerow([r[0], f"{r[1]:.6f}", r[2]] + [repr(float(v)) for v in r[3:10]] + [r[10]])
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def write_trajectories(rows, path: str | os.PathLike) -> None:
+    w = TrajectoryWriter(path)
+    w.append(rows)
+    w.close()
 
 
 def read_trajectories(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -50,6 +66,67 @@ def write_json(data: dict, path: str | os.PathLike) -> None:
     tmp = Path(str(path) + ".tmp")
     tmp.write_text(json.dumps(_clean(data), indent=2) + "\n")
     tmp.replace(path)
+
+
+def mission_summary(p, scenario, world, interrupted: bool) -> dict:
+    """The ``summary.json`` content for mission ``p`` in the state ``world`` (a FleetWorld)."""
+    out = {
+        "config": p.config, "seed": p.seed, "scenario": p.scenario,
+        "n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "dt_s": p.dt_s,
+        "field_size_m": [p.field_size_m, p.field_size_m], "grid_spacing_m": p.d_grid,
+        "r_max_m": p.r_max, "d_danger_m": p.d_danger, "d_safe_m": p.d_safe,
+        "exit_ball_radius_m": p.exit_ball_radius_m,
+        "exits": [{"x": float(x), "y": float(y), "capacity": int(c)}
+                  for (x, y), c in zip(scenario.exits, scenario.capacities)],
+        "starts": [{"x": float(s[0]), "y": float(s[1]), "psi": float(s[3])} for s in scenario.states],
+        "interrupted": interrupted,
+        "final_assignment": [int(e) for e in world.exit_of],
+        "params": p.to_dict(),
+    }
+    out.update(world.metrics())
+    return out
+
+
+def summary_from_trajectories(p, path: str | os.PathLike) -> dict:
+    """Rebuild the summary of mission ``p`` from its ``trajectories.csv`` alone.
+
+    Used when the simulator died before writing one: every metric follows from the recorded
+    rows (the map is replayed, the scenario is the seed's), and the result says
+    ``interrupted``.
+    """
+    from .scenario import make_scenario
+    from .world import FleetWorld
+    from .metrics import min_separation
+
+    scenario = make_scenario(p)
+    world = FleetWorld(p, scenario)
+    rows = []
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            rows.append((int(r["tick"]), float(r["t"]), int(r["vehicle"]), *(float(r[k]) for k in
+                         ("x", "y", "v", "psi", "omega", "u_v", "u_omega")), int(r["exit"])))
+    world.rows = rows
+    if rows:
+        last = rows[-1][0]
+        world.tick = last
+        world.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
+        world.min_sep, world.min_sep_tick = float("inf"), -1
+        for t in sorted({r[0] for r in rows}):
+            at = [r for r in rows if r[0] == t]
+            pos = np.array([[r[3], r[4]] for r in at])
+            world.grid.observe(pos)
+            sep = min_separation(pos)
+            if sep < world.min_sep:
+                world.min_sep, world.min_sep_tick = sep, t
+            for r in at:
+                world.states[r[2]] = r[3:8]
+                world.exit_of[r[2]] = r[10]
+        seen_last = {r[2] for r in rows if r[0] == last}
+        for i in range(p.n_vehicles):
+            if i not in seen_last:
+                world.lost[i] = max(r[0] for r in rows if r[2] == i) if any(r[2] == i for r in rows) else 0
+        world.live = seen_last
+    return mission_summary(p, scenario, world, interrupted=True)
 
 
 def replay_map(cols: dict[str, np.ndarray], summary: dict) -> ExplorationGrid:

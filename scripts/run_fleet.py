@@ -151,11 +151,16 @@ def percentile_stats(values: list[float]) -> dict:
 
 
 def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_code) -> dict | None:
-    from fleet_sim.report import plot_mission, write_json
+    from fleet_sim.report import plot_mission, summary_from_trajectories, write_json
     path = out / "summary.json"
-    if not path.exists():
+    csv_path = out / "trajectories.csv"
+    if path.exists():
+        summary = json.loads(path.read_text())
+    elif csv_path.exists():
+        # the simulator died without a summary: rebuild one from the ticks it streamed
+        summary = summary_from_trajectories(p, csv_path)
+    else:
         return None
-    summary = json.loads(path.read_text())
     solve, solve_cpu = [], []
     for f in sorted(out.glob("agent_*.json")):
         try:
@@ -170,7 +175,7 @@ def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_co
     summary["interrupted"] = bool(summary.get("interrupted") or interrupted)
     summary["sim_exit_code"] = sim_code
     write_json(summary, path)
-    if (out / "trajectories.csv").stat().st_size > 100:
+    if csv_path.stat().st_size > 100:
         plot_mission(out)
     return summary
 
@@ -243,8 +248,10 @@ def main(argv=None) -> int:
         wall = time.monotonic() - t0
         sim_code = sim.poll()
         if stop["sig"] is None:
-            # the others see the final status and leave on their own; give them a moment
-            deadline = time.monotonic() + 5.0
+            # the others see the final status and leave on their own; after a simulator failure
+            # they notice its silence within sim_timeout_s
+            grace = 5.0 if sim_code == 0 else p.sim_timeout_s + 3.0
+            deadline = time.monotonic() + grace
             while time.monotonic() < deadline and any(q.poll() is None for q in procs):
                 time.sleep(0.05)
     finally:
@@ -260,7 +267,12 @@ def main(argv=None) -> int:
     print_summary(summary, out)
     if stop["sig"] is not None:
         return 128 + int(stop["sig"])
-    return 0 if sim_code == 0 else 1
+    if sim_code != 0:
+        why = f"killed by signal {-sim_code}" if sim_code is not None and sim_code < 0 else f"exit code {sim_code}"
+        print(f"run_fleet.py: error: the simulator failed ({why}); results up to tick "
+              f"{summary.get('ticks')} written, marked interrupted", file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":

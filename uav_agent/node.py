@@ -74,8 +74,8 @@ class UavAgent(FleetNode):
         self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.LATCHED)
         self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
-        self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED)
-        self.create_subscription(Int32MultiArray, topics.ASSIGNMENT, self._on_assignment, qos.LATCHED)
+        self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
+        self.create_subscription(Int32MultiArray, topics.ASSIGNMENT, self._on_assignment, qos.LATCHED_READER)
         # peers' states are needed only at tick 0 (before any path exists); dropped after it
         self.peer_odom_subs = [self.create_subscription(Odometry, topics.odom(j),
                                                         lambda m, j=j: self._on_odom(j, m), qos.RELIABLE)
@@ -83,8 +83,10 @@ class UavAgent(FleetNode):
         for j in peers:
             self.create_subscription(PathMsg, topics.predicted_path(j), lambda m, j=j: self._on_path(j, m),
                                      qos.RELIABLE)
-            self.create_subscription(Float64MultiArray, topics.grid_delta(j), self._on_delta, qos.RELIABLE)
+            self.create_subscription(Float64MultiArray, topics.grid_delta(j), lambda m, j=j: self._on_delta(j, m),
+                                     qos.RELIABLE)
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
 
     # -- inputs --------------------------------------------------------------------------
     def _on_odom(self, vehicle: int, msg: Odometry) -> None:
@@ -92,7 +94,12 @@ class UavAgent(FleetNode):
         if got is None:
             return
         tick, state = got
-        if tick < self.next_tick:
+        # the simulator publishes tick k only once tick k-1 is done: any other stamp is stale
+        # or forged: every topic accepts only the ticks it can legally carry now
+        if tick != self.next_tick:
+            if tick > self.next_tick:
+                self.warn(f"odomfuture{vehicle}", f"dropped odometry of uav_{vehicle} for tick {tick}: "
+                          f"expected {self.next_tick}")
             return
         if vehicle == self.i:
             self.own[tick] = state
@@ -105,13 +112,17 @@ class UavAgent(FleetNode):
         if got is None:
             return
         tick, phase, live = got
+        if tick != self.next_tick:
+            if tick > self.next_tick:
+                self.warn("statusfuture", f"dropped status for tick {tick}: expected {self.next_tick}")
+            return
+        self.heard_tick(tick)
         if phase != codec.RUNNING:
             self.get_logger().info(f"mission {'ended' if phase == codec.ENDED else 'aborted'} at tick {tick}")
             self.done = True
             return
-        if tick >= self.next_tick:
-            self.status[tick] = live
-            self._try_solve()
+        self.status[tick] = live
+        self._try_solve()
 
     def _on_exits(self, msg: Float64MultiArray) -> None:
         got = self.decode("exits", "exits", codec.decode_exits, msg)
@@ -126,6 +137,10 @@ class UavAgent(FleetNode):
         if got is None:
             return
         rnd, exit_of = got
+        if not self.p.is_round(rnd) or rnd > self.next_tick:
+            self.warn("assignround", f"dropped assignment for round {rnd}: not an allocation round "
+                      f"up to tick {self.next_tick}")
+            return
         self.assignments[rnd] = exit_of
         self._try_solve()
 
@@ -134,21 +149,28 @@ class UavAgent(FleetNode):
         if got is None:
             return
         tick, xy = got
-        if tick >= self.next_tick - 1:
+        # a peer publishes tick k's path while this agent is at tick k or k+1
+        if self.next_tick - 1 <= tick <= self.next_tick:
             self.paths.setdefault(peer, {})[tick] = xy
             self._try_solve()
+        elif tick > self.next_tick:
+            self.warn(f"pathfuture{peer}", f"dropped path of uav_{peer} for tick {tick}: expected "
+                      f"{self.next_tick - 1} or {self.next_tick}")
 
-    def _on_delta(self, msg: Float64MultiArray) -> None:
+    def _on_delta(self, sender: int, msg: Float64MultiArray) -> None:
         got = self.decode("delta", "grid delta", codec.decode_grid_delta, msg, self.p.n_vehicles, self.core.grid.n_cells)
         if got is None:
             return
         peer, tick, idx, levels = got
-        if peer == self.i:
-            self.warn("delta", "dropped grid delta claiming to be this vehicle's own")
+        if peer != sender:
+            self.warn("delta", f"dropped grid delta on uav_{sender}'s topic claiming to be uav_{peer}'s")
             return
-        if tick >= self.next_tick - 1:
+        if self.next_tick - 1 <= tick <= self.next_tick:
             self.deltas.setdefault(peer, {})[tick] = (idx, levels)
             self._try_solve()
+        elif tick > self.next_tick:
+            self.warn(f"deltafuture{peer}", f"dropped grid delta of uav_{peer} for tick {tick}: expected "
+                      f"{self.next_tick - 1} or {self.next_tick}")
 
     # -- the tick ------------------------------------------------------------------------
     def _missing(self, k: int) -> tuple[list[str], list[int]]:

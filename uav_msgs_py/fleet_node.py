@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from . import codec
@@ -33,6 +34,33 @@ class FleetNode(Node):
         except codec.MessageError as exc:
             self.warn(key, f"dropped {what}: {exc}")
             return None
+
+    def watch_simulator(self, sim_timeout_s: float, startup_timeout_s: float) -> None:
+        """Leave (exit code 4) when the simulator stops ticking: no status for ``sim_timeout_s``
+        once the mission runs, or none at all within ``startup_timeout_s``."""
+        self._sim_timeout = sim_timeout_s
+        self._startup_timeout = startup_timeout_s
+        self._born = time.monotonic()
+        self._last_tick_wall: float | None = None
+        self._last_tick = -1
+        self.create_timer(0.25, self._check_simulator, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def heard_tick(self, tick: int) -> None:
+        self._last_tick_wall = time.monotonic()
+        self._last_tick = tick
+
+    def _check_simulator(self) -> None:
+        if self.done:
+            return
+        now = time.monotonic()
+        if self._last_tick_wall is None:
+            if now - self._born > self._startup_timeout:
+                self.get_logger().error(f"no tick from the simulator within {self._startup_timeout:.0f} s: leaving")
+                self.exit_code, self.done = 4, True
+        elif now - self._last_tick_wall > self._sim_timeout:
+            self.get_logger().error(f"the simulator's clock stopped: no tick for {self._sim_timeout:.0f} s "
+                                    f"after tick {self._last_tick}; leaving")
+            self.exit_code, self.done = 4, True
 
     def on_shutdown(self, code: int) -> None:
         """Called once by run_node before the node is destroyed."""

@@ -16,3 +16,11 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+# Readers of latched topics: transient local too (to get the latest on joining), but with a
+# deep queue, so that a burst on the topic (a stranger flooding it) cannot push the one
+# message that matters out before it is read (measured: a depth-1 reader lost the agents'
+# cost rows under a 100 Hz flood and the mission never started).
+LATCHED_READER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -1,0 +1,227 @@
+"""Faults and bad input (issue 5): the mission survives, nothing is lost, nothing hangs."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import AccelStamped
+from nav_msgs.msg import OccupancyGrid, Odometry, Path as PathMsg
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+from fleet_core.params import MissionParams
+from fleet_sim.inprocess import run_inprocess
+from fleet_sim.report import summary_from_trajectories
+from uav_msgs_py import codec, qos, topics
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "scripts" / "run_fleet.py"
+FAST = dict(agent_timeout_s=1.0, peer_timeout_s=0.5, sim_timeout_s=3.0)
+
+
+def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path):
+    seen = {}
+
+    def kill_at_10(fleet):
+        if fleet.tick == 10 and not fleet.dead:
+            fleet.kill_agent(2)
+
+    def grab(sim, alloc, agents):
+        seen["current"] = alloc.current.tolist()
+
+    p = MissionParams(config="C", duration_s=60.0, seed=2, **FAST)
+    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain, during=kill_at_10, inspect=grab)
+    assert s["ticks"] == 60 and not s["interrupted"]
+    assert s["lost_vehicles"] == [{"vehicle": 2, "tick": 10}]
+    assert s["survivors"] == [0, 1, 3]
+    assert s["d_exit_m"][2] is None and max(s["d_exit_m"][i] for i in (0, 1, 3)) < 1.5
+    assert seen["current"][2] == -1                        # its exit was freed
+    # the lost vehicle flew tick 10 with zero input, then left the records
+    rows = [l.split(",") for l in (tmp_path / "trajectories.csv").read_text().splitlines()[1:]]
+    mine = [r for r in rows if r[2] == "2"]
+    assert int(mine[-1][0]) == 10 and float(mine[-1][8]) == 0.0 and float(mine[-1][9]) == 0.0
+
+
+def test_the_allocator_dies_and_a_new_one_resumes(ros_domain):
+    seen = {}
+
+    def fault(fleet):
+        if fleet.tick == 15 and fleet.allocator is not None and len(fleet.allocators) == 1:
+            fleet.kill_allocator()
+        if fleet.tick == 33 and fleet.allocator is None:
+            fleet.start_allocator()
+
+    def grab(sim, alloc, agents):
+        seen["rounds_new"] = [r for r, _ in alloc.published]
+        seen["recorded"] = sorted(sim.assignments)
+
+    p = MissionParams(config="D", duration_s=60.0, seed=3, realloc_period_s=10.0, **FAST)
+    s = run_inprocess(p, domain_id=ros_domain, during=fault, inspect=grab)
+    assert s["ticks"] == 60 and not s["interrupted"] and not s["danger"]
+    assert {40, 50} <= set(seen["rounds_new"])             # the restarted allocator took over
+    assert {0, 10, 40, 50} <= set(seen["recorded"]) and not {20, 30} & set(seen["recorded"])
+    assert max(s["d_exit_m"]) < 1.5
+
+
+class Stranger:
+    """Publishes malformed traffic on every topic the fleet uses, 10 bursts a second."""
+
+    def __init__(self, ctx, n):
+        from rclpy.node import Node
+        self.node = Node("stranger", context=ctx)
+        self.n = n
+        nd = self.node
+        self.pubs = {
+            "odom": [nd.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)],
+            "cmd": [nd.create_publisher(AccelStamped, topics.cmd_accel(i), qos.RELIABLE) for i in range(n)],
+            "path": [nd.create_publisher(PathMsg, topics.predicted_path(i), qos.RELIABLE) for i in range(n)],
+            "delta": [nd.create_publisher(Float64MultiArray, topics.grid_delta(i), qos.RELIABLE) for i in range(n)],
+            "row": [nd.create_publisher(Float64MultiArray, topics.exit_costs(i), qos.LATCHED) for i in range(n)],
+        }
+        self.status = nd.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
+        self.assign = nd.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
+        self.exits = nd.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
+        self.clock = nd.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
+        self.map = nd.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
+        self.k = 0
+        self.replay: dict = {}          # first real messages seen, replayed later: stamps from the past
+        nd.create_subscription(Int32MultiArray, topics.STATUS, lambda m: self.replay.setdefault("status", m),
+                               qos.RELIABLE)
+        nd.create_subscription(PathMsg, topics.predicted_path(0), lambda m: self.replay.setdefault("path", m),
+                               qos.RELIABLE)
+        nd.create_subscription(Odometry, topics.odom(0), lambda m: self.replay.setdefault("odom", m), qos.RELIABLE)
+        nd.create_timer(0.1, self.burst)          # ~500 bad messages a second across the topics
+
+    def burst(self):
+        self.k += 1
+        k, n = self.k, self.n
+        future, past = 100_000 + k, 0
+        for i in range(n):
+            bad = np.array([math.nan, 1.0, 0.5, 0.0, 0.0])
+            self.pubs["odom"][i].publish(codec.encode_odom(i, 1, bad, 1.0))
+            self.pubs["odom"][i].publish(codec.encode_odom(i, future, np.array([1.0, 1, 0.5, 0, 0]), 1.0))
+            self.pubs["odom"][i].publish(codec.encode_odom((i + 1) % n, 1, np.ones(5), 1.0))   # wrong frame
+            self.pubs["cmd"][i].publish(codec.encode_cmd(i, 1, np.array([math.inf, 0.0]), 1.0))
+            self.pubs["cmd"][i].publish(codec.encode_cmd(i, future, np.array([0.1, 0.1]), 1.0))
+            self.pubs["path"][i].publish(codec.encode_path(1, np.ones((5, 5)), 1.0))          # wrong size
+            self.pubs["path"][i].publish(codec.encode_path(future, np.ones((22, 5)), 1.0))
+            self.pubs["path"][i].publish(codec.encode_path(past, np.full((22, 5), math.nan), 1.0))
+            self.pubs["delta"][i].publish(Float64MultiArray(data=[float(i), 1.0, 3.0]))      # odd size
+            self.pubs["delta"][i].publish(codec.encode_grid_delta(99, 1, np.array([1]), np.array([0.5])))
+            self.pubs["delta"][i].publish(codec.encode_grid_delta(i, future, np.array([1]), np.array([1.0])))
+            self.pubs["delta"][i].publish(codec.encode_grid_delta(i, 1, np.array([5]), np.array([math.nan])))
+            if k % 10 == 0:                                                                     # huge
+                self.pubs["delta"][i].publish(Float64MultiArray(data=[float(i), 1.0] + [0.5] * 200_000))
+                self.pubs["path"][i].publish(codec.encode_path(1, np.ones((5000, 5)), 1.0))
+            self.pubs["row"][i].publish(codec.encode_cost_row(i, 0, np.array([math.nan] * n)))
+            self.pubs["row"][i].publish(codec.encode_cost_row(77, 0, np.ones(n)))
+            self.pubs["row"][i].publish(codec.encode_cost_row(i, future, np.ones(n)))
+        self.status.publish(Int32MultiArray(data=[1, 7]))
+        self.status.publish(codec.encode_status(future, codec.ENDED, list(range(n))))
+        if k > 10:                       # replays of real messages from the first ticks
+            if "status" in self.replay:
+                self.status.publish(self.replay["status"])
+            if "path" in self.replay:
+                self.pubs["path"][0].publish(self.replay["path"])
+            if "odom" in self.replay:
+                self.pubs["odom"][0].publish(self.replay["odom"])
+        self.assign.publish(Int32MultiArray(data=[0] + [n + 5] * n))
+        self.assign.publish(codec.encode_assignment(future, np.arange(n)))
+        self.exits.publish(Float64MultiArray(data=[1.0, math.nan]))
+        self.clock.publish(Clock())
+        self.map.publish(OccupancyGrid())
+
+
+def test_malformed_traffic_changes_nothing(ros_domain, tmp_path):
+    p = MissionParams(config="D", n_vehicles=3, duration_s=25.0, seed=4, realloc_period_s=10.0)
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    noisy = run_inprocess(p, out_dir=str(tmp_path / "noisy"), domain_id=ros_domain,
+                          extra_nodes=lambda ctx: [Stranger(ctx, 3).node])
+    assert noisy["ticks"] == clean["ticks"] == 25 and not noisy["interrupted"]
+    assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
+        (tmp_path / "clean" / "trajectories.csv").read_text()
+
+
+def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path):
+    p = MissionParams(config="D", n_vehicles=4, duration_s=30.0, seed=6, realloc_period_s=10.0)
+    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)
+    r = summary_from_trajectories(p, tmp_path / "trajectories.csv")
+    assert r["interrupted"] and r["ticks"] == s["ticks"]
+    for key in ("expl_pct", "min_separation_m", "d_exit_mean_m"):
+        assert r[key] == pytest.approx(s[key], abs=1e-9), key
+    for key in ("d_exit_m", "reassignments", "exit_occupancy_final", "exit_occupancy_max", "final_assignment"):
+        assert r[key] == pytest.approx(s[key]) if key == "d_exit_m" else r[key] == s[key], key
+
+
+def _fleet_processes(out: Path) -> list[str]:
+    r = subprocess.run(["pgrep", "-f", f"out_dir:='{out}'"], capture_output=True, text=True)
+    return r.stdout.split()
+
+
+def _start(args, tmp_path, domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    return subprocess.Popen([sys.executable, str(SCRIPT), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, cwd=str(tmp_path))
+
+
+def _wait_for_ticks(out: Path, ticks: int, timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    csv_path = out / "trajectories.csv"
+    while time.monotonic() - t0 < timeout:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) > ticks:
+            return
+        time.sleep(0.1)
+    raise AssertionError("the mission did not start")
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain, sig, code):
+    out = tmp_path / "m"
+    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
+    _wait_for_ticks(out, 3 * 5)
+    proc.send_signal(sig)
+    t0 = time.monotonic()
+    proc.communicate(timeout=10)
+    assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == code
+    assert _fleet_processes(out) == []
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] and 5 <= s["ticks"] < 300
+    # ticks 0 .. T-1 were flown and recorded; tick T was published but never integrated
+    assert len((out / "trajectories.csv").read_text().splitlines()) == 1 + 3 * s["ticks"]
+
+
+def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
+    out = tmp_path / "m"
+    proc = _start(["--n", "3", "--out", str(out), "--set", "sim_timeout_s=6"], tmp_path, ros_domain)
+    _wait_for_ticks(out, 3 * 5)
+    sim = subprocess.run(["pgrep", "-f", f"fleet_sim.node.*out_dir:='{out}'"], capture_output=True, text=True)
+    os.kill(int(sim.stdout.split()[0]), signal.SIGKILL)
+    _, err = proc.communicate(timeout=40)
+    assert proc.returncode == 1
+    assert err.strip().splitlines()[-1].startswith("run_fleet.py: error: the simulator failed (killed by signal 9)")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] and s["ticks"] >= 5
+    rows = (out / "trajectories.csv").read_text().splitlines()
+    assert int(rows[-1].split(",")[0]) == s["ticks"]
+    for name in ("uav_agent_0", "uav_agent_1", "uav_agent_2", "exit_allocator"):
+        assert "clock stopped" in (out / "logs" / f"{name}.log").read_text(), name
+    assert _fleet_processes(out) == []
+
+
+def test_same_seed_same_csv_across_processes(tmp_path, ros_domain):
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        proc = _start(["--n", "3", "--duration", "30", "--seed", "8", "--config", "D", "--out", str(out)],
+                      tmp_path, ros_domain)
+        proc.communicate(timeout=120)
+        assert proc.returncode == 0
+        outs.append((out / "trajectories.csv").read_text())
+    assert outs[0] == outs[1] and len(outs[0].splitlines()) == 1 + 3 * 31
