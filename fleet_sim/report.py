@@ -108,7 +108,9 @@ def summary_from_trajectories(p, path: str | os.PathLike) -> dict:
     world.rows = rows
     if rows:
         last = rows[-1][0]
-        world.tick = last
+        # as the simulator counts: rows of tick k are written when k is integrated, so k + 1
+        # ticks were flown (the final tick's rows, at n_ticks, are the end state)
+        world.tick = last if last >= p.n_ticks else last + 1
         world.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
         world.min_sep, world.min_sep_tick = float("inf"), -1
         for t in sorted({r[0] for r in rows}):

@@ -159,9 +159,23 @@ def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path):
         assert r[key] == pytest.approx(s[key]) if key == "d_exit_m" else r[key] == s[key], key
 
 
-def _fleet_processes(out: Path) -> list[str]:
-    r = subprocess.run(["pgrep", "-f", f"out_dir:='{out}'"], capture_output=True, text=True)
-    return r.stdout.split()
+def _children(pid: int) -> list[int]:
+    r = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(x) for x in r.stdout.split()]
+
+
+def _alive(pids: list[int]) -> list[int]:
+    out = []
+    for pid in pids:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            continue
+        # a zombie waiting to be reaped is gone for our purposes
+        with open(f"/proc/{pid}/stat") as fh:
+            if fh.read().split()[2] != "Z":
+                out.append(pid)
+    return out
 
 
 def _start(args, tmp_path, domain):
@@ -185,12 +199,16 @@ def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain,
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
     _wait_for_ticks(out, 3 * 5)
+    children = _children(proc.pid)
+    assert len(children) == 5                             # simulator, allocator, 3 agents
     proc.send_signal(sig)
     t0 = time.monotonic()
-    proc.communicate(timeout=10)
-    assert time.monotonic() - t0 < 5.0
+    while _alive(children) and time.monotonic() - t0 < 10.0:
+        time.sleep(0.05)
+    assert time.monotonic() - t0 < 5.0                    # every child gone within 5 s
+    proc.communicate(timeout=30)                          # then the partial results are written
     assert proc.returncode == code
-    assert _fleet_processes(out) == []
+    assert _alive(children) == []
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] and 5 <= s["ticks"] < 300
     # ticks 0 .. T-1 were flown and recorded; tick T was published but never integrated
@@ -201,6 +219,8 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--out", str(out), "--set", "sim_timeout_s=6"], tmp_path, ros_domain)
     _wait_for_ticks(out, 3 * 5)
+    children = _children(proc.pid)
+    assert len(children) == 5
     sim = subprocess.run(["pgrep", "-f", f"fleet_sim.node.*out_dir:='{out}'"], capture_output=True, text=True)
     os.kill(int(sim.stdout.split()[0]), signal.SIGKILL)
     _, err = proc.communicate(timeout=40)
@@ -209,10 +229,11 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] and s["ticks"] >= 5
     rows = (out / "trajectories.csv").read_text().splitlines()
-    assert int(rows[-1].split(",")[0]) == s["ticks"]
+    assert int(rows[-1].split(",")[0]) == s["ticks"] - 1      # ticks 0 .. T-1 flown and recorded
+    assert len(rows) == 1 + 3 * s["ticks"]
     for name in ("uav_agent_0", "uav_agent_1", "uav_agent_2", "exit_allocator"):
         assert "clock stopped" in (out / "logs" / f"{name}.log").read_text(), name
-    assert _fleet_processes(out) == []
+    assert _alive(children) == []
 
 
 def test_same_seed_same_csv_across_processes(tmp_path, ros_domain):

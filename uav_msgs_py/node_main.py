@@ -1,19 +1,31 @@
 """The one ``main()`` every node uses: init, spin until done, clean shutdown.
 
-Handles KeyboardInterrupt and ExternalShutdownException as ros2/examples do, never calls
-``rclpy.shutdown()`` or ``exit()`` from a callback (the node sets ``done`` instead), and
-returns the node's exit code.
+SIGINT and SIGTERM only set a flag that the loop checks between spins (rclpy's own
+handlers are off): an exception raised at an arbitrary bytecode could cut a simulator tick
+in half, recorded but not counted, and the partial results written on the way out would
+disagree with themselves.  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
+called from a callback (a node sets ``done`` instead), and ExternalShutdownException is
+handled; the node's exit code is returned (128 + signal number when stopped by one).
 """
 from __future__ import annotations
 
+import signal
 import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 
 def run_node(factory, args=None) -> int:
-    rclpy.init(args=args)
+    stop = {"sig": None}
+
+    def on_signal(signum, _frame):
+        stop["sig"] = signum
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     node = None
     code = 0
     try:
@@ -24,10 +36,10 @@ def run_node(factory, args=None) -> int:
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not node.done:
+        while rclpy.ok() and not node.done and stop["sig"] is None:
             executor.spin_once(timeout_sec=0.1)
-        code = node.exit_code
-    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 128 + int(stop["sig"]) if stop["sig"] is not None else node.exit_code
+    except ExternalShutdownException:
         code = 130
     finally:
         if node is not None:
