@@ -46,15 +46,49 @@ def parse_args(argv):
     ap.add_argument("--scenario", default=None, help="random (default) or crossing (Fig. 4)")
     ap.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
     ap.add_argument("--out", default=None, help="output directory (default runs/<config>_seed<seed>_n<n>)")
+    ap.add_argument("--params-file", default=None, metavar="YAML",
+                    help="ROS 2 parameter file (/**: ros__parameters: ...), passed to every node; "
+                         "--set and the flags above override it")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override any mission parameter (repeatable)")
     ap.add_argument("--list-params", action="store_true", help="print every parameter and exit")
+    ap.add_argument("--dump-params", action="store_true",
+                    help="print the mission's parameters as a ROS 2 parameter file and exit")
     ap.add_argument("--quiet", action="store_true", help="no per-tick progress line")
     return ap.parse_args(argv)
 
 
-def build_params(a) -> MissionParams:
-    values = parse_overrides(a.set)
+def read_params_file(path: str) -> dict:
+    """The mission parameters of a ROS 2 parameter file's ``/**`` section, checked."""
+    import yaml
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise ValueError(f"params file {path!r}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"params file {path!r} is not YAML: {str(exc).splitlines()[0]}") from None
+    section = (doc or {}).get("/**", {}) if isinstance(doc, dict) else None
+    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters", {}), dict):
+        raise ValueError(f"params file {path!r}: expected '/**: ros__parameters: {{name: value}}'")
+    out = {}
+    for name, value in section.get("ros__parameters", {}).items():
+        if name in ("out_dir", "vehicle_id", "use_sim_time"):
+            continue                      # set per node by the orchestrator
+        s = all_specs().get(name)
+        if s is None:
+            raise ValueError(f"params file {path!r}: unknown parameter {name!r}")
+        out[name] = s.check(value)
+    return out
+
+
+def build_params(a) -> dict:
+    """Mission parameters from defaults, then --params-file, then --set and the flags.
+
+    Returns the values that differ from the defaults' source (the file and the command
+    line), which are what the nodes must be told on top of the file; ``MissionParams(**it)``
+    is the mission."""
+    values = read_params_file(a.params_file) if a.params_file else {}
+    values.update(parse_overrides(a.set))
     for flag, name in (("n", "n_vehicles"), ("seed", "seed"), ("duration", "duration_s"),
                        ("config", "config"), ("scenario", "scenario"), ("exits", "n_exits"),
                        ("capacity", "exit_capacity"), ("realloc_period", "realloc_period_s")):
@@ -63,7 +97,8 @@ def build_params(a) -> MissionParams:
             values[name] = all_specs()[name].check(v)
     if a.realtime:
         values["realtime"] = True
-    return MissionParams(**values)
+    MissionParams(**values)               # every relation between them checked here
+    return values
 
 
 def ros_value(v) -> str:
@@ -77,8 +112,12 @@ def ros_value(v) -> str:
     return str(v)
 
 
-def ros_args(p: MissionParams, extra: dict) -> list[str]:
+def ros_args(p: MissionParams, params_file: str | None, extra: dict) -> list[str]:
+    """Every node gets the parameter file (if any) and then every mission value explicitly,
+    so all agree with the orchestrator's view even where a file has node-specific sections."""
     out = ["--ros-args"]
+    if params_file:
+        out += ["--params-file", str(Path(params_file).resolve())]
     for k, v in {**p.to_dict(), **extra}.items():
         out += ["-p", f"{k}:={ros_value(v)}"]
     return out
@@ -213,12 +252,16 @@ def main(argv=None) -> int:
             print(f"{s.name:22s} {s.default!s:>8} {s.unit:8s} {rng:22s} {s.description}")
         return 0
     try:
-        p = build_params(a)
+        p = MissionParams(**build_params(a))
         from fleet_sim.scenario import make_scenario
         make_scenario(p)               # an impossible scenario fails here, before any node starts
     except ValueError as exc:
         print(f"run_fleet.py: error: {exc}", file=sys.stderr)
         return 2
+    if a.dump_params:
+        from fleet_core.params import ros_params_yaml
+        print(ros_params_yaml(p.to_dict()), end="")
+        return 0
     out = Path(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}").resolve()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -234,11 +277,12 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     sim_code = None
     try:
-        procs.append(start("fleet_sim", "fleet_sim.node", ros_args(p, {"out_dir": str(out)}), logs, env))
-        procs.append(start("exit_allocator", "exit_allocator.node", ros_args(p, {}), logs, env))
+        pf = a.params_file
+        procs.append(start("fleet_sim", "fleet_sim.node", ros_args(p, pf, {"out_dir": str(out)}), logs, env))
+        procs.append(start("exit_allocator", "exit_allocator.node", ros_args(p, pf, {}), logs, env))
         for i in range(p.n_vehicles):
             procs.append(start(f"uav_agent_{i}", "uav_agent.node",
-                               ros_args(p, {"vehicle_id": i, "out_dir": str(out)}) +
+                               ros_args(p, pf, {"vehicle_id": i, "out_dir": str(out)}) +
                                ["-r", f"__node:=uav_agent_{i}"], logs, env))
         sim = procs[0]
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}); "

@@ -57,3 +57,50 @@ def test_a_short_mission_across_processes(tmp_path, ros_domain):
     assert {int(r["exit"]) for r in rows} <= {0, 1}
     assert (out / "mission.png").stat().st_size > 10_000
     assert (out / "logs" / "fleet_sim.log").exists()
+
+
+def test_shipped_parameter_file_is_the_parameter_table():
+    from fleet_core.params import ros_params_yaml
+    assert (ROOT / "config" / "paper_table2.yaml").read_text() == ros_params_yaml()
+
+
+@pytest.mark.parametrize("text, words", [
+    ("/**:\n  ros__parameters:\n    speed: 3\n", "unknown parameter 'speed'"),
+    ("/**:\n  ros__parameters:\n    d_safe: 5000.0\n", "d_safe=5000.0: allowed range"),
+    ("/**:\n  ros__parameters:\n    n_vehicles: [1, 2]\n", "n_vehicles=[1, 2]: expected int"),
+    ("/**: [\n", "is not YAML"),
+    ("just text\n", "expected '/**: ros__parameters:"),
+])
+def test_bad_parameter_files_exit_2_with_one_line(text, words, tmp_path, ros_domain):
+    f = tmp_path / "p.yaml"
+    f.write_text(text)
+    r = run(["--params-file", str(f), "--out", str(tmp_path / "out")], tmp_path, ros_domain, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_parameter_file_reaches_every_node(tmp_path, ros_domain):
+    f = tmp_path / "p.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    n_vehicles: 2\n    duration_s: 12.0\n    seed: 5\n")
+    out = tmp_path / "m"
+    r = run(["--params-file", str(f), "--set", "seed=6", "--out", str(out)], tmp_path, ros_domain)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["n_vehicles"], s["duration_s"], s["seed"]) == (2, 12.0, 6)     # --set beats the file
+    assert s["ticks"] == 12
+
+
+@pytest.mark.parametrize("module, args, words", [
+    ("exit_allocator.node", ["-p", "d_safe:=9000.0"], "d_safe out of range"),
+    ("uav_agent.node", ["-p", "vehicle_id:=9"], "vehicle_id=9: allowed range is [0, 3]"),
+    ("fleet_sim.node", ["-p", "v_min:=0.9"], "need v_min < v_opt <= v_max"),
+])
+def test_a_node_started_by_hand_refuses_bad_parameters_in_one_line(module, args, words, tmp_path, ros_domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", module, "--ros-args", *args], capture_output=True, text=True,
+                       timeout=60, env=env, cwd=str(tmp_path))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr

@@ -13,6 +13,7 @@ import signal
 import sys
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
@@ -31,8 +32,8 @@ def run_node(factory, args=None) -> int:
     try:
         try:
             node = factory()
-        except ValueError as exc:          # invalid parameters: one readable line
-            print(f"error: {exc}", file=sys.stderr)
+        except (ValueError, ParameterException) as exc:   # invalid parameters: one readable line
+            print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
