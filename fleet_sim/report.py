@@ -113,8 +113,11 @@ def summary_from_trajectories(p, path: str | os.PathLike) -> dict:
         world.tick = last if last >= p.n_ticks else last + 1
         world.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
         world.min_sep, world.min_sep_tick = float("inf"), -1
-        for t in sorted({r[0] for r in rows}):
-            at = [r for r in rows if r[0] == t]
+        by_tick: dict[int, list] = {}
+        for r in rows:
+            by_tick.setdefault(r[0], []).append(r)
+        for t in sorted(by_tick):
+            at = by_tick[t]
             pos = np.array([[r[3], r[4]] for r in at])
             world.grid.observe(pos)
             sep = min_separation(pos)
@@ -123,10 +126,11 @@ def summary_from_trajectories(p, path: str | os.PathLike) -> dict:
             for r in at:
                 world.states[r[2]] = r[3:8]
                 world.exit_of[r[2]] = r[10]
-        seen_last = {r[2] for r in rows if r[0] == last}
+        seen_last = {r[2] for r in by_tick[last]}
+        last_of = {r[2]: r[0] for r in rows}           # rows are in tick order
         for i in range(p.n_vehicles):
             if i not in seen_last:
-                world.lost[i] = max(r[0] for r in rows if r[2] == i) if any(r[2] == i for r in rows) else 0
+                world.lost[i] = last_of.get(i, 0)
         world.live = seen_last
     return mission_summary(p, scenario, world, interrupted=True)
 
