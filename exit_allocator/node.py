@@ -12,7 +12,6 @@ freed at the next round.
 """
 from __future__ import annotations
 
-import time
 
 import numpy as np
 from nav_msgs.msg import Odometry

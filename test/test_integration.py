@@ -1,6 +1,5 @@
 """Missions flown by the real nodes in one process (fresh ROS context and domain per test)."""
 import numpy as np
-import pytest
 
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from fleet_core.dynamics import rollout
-from uav_agent.costs import Problem, Weights, evaluate
+from uav_agent.costs import Problem, evaluate
 from uav_agent.mpc import MpcPlanner, candidate_inputs, project_feasible
 from uav_agent.weighting import Balance, balance
 

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from fleet_core.dynamics import rollout
-from fleet_core.grid import f_expl, footprint_reach
+from fleet_core.grid import f_expl
 from fleet_core.params import MissionParams
 
 from .costs import Problem, Weights, ball_distance, collision_penalty, evaluate, reference_path, \
