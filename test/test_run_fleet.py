@@ -104,3 +104,15 @@ def test_a_node_started_by_hand_refuses_bad_parameters_in_one_line(module, args,
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], r.stderr
+
+
+def test_plot_mission_redraws_and_refuses_a_bad_directory(tmp_path, ros_domain):
+    out = tmp_path / "m"
+    assert run(["--n", "2", "--duration", "10", "--out", str(out)], tmp_path, ros_domain).returncode == 0
+    (out / "mission.png").unlink()
+    plot = ROOT / "scripts" / "plot_mission.py"
+    r = subprocess.run([sys.executable, str(plot), str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and (out / "mission.png").stat().st_size > 10_000
+    r = subprocess.run([sys.executable, str(plot), str(tmp_path / "nowhere")], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "has no summary.json" in r.stderr
