@@ -33,6 +33,18 @@ def assign(costs: np.ndarray, capacities: np.ndarray | None = None) -> np.ndarra
     return exit_of
 
 
+def occupancy(exit_of: np.ndarray, n_exits: int) -> np.ndarray:
+    """Vehicles assigned to each exit (vehicles with -1, lost ones, are not counted)."""
+    e = np.asarray(exit_of)
+    return np.bincount(e[e >= 0], minlength=n_exits)
+
+
+def within_capacity(exit_of: np.ndarray, capacities: np.ndarray) -> bool:
+    """Whether no exit holds more vehicles than its capacity."""
+    caps = np.asarray(capacities)
+    return bool(np.all(occupancy(exit_of, len(caps)) <= caps))
+
+
 def total_cost(costs: np.ndarray, exit_of: np.ndarray) -> float:
     ok = np.asarray(exit_of) >= 0
     return float(np.asarray(costs)[np.flatnonzero(ok), np.asarray(exit_of)[ok]].sum())
@@ -125,7 +137,7 @@ def reallocate(rows: np.ndarray, distances: np.ndarray, remaining: float, curren
     if current is None:
         return best, info
     cur = np.asarray(current)
-    admissible = np.all(cur >= 0) and np.all(np.bincount(cur, minlength=len(caps)) <= caps)
+    admissible = np.all(cur >= 0) and within_capacity(cur, caps)
     if admissible:
         cur_total = total_cost(cost, cur)
         info["current_total"] = cur_total

@@ -23,7 +23,7 @@ from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
-from .assignment import reallocate
+from .assignment import reallocate, within_capacity
 
 
 class ExitAllocator(FleetNode):
@@ -40,7 +40,6 @@ class ExitAllocator(FleetNode):
         self.positions: dict[int, dict[int, np.ndarray]] = {}   # round -> vehicle -> (x, y)
         self.current: np.ndarray | None = None
         self.last_round = -1
-        self.changes = 0
         self.published: list[tuple[int, list[int]]] = []        # every broadcast, for tests and logs
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
@@ -162,15 +161,11 @@ class ExitAllocator(FleetNode):
                 return
         exit_of = np.full(n, -1, dtype=np.int64)
         exit_of[ids] = chosen
-        load = np.bincount(exit_of[exit_of >= 0], minlength=self.n_exits)
-        if np.any(load > self.capacities):          # never broadcast an over-capacity assignment
+        if not within_capacity(exit_of, self.capacities):   # never broadcast an over-capacity assignment
             self.get_logger().error(f"round {rnd}: assignment {exit_of.tolist()} exceeds a capacity; "
                                     f"keeping the current one")
             exit_of = self.current if self.current is not None else exit_of
-        changed = self.current is None or not np.array_equal(exit_of, self.current)
-        if changed:
-            if self.current is not None:
-                self.changes += 1
+        if self.current is None or not np.array_equal(exit_of, self.current):
             self.get_logger().info(f"round {rnd}: assignment {exit_of.tolist()}")
         self.current = exit_of
         self.last_round = rnd

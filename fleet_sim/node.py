@@ -23,6 +23,7 @@ from nav_msgs.msg import OccupancyGrid, Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from exit_allocator.assignment import within_capacity
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
@@ -119,8 +120,7 @@ class FleetSim(FleetNode):
         if got is None:
             return
         rnd, exit_of = got
-        load = np.bincount(exit_of[exit_of >= 0], minlength=len(self.scenario.exits))
-        if np.any(load > self.scenario.capacities):
+        if not within_capacity(exit_of, self.scenario.capacities):
             self.warn("assignment", f"dropped assignment of round {rnd}: it exceeds a capacity")
             return
         if not self.p.is_round(rnd) or rnd > self.world.tick:

@@ -13,6 +13,7 @@ import numpy as np
 from fleet_core.dynamics import step
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
+from exit_allocator.assignment import occupancy
 
 from .metrics import exit_distances, min_separation
 from .scenario import Scenario
@@ -103,7 +104,7 @@ class FleetWorld:
             if e >= 0:
                 counts[e] += 1
         occ_max = np.maximum(occ_max, counts)
-        final = np.bincount(self.exit_of[[i for i in self.live_ids() if self.exit_of[i] >= 0]], minlength=m)
+        final = occupancy(self.exit_of[self.live_ids()], m)
         return {
             "reassignments": changes.tolist(),
             "exit_occupancy_final": final.tolist(),

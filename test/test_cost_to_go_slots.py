@@ -48,3 +48,27 @@ def test_loiter_points_of_a_group():
 def test_ball_distance():
     assert ball_distance(3.0, 4.0, 1.0) == pytest.approx(4.0, abs=1e-6)
     assert ball_distance(0.3, 0.0, 1.0) == 0.0
+
+
+def test_shelter_target_alone_exploring_homing_and_fixed():
+    from fleet_core.params import MissionParams
+    from uav_agent.core import AgentCore
+    p = MissionParams(n_vehicles=2, n_exits=1, exit_capacity=2, config="D")
+    core = AgentCore(p, vehicle=1)
+    ex = np.array([20.0, 20.0])
+    target, shared, loiter = core.shelter_target(0, 0, ex, [1], [np.array([30.0, 20.0])])
+    assert target.tolist() == [20.0, 20.0] and not shared and not loiter
+    # 10 m out with 300 s left: still exploring, aim at the exit
+    pos = [np.array([30.0, 19.0]), np.array([30.0, 21.0])]
+    target, shared, loiter = core.shelter_target(0, 0, ex, [0, 1], pos)
+    assert target.tolist() == [20.0, 20.0] and shared and not loiter
+    # 260 s in: 40 s left, less the 20 s settle, is under T_safe (1.1 * 10/0.7 + 15 = 30.7 s)
+    target, shared, loiter = core.shelter_target(260, 0, ex, [0, 1], pos)
+    assert shared and loiter
+    np.testing.assert_allclose(target, [20.0, 20.0 + slot_radius(2, p.slot_spacing_m)], atol=1e-12)
+    # fixed from then on, wherever the group flies, while it stays the same group
+    again, _, _ = core.shelter_target(270, 0, ex, [0, 1], [np.array([10.0, 30.0]), np.array([12.0, 5.0])])
+    assert again.tolist() == target.tolist()
+    # unknown partner position: no point yet
+    fresh = AgentCore(p, vehicle=1)
+    assert fresh.shelter_target(260, 0, ex, [0, 1], [None, pos[1]])[2] is False

@@ -6,11 +6,12 @@ import numpy as np
 from fleet_core.dynamics import rollout
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
+from fleet_core.slots import group_aims
 
 from .cost_to_go import DoubleIntegratorRows
 from .costs import Problem, allocation_row, k_d, mean_distance
 from .mpc import MpcPlanner, Solution, candidate_inputs
-from .weighting import balance
+from .weighting import balance, time_bounds
 
 
 def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np.ndarray:
@@ -45,6 +46,8 @@ class AgentCore:
         self.di_rows: DoubleIntegratorRows | None = None
         self.solve_ms: list[float] = []
         self.solve_cpu_ms: list[float] = []
+        self._aims_key = None
+        self._aims: np.ndarray | None = None
         self.refined = 0
 
     def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray) -> None:
@@ -70,6 +73,33 @@ class AgentCore:
         if tick == 0:
             return allocation_row(candidate_inputs(state, self.p), state, exits, self.kd, self.p)
         return self.di_rows.row(state, exits)
+
+    def shelter_target(self, tick: int, exit_id: int, exit_xy: np.ndarray, mates: list[int],
+                       positions: list) -> tuple[np.ndarray, bool, bool]:
+        """Where this vehicle shelters, whether it shares the exit, whether its point is fixed.
+
+        ``mates`` are the live vehicles assigned to exit ``exit_id`` (ascending id, this one
+        included), ``positions`` their positions now (None where unknown).  Alone: the exit.
+        Sharing: the exit until the group's homing begins, then the group's loiter point, fixed
+        while the group stays the same (fleet_core.slots).
+        """
+        exit_xy = np.asarray(exit_xy, dtype=float)
+        if len(mates) < 2:
+            return exit_xy, False, False
+        key = (exit_id, tuple(mates))
+        if self._aims_key != key:
+            self._aims_key, self._aims = key, None
+        if self._aims is None:
+            if any(q is None for q in positions):
+                return exit_xy, True, False
+            pos = np.array(positions, dtype=float)
+            remaining = self.p.duration_s - tick * self.p.dt_s - self.p.slot_settle_s
+            dists = np.hypot(*(pos - exit_xy).T)
+            if remaining > max(time_bounds(float(d), self.p)[1] for d in dists):
+                # still exploring: the group's points are not fixed yet, all lie around the exit
+                return exit_xy, True, False
+            self._aims = group_aims(exit_xy, pos, self.p.slot_spacing_m)
+        return self._aims[mates.index(self.vehicle)], True, True
 
     def plan(self, tick: int, state: np.ndarray, others: np.ndarray, target_xy: np.ndarray,
              shared: bool = False, loiter: bool = False) -> Solution:

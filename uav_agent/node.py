@@ -22,14 +22,12 @@ from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from fleet_core.slots import group_aims
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
 from .core import AgentCore, predict_from_path, predict_from_state
-from .weighting import time_bounds
 
 
 class UavAgent(FleetNode):
@@ -62,8 +60,6 @@ class UavAgent(FleetNode):
         self._wait_since: float | None = None
         self._links_since: float | None = None
         self._round_since = 0.0
-        self._aims_key = None
-        self._aims: np.ndarray | None = None
         n = self.p.n_vehicles
         peers = [j for j in range(n) if j != vid]
 
@@ -281,26 +277,11 @@ class UavAgent(FleetNode):
                     del store[j][t]
 
     def _target(self, k: int, state: np.ndarray, live: list[int]) -> tuple[np.ndarray, bool, bool]:
-        """Where this vehicle shelters, whether it shares the exit, whether its loiter point is
-        fixed yet (fleet_core.slots)."""
+        """The core's shelter target, fed with the exit's live mates and their positions."""
         e = int(self.exit_of[self.i])
         mates = [int(j) for j in np.flatnonzero(self.exit_of == e) if j in live]
-        if len(mates) < 2:
-            return self.exits[e], False, False
-        key = (e, tuple(mates))
-        if self._aims_key != key:
-            self._aims_key, self._aims = key, None
-        if self._aims is None:
-            pos = [state[:2] if j == self.i else self._position_of(j, k) for j in mates]
-            if any(q is None for q in pos):
-                return self.exits[e], True, False
-            remaining = self.p.duration_s - k * self.p.dt_s - self.p.slot_settle_s
-            dists = np.hypot(*(np.array(pos) - self.exits[e]).T)
-            if remaining > max(time_bounds(float(d), self.p)[1] for d in dists):
-                # still exploring: the group's points are not fixed yet, all lie around the exit
-                return self.exits[e], True, False
-            self._aims = group_aims(self.exits[e], np.array(pos), self.p.slot_spacing_m)
-        return self._aims[mates.index(self.i)], True, True
+        positions = [state[:2] if j == self.i else self._position_of(j, k) for j in mates]
+        return self.core.shelter_target(k, e, self.exits[e], mates, positions)
 
     def _position_of(self, peer: int, k: int):
         """A peer's position at tick k from its latest predicted path (None if unknown)."""
