@@ -47,6 +47,7 @@ class UavAgent(FleetNode):
         self.i = vid
         self.core = AgentCore(self.p, vid)
         self.next_tick = 0
+        self.plans: list = []          # what agent_<i>.json keeps of each solve, for figures
         self.exits: np.ndarray | None = None
         self.assignments: dict[int, np.ndarray] = {}           # round -> exit of every vehicle
         self.exit_of: np.ndarray | None = None                  # the assignment in force
@@ -261,6 +262,7 @@ class UavAgent(FleetNode):
         sol = self.core.plan(k, state, others_arr, target, shared, loiter)
         dt = self.p.dt_s
         self.path_pub.publish(codec.encode_path(k, sol.states, dt))
+        self.plans.append([k, np.round(sol.states[:, :2], 3).tolist()])
         self.delta_pub.publish(codec.encode_grid_delta(self.i, k, *delta))
         self.cmd_pub.publish(codec.encode_cmd(self.i, k, sol.u[0], dt))
         if k == 0:
@@ -302,7 +304,9 @@ class UavAgent(FleetNode):
     def stats(self) -> dict:
         return {"vehicle": self.i, "ticks_solved": len(self.core.solve_ms), "refined": self.core.refined,
                 "solve_ms": np.round(self.core.solve_ms, 4).tolist(),
-                "solve_cpu_ms": np.round(self.core.solve_cpu_ms, 4).tolist()}
+                "solve_cpu_ms": np.round(self.core.solve_cpu_ms, 4).tolist(),
+                # [tick, [[x, y] per predicted step, current position first]] per solved tick
+                "plans": self.plans}
 
     def on_shutdown(self, code: int) -> None:
         if self.out_dir:
