@@ -101,7 +101,8 @@ class MissionParams:
                          "vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)",
                          choices=("hungarian", "fixed"))
     config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), "
-                     "D: C with dynamic reallocation", choices=("A", "B", "C", "D"))
+                     "D: C with dynamic reallocation; L: the lawnmower peer (uav_agent.lawnmower)",
+                     choices=("A", "B", "C", "D", "L"))
     dt_s: float = _p(1.0, "s", "sampling time of the MPC and of the lockstep simulator", 0.05, 10.0)
     # --- vehicle model, eq. 3 --------------------------------------------------------------
     v_min: float = _p(0.3, "m/s", "minimum speed", 0.0, 100.0)
@@ -140,6 +141,10 @@ class MissionParams:
                           "point against its partners' collision penalty)", 1.0, 100.0)
     slot_settle_s: float = _p(20.0, "s", "vehicles sharing an exit plan to reach their ring this long "
                               "before the end", 0.0, 3600.0)
+    # --- lawnmower peer, configuration L (uav_agent.lawnmower) ---------------------------
+    lawnmower_spacing_m: float = _p(5.0, "m", "lane spacing of the lawnmower peer (about r_max: the "
+                                    "swath of a straight pass)", 0.1, 1000.0)
+    lawnmower_lookahead_m: float = _p(3.0, "m", "pure-pursuit look-ahead of the lawnmower peer", 0.1, 100.0)
     # --- dynamic weighting, Algorithm 1 ----------------------------------------------------
     f_safe: float = _p(1.1, "", "T_safe = f_safe T_danger + T_margin", 1.0, 100.0)
     t_margin_s: float = _p(15.0, "s", "T_margin of Algorithm 1 and eq. 11", 0.0, 36000.0)

@@ -83,7 +83,7 @@ class FleetSim(FleetNode):
 
         Reliable volatile topics only deliver to subscriptions matched before the publish, so
         every link tick 0 uses must exist first: each vehicle's odometry is read by its own
-        agent and, at tick 0, by every peer; each agent's paths and grid deltas by every peer;
+        agent and, at tick 0, by every peer; each agent's cooperation updates by every peer;
         its cost row by the allocator; the status by everyone.
         """
         n = self.p.n_vehicles
@@ -91,8 +91,7 @@ class FleetSim(FleetNode):
         for i in range(n):
             if self.odom_pubs[i].get_subscription_count() < n or self.cmd_subs[i].get_publisher_count() < 1:
                 missing.append(topics.agent_node_name(i))
-            elif n > 1 and (self.count_subscribers(topics.predicted_path(i)) < n - 1
-                            or self.count_subscribers(topics.grid_delta(i)) < n - 1):
+            elif n > 1 and self.count_subscribers(topics.coop_update(i)) < n - 1:
                 missing.append(f"peers of {topics.agent_node_name(i)}")
         if self.assign_sub.get_publisher_count() < 1 or self.status_pub.get_subscription_count() < n + 1 \
                 or any(self.count_subscribers(topics.exit_costs(i)) < 1 for i in range(n)):

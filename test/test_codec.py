@@ -46,18 +46,29 @@ def test_cmd_and_path():
         codec.decode_path(path, 1.0, 22)
 
 
-def test_grid_delta_round_trip_is_exact_and_validated():
+def test_coop_update_round_trip_is_exact_and_validated():
     idx = np.array([3, 1000])
     lv = np.array([0.1234567890123, 1.0])
-    msg = codec.encode_grid_delta(2, 50, idx, lv)
-    assert msg.layout.data_offset == 2 and msg.layout.dim[0].label == "cells"
-    v, t, i2, l2 = codec.decode_grid_delta(msg, 4, 1024)
+    xy = np.column_stack([np.arange(22.0) + 0.125, np.arange(22.0) * 2.0])
+    msg = codec.encode_coop_update(2, 50, xy, idx, lv)
+    assert msg.layout.data_offset == 3 and [d.label for d in msg.layout.dim] == ["plan_xy", "cells_index_level"]
+    assert len(msg.data) == 3 + 44 + 4
+    v, t, xy2, i2, l2 = codec.decode_coop_update(msg, 4, 22, 1024)
     assert (v, t) == (2, 50) and i2.tolist() == [3, 1000]
-    assert l2.tolist() == lv.tolist()
-    for data in ([9.0, 1.0, 3.0, 0.5], [1.0, 1.0, 3.5, 0.5], [1.0, 1.0, 3.0, 1.5], [1.0, 1.0, 3.0],
-                 [1.0, 1.0, 2000.0, 0.5], [1.0, 1.0, 3.0, math.nan], [1.0] * 5000):
+    assert l2.tolist() == lv.tolist() and np.array_equal(xy2, xy)
+    head = [1.0, 1.0, 22.0] + [0.0] * 44
+    for data in ([9.0] + head[1:] + [3.0, 0.5],        # unknown vehicle
+                 head + [3.5, 0.5],                    # fractional cell index
+                 head + [3.0, 1.5],                    # level above 1
+                 head + [3.0],                         # odd cell part
+                 head + [2000.0, 0.5],                 # cell outside the map
+                 head + [3.0, math.nan],
+                 [1.0, 1.0, 21.0] + [0.0] * 44,        # wrong plan length
+                 head[:-1] + [math.inf] + [3.0, 0.5],
+                 head[:10],
+                 head + [1.0] * 5000):
         with pytest.raises(codec.MessageError):
-            codec.decode_grid_delta(Float64MultiArray(data=data), 4, 1024)
+            codec.decode_coop_update(Float64MultiArray(data=data), 4, 22, 1024)
 
 
 def test_rows_assignment_exits_status():

@@ -5,7 +5,8 @@ import pytest
 
 from fleet_core.grid import ExplorationGrid
 from uav_agent.costs import (Problem, Weights, allocation_row, ball_distance, collision_penalty, evaluate,
-                             exploration_gain, footprint_offsets, k_d, mean_distance, reference_path, reference_speed,
+                             exploration_gain, footprint_offsets, k_d, mean_distance, neighbours_in_reach, reference_path,
+                             reference_speed,
                              step_mask, terminal_step)
 from uav_agent.mpc import candidate_inputs
 from uav_agent.weighting import Balance
@@ -150,3 +151,24 @@ def test_allocation_row_prefers_the_nearer_exit_and_is_near_the_true_minimum(par
 
 def test_mean_distance_eq13():
     assert mean_distance(np.array([[0.0, 0.0], [0.0, 2.0]]), np.array([[0.0, 1.0]])) == pytest.approx(1.0)
+
+
+def test_neighbours_out_of_reach_are_dropped_and_change_nothing(params):
+    p = params
+    state = np.array([10.0, 10.0, 0.7, 0.0, 0.0])
+    hp = p.hp_steps
+    steps = np.arange(1, hp + 1)
+    # at step t the vehicle can be v_max t dt = t m away; d_safe = 8 m
+    near = np.stack([10.0 + 9.5 * np.ones(hp), np.full(hp, 10.0)], axis=1)    # 9.5 <= 1 + 8 at t = 2
+    edge = np.stack([10.0 + steps + 8.0, np.full(hp, 10.0)], axis=1)         # exactly at the bound
+    far = np.stack([10.0 + steps + 8.01, np.full(hp, 10.0)], axis=1)         # just beyond, every step
+    kept = neighbours_in_reach(state, np.stack([near, edge, far]), p)
+    assert kept.shape == (2, hp, 2)
+    assert np.array_equal(kept[1], edge)
+    # the dropped one contributes exactly nothing to any candidate's cost
+    u = candidate_inputs(state, p)
+    grid = np.zeros((32, 32))
+    full = Problem(state, np.array([60.0, 60.0]), np.stack([near, edge, far]), grid, 200.0, Balance(1, 0.2, 0.2))
+    cut = Problem(state, np.array([60.0, 60.0]), kept, grid, 200.0, Balance(1, 0.2, 0.2))
+    w = Weights.from_params(p)
+    assert np.array_equal(evaluate(u, full, p, w), evaluate(u, cut, p, w))

@@ -81,7 +81,7 @@ class Stranger:
             "odom": [nd.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)],
             "cmd": [nd.create_publisher(AccelStamped, topics.cmd_accel(i), qos.RELIABLE) for i in range(n)],
             "path": [nd.create_publisher(PathMsg, topics.predicted_path(i), qos.RELIABLE) for i in range(n)],
-            "delta": [nd.create_publisher(Float64MultiArray, topics.grid_delta(i), qos.RELIABLE) for i in range(n)],
+            "update": [nd.create_publisher(Float64MultiArray, topics.coop_update(i), qos.RELIABLE) for i in range(n)],
             "row": [nd.create_publisher(Float64MultiArray, topics.exit_costs(i), qos.LATCHED) for i in range(n)],
         }
         self.status = nd.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
@@ -93,8 +93,8 @@ class Stranger:
         self.replay: dict = {}          # first real messages seen, replayed later: stamps from the past
         nd.create_subscription(Int32MultiArray, topics.STATUS, lambda m: self.replay.setdefault("status", m),
                                qos.RELIABLE)
-        nd.create_subscription(PathMsg, topics.predicted_path(0), lambda m: self.replay.setdefault("path", m),
-                               qos.RELIABLE)
+        nd.create_subscription(Float64MultiArray, topics.coop_update(0),
+                               lambda m: self.replay.setdefault("update", m), qos.RELIABLE)
         nd.create_subscription(Odometry, topics.odom(0), lambda m: self.replay.setdefault("odom", m), qos.RELIABLE)
         nd.create_timer(0.1, self.burst)          # ~500 bad messages a second across the topics
 
@@ -112,12 +112,17 @@ class Stranger:
             self.pubs["path"][i].publish(codec.encode_path(1, np.ones((5, 5)), 1.0))          # wrong size
             self.pubs["path"][i].publish(codec.encode_path(future, np.ones((22, 5)), 1.0))
             self.pubs["path"][i].publish(codec.encode_path(past, np.full((22, 5), math.nan), 1.0))
-            self.pubs["delta"][i].publish(Float64MultiArray(data=[float(i), 1.0, 3.0]))      # odd size
-            self.pubs["delta"][i].publish(codec.encode_grid_delta(99, 1, np.array([1]), np.array([0.5])))
-            self.pubs["delta"][i].publish(codec.encode_grid_delta(i, future, np.array([1]), np.array([1.0])))
-            self.pubs["delta"][i].publish(codec.encode_grid_delta(i, 1, np.array([5]), np.array([math.nan])))
+            plan = np.ones((22, 2))
+            self.pubs["update"][i].publish(Float64MultiArray(data=[float(i), 1.0, 3.0]))     # too short
+            self.pubs["update"][i].publish(codec.encode_coop_update(99, 1, plan, np.array([1]), np.array([0.5])))
+            self.pubs["update"][i].publish(codec.encode_coop_update((i + 1) % n, 1, plan, np.array([1]),
+                                                                    np.array([0.5])))   # someone else's
+            self.pubs["update"][i].publish(codec.encode_coop_update(i, future, plan, np.array([1]), np.array([1.0])))
+            self.pubs["update"][i].publish(codec.encode_coop_update(i, 1, plan, np.array([5]), np.array([math.nan])))
+            self.pubs["update"][i].publish(codec.encode_coop_update(i, 1, np.ones((5, 2)), np.array([1]),
+                                                                    np.array([0.5])))   # wrong plan size
             if k % 10 == 0:                                                                     # huge
-                self.pubs["delta"][i].publish(Float64MultiArray(data=[float(i), 1.0] + [0.5] * 200_000))
+                self.pubs["update"][i].publish(Float64MultiArray(data=[float(i), 1.0, 22.0] + [0.5] * 200_000))
                 self.pubs["path"][i].publish(codec.encode_path(1, np.ones((5000, 5)), 1.0))
             self.pubs["row"][i].publish(codec.encode_cost_row(i, 0, np.array([math.nan] * n)))
             self.pubs["row"][i].publish(codec.encode_cost_row(77, 0, np.ones(n)))
@@ -127,8 +132,8 @@ class Stranger:
         if k > 10:                       # replays of real messages from the first ticks
             if "status" in self.replay:
                 self.status.publish(self.replay["status"])
-            if "path" in self.replay:
-                self.pubs["path"][0].publish(self.replay["path"])
+            if "update" in self.replay:
+                self.pubs["update"][0].publish(self.replay["update"])
             if "odom" in self.replay:
                 self.pubs["odom"][0].publish(self.replay["odom"])
         self.assign.publish(Int32MultiArray(data=[0] + [n + 5] * n))

@@ -1,6 +1,8 @@
 """One agent's decision-making without ROS: its map copy, peers' predictions, MPC, eq. 10 row."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from fleet_core.dynamics import rollout
@@ -9,9 +11,10 @@ from fleet_core.params import MissionParams
 from fleet_core.slots import group_aims
 
 from .cost_to_go import DoubleIntegratorRows
-from .costs import Problem, allocation_row, k_d, mean_distance
+from .costs import Problem, allocation_row, k_d, mean_distance, neighbours_in_reach
+from .lawnmower import PurePursuit, assign_patterns
 from .mpc import MpcPlanner, Solution, candidate_inputs
-from .weighting import balance, time_bounds
+from .weighting import Balance, balance, time_bounds
 
 
 def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np.ndarray:
@@ -49,11 +52,17 @@ class AgentCore:
         self._aims_key = None
         self._aims: np.ndarray | None = None
         self.refined = 0
+        self.pilot: PurePursuit | None = None         # configuration L until it heads home
+        self.homing = False
 
-    def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray) -> None:
-        """Fix k_d from eq. 13 with every vehicle's start and every exit."""
+    def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray, own: int | None = None) -> None:
+        """Fix k_d from eq. 13 with every vehicle's start and every exit; in configuration L,
+        take this vehicle's lawnmower strip (``own``: its row in ``positions``, default its id)."""
         self.kd = k_d(mean_distance(positions, exits), self.p)
         self.di_rows = DoubleIntegratorRows(self.p, self.kd)
+        if self.p.config == "L":
+            row = self.vehicle if own is None else own
+            self.pilot = PurePursuit(assign_patterns(positions, self.p)[row], self.p)
 
     def observe(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Own map update at the current position; returns the delta to publish."""
@@ -110,11 +119,30 @@ class AgentCore:
         # a vehicle sharing its exit plans to be there slot_settle_s early, so that the group
         # has settled before the end (fleet_core.slots); the end itself stays where it is
         plan_t = max(remaining - self.p.slot_settle_s, self.p.dt_s) if shared else remaining
-        prob = Problem(np.asarray(state, float), np.asarray(target_xy, float), others, self.grid.G,
-                       remaining, balance(self.p.config, dist, plan_t, self.p), plan_t,
-                       self.p.slot_ball_m if loiter else None, self.p.slot_pull if loiter else 1.0)
+        state = np.asarray(state, float)
+        if self.p.config == "L" and not self.homing:
+            self.homing = self.pilot is None or remaining <= time_bounds(dist, self.p)[1]
+            if not self.homing:
+                return self._fly_pattern(state)
+        # the lawnmower goes home as configuration A does: exit terms at full weight
+        bal = Balance(0.0, 1.0, 1.0) if self.homing else balance(self.p.config, dist, plan_t, self.p)
+        prob = Problem(state, np.asarray(target_xy, float), neighbours_in_reach(state, others, self.p), self.grid.G,
+                       remaining, bal, plan_t, self.p.slot_ball_m if loiter else None,
+                       self.p.slot_pull if loiter else 1.0)
         sol = self.planner.solve(prob)
         self.solve_ms.append(sol.solve_ms)
         self.solve_cpu_ms.append(sol.solve_cpu_ms)
         self.refined += int(sol.refined)
+        return sol
+
+    def _fly_pattern(self, state: np.ndarray) -> Solution:
+        """Configuration L before homing: the pure-pursuit lawnmower (uav_agent.lawnmower)."""
+        t0, c0 = time.perf_counter(), time.thread_time()
+        u0, states = self.pilot.predict(state)
+        u = np.zeros((self.p.hc_steps, 2))
+        u[0] = u0
+        sol = Solution(u, states, 0.0, 0.0, False, 1000.0 * (time.perf_counter() - t0),
+                       1000.0 * (time.thread_time() - c0))
+        self.solve_ms.append(sol.solve_ms)
+        self.solve_cpu_ms.append(sol.solve_cpu_ms)
         return sol

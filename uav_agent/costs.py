@@ -174,6 +174,22 @@ class Problem:
         return self.remaining if self.arrive_in is None else self.arrive_in
 
 
+def neighbours_in_reach(state: np.ndarray, others: np.ndarray, p: MissionParams) -> np.ndarray:
+    """The rows of ``others`` (J, Hp, 2) that eq. 5 can see from ``state`` over the horizon.
+
+    Whatever its inputs, the vehicle is within ``v_max t dt`` of where it is now at step t,
+    and eq. 5 is exactly 0 beyond d_safe, so a neighbour whose predicted position at every
+    step t is farther than ``v_max t dt + d_safe`` from here adds nothing to any candidate.
+    Dropping those keeps the collision term's cost local: it depends on the vehicles nearby,
+    not on the size of the fleet.
+    """
+    if others.shape[0] == 0:
+        return others
+    reach = p.v_max * p.dt_s * np.arange(1, others.shape[1] + 1) + p.d_safe
+    dist = np.hypot(others[:, :, 0] - state[0], others[:, :, 1] - state[1])
+    return others[(dist <= reach).any(axis=1)]
+
+
 def footprint_offsets(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarray]:
     """(row, col) offsets from a vehicle's cell to every cell whose centre can be within r_max.
 
@@ -194,8 +210,11 @@ def exploration_gain(px: np.ndarray, py: np.ndarray, grid: np.ndarray, p: Missio
 
     ``px, py`` are (C, Hp).  Only a window of cells around the trajectories is touched,
     padded by the footprint's reach so that no index needs clipping (padding cells count as
-    fully explored).  Every step's footprint is max-merged into one predicted window per
-    candidate with a single ``np.maximum.at``.
+    fully explored).  f_expl decreases with distance, so the predicted level of a cell,
+    ``max_t f_expl(d_t)``, is ``f_expl(min_t d_t)``: the squared distances of every step's
+    footprint are min-merged per candidate with one ``np.minimum.at``, and f_expl is then
+    evaluated once per cell that can still rise (seen, and below 1), instead of once per
+    footprint entry (a third of the time, measured on a mission's problems).
     """
     n = grid.shape[0]
     d = p.d_grid
@@ -213,14 +232,16 @@ def exploration_gain(px: np.ndarray, py: np.ndarray, grid: np.ndarray, p: Missio
         g_win[gr0 - r0:gr1 - r0, gc0 - c0:gc1 - c0] = grid[gr0:gr1, gc0:gc1]
     width = wr * wc
     base = (cy - r0) * wc + (cx - c0) + (np.arange(ncand) * width)[:, None]
-    flat = base[:, :, None] + (orow * wc + ocol)
+    flat = (base[:, :, None] + (orow * wc + ocol)).ravel()
     dx = ((cx + 0.5) * d - px)[:, :, None] + ocol * d
     dy = ((cy + 0.5) * d - py)[:, :, None] + orow * d
-    d2 = dx * dx + dy * dy
-    near = d2 < p.r_max * p.r_max
-    pred = np.zeros(ncand * width)
-    np.maximum.at(pred, flat[near], f_expl(np.sqrt(d2[near]), p.r_max))
-    return np.maximum(pred.reshape(ncand, width) - g_win.reshape(-1), 0.0).sum(axis=1)
+    r2 = p.r_max * p.r_max
+    dmin2 = np.full(ncand * width, r2)
+    np.minimum.at(dmin2, flat, (dx * dx + dy * dy).ravel())
+    g_all = np.broadcast_to(g_win.reshape(1, -1), (ncand, width)).reshape(-1)
+    live = np.flatnonzero((dmin2 < r2) & (g_all < 1.0))
+    rise = np.maximum(f_expl(np.sqrt(dmin2[live]), p.r_max) - g_all[live], 0.0)
+    return np.bincount(live // width, weights=rise, minlength=ncand)[:ncand]
 
 
 def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,

@@ -1,12 +1,14 @@
 """``uav_agent`` node: one UAV's MPC, talking to the fleet over topics.
 
 Tick k is solved once the agent holds, for every vehicle the simulator lists as live: its
-own state of tick k, and each peer's predicted path and grid delta of tick k-1 (at tick 0:
+own state of tick k, and each peer's cooperation update of tick k-1 (its predicted
+positions and grid delta; at tick 0:
 each peer's state, and the first assignment).  Data is buffered by tick and only what
 belongs to the tick being solved is used, so the outcome does not depend on message
 arrival order.  A peer silent for ``peer_timeout_s`` is planned around with its last known
-prediction.  After solving, the agent publishes its predicted path, its grid delta (its own
-map update of tick k) and its command.
+prediction.  After solving, the agent publishes its cooperation update (its predicted
+positions and its own map update of tick k), its command, and its predicted path as a
+``nav_msgs/Path`` when something (RViz, a recorder) subscribes to it.
 """
 from __future__ import annotations
 
@@ -54,9 +56,8 @@ class UavAgent(FleetNode):
         self.own: dict[int, np.ndarray] = {}
         self.status: dict[int, list[int]] = {}
         self.peer_states: dict[int, np.ndarray] = {}
-        self.paths: dict[int, dict[int, np.ndarray]] = {}      # peer -> tick -> xy
+        self.updates: dict[int, dict[int, tuple]] = {}          # peer -> tick -> (xy, idx, levels)
         self.last_path: dict[int, tuple[int, np.ndarray]] = {}
-        self.deltas: dict[int, dict[int, tuple]] = {}           # peer -> tick -> (idx, levels)
         self.row_sent: set[int] = set()                         # rounds whose row was sent
         self._wait_since: float | None = None
         self._links_since: float | None = None
@@ -65,8 +66,9 @@ class UavAgent(FleetNode):
         peers = [j for j in range(n) if j != vid]
 
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
+        # for people and tools (RViz, a recorder); the fleet itself reads the coop updates
         self.path_pub = self.create_publisher(PathMsg, topics.predicted_path(vid), qos.RELIABLE)
-        self.delta_pub = self.create_publisher(Float64MultiArray, topics.grid_delta(vid), qos.RELIABLE)
+        self.coop_pub = self.create_publisher(Float64MultiArray, topics.coop_update(vid), qos.RELIABLE)
         # latched: an allocator that (re)starts late still finds every agent's latest row
         self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.LATCHED)
         self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE)
@@ -78,10 +80,8 @@ class UavAgent(FleetNode):
                                                         lambda m, j=j: self._on_odom(j, m), qos.RELIABLE)
                                for j in peers]
         for j in peers:
-            self.create_subscription(PathMsg, topics.predicted_path(j), lambda m, j=j: self._on_path(j, m),
-                                     qos.RELIABLE)
-            self.create_subscription(Float64MultiArray, topics.grid_delta(j), lambda m, j=j: self._on_delta(j, m),
-                                     qos.RELIABLE)
+            self.create_subscription(Float64MultiArray, topics.coop_update(j),
+                                     lambda m, j=j: self._on_update(j, m), qos.RELIABLE)
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
 
@@ -141,33 +141,23 @@ class UavAgent(FleetNode):
         self.assignments[rnd] = exit_of
         self._try_solve()
 
-    def _on_path(self, peer: int, msg: PathMsg) -> None:
-        got = self.decode(f"path{peer}", f"path of uav_{peer}", codec.decode_path, msg, self.p.dt_s, self.p.hp_steps + 1)
+    def _on_update(self, sender: int, msg: Float64MultiArray) -> None:
+        got = self.decode(f"update{sender}", f"cooperation update on uav_{sender}'s topic", codec.decode_coop_update,
+                          msg, self.p.n_vehicles, self.p.hp_steps + 1, self.core.grid.n_cells)
         if got is None:
             return
-        tick, xy = got
-        # a peer publishes tick k's path while this agent is at tick k or k+1
-        if self.next_tick - 1 <= tick <= self.next_tick:
-            self.paths.setdefault(peer, {})[tick] = xy
-            self._try_solve()
-        elif tick > self.next_tick:
-            self.warn(f"pathfuture{peer}", f"dropped path of uav_{peer} for tick {tick}: expected "
-                      f"{self.next_tick - 1} or {self.next_tick}")
-
-    def _on_delta(self, sender: int, msg: Float64MultiArray) -> None:
-        got = self.decode("delta", "grid delta", codec.decode_grid_delta, msg, self.p.n_vehicles, self.core.grid.n_cells)
-        if got is None:
-            return
-        peer, tick, idx, levels = got
+        peer, tick, xy, idx, levels = got
         if peer != sender:
-            self.warn("delta", f"dropped grid delta on uav_{sender}'s topic claiming to be uav_{peer}'s")
+            self.warn(f"update{sender}", f"dropped cooperation update on uav_{sender}'s topic claiming to be "
+                      f"uav_{peer}'s")
             return
+        # a peer publishes tick k's update while this agent is at tick k or k+1
         if self.next_tick - 1 <= tick <= self.next_tick:
-            self.deltas.setdefault(peer, {})[tick] = (idx, levels)
+            self.updates.setdefault(peer, {})[tick] = (xy, idx, levels)
             self._try_solve()
         elif tick > self.next_tick:
-            self.warn(f"deltafuture{peer}", f"dropped grid delta of uav_{peer} for tick {tick}: expected "
-                      f"{self.next_tick - 1} or {self.next_tick}")
+            self.warn(f"updatefuture{peer}", f"dropped cooperation update of uav_{peer} for tick {tick}: "
+                      f"expected {self.next_tick - 1} or {self.next_tick}")
 
     # -- the tick ------------------------------------------------------------------------
     def _missing(self, k: int) -> tuple[list[str], list[int]]:
@@ -178,7 +168,7 @@ class UavAgent(FleetNode):
         if k == 0:
             late = [j for j in peers if j not in self.peer_states]
             return [], late
-        late = [j for j in peers if (k - 1) not in self.paths.get(j, {}) or (k - 1) not in self.deltas.get(j, {})]
+        late = [j for j in peers if (k - 1) not in self.updates.get(j, {})]
         return [], late
 
     def _try_solve(self, force: bool = False) -> None:
@@ -198,8 +188,7 @@ class UavAgent(FleetNode):
 
     def _links_ready(self, peers: int) -> bool:
         """Whether every subscriber of this agent's first messages is matched (see fleet_sim)."""
-        return (self.cmd_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= peers
-                and self.delta_pub.get_subscription_count() >= peers)
+        return self.cmd_pub.get_subscription_count() >= 1 and self.coop_pub.get_subscription_count() >= peers
 
     def _round_prepare(self, k: int) -> bool:
         """At an allocation round: send this vehicle's eq. 10 row once, then wait for the round's
@@ -219,9 +208,9 @@ class UavAgent(FleetNode):
         if self.p.is_round(k) and k not in self.row_sent:
             if k == 0:
                 live = self.status[0]
-                pos = np.array([self.own[0][:2] if j == self.i else self.peer_states[j][:2]
-                                for j in live if j == self.i or j in self.peer_states])
-                self.core.set_fleet_start(pos, self.exits)
+                known = [j for j in live if j == self.i or j in self.peer_states]
+                pos = np.array([self.own[0][:2] if j == self.i else self.peer_states[j][:2] for j in known])
+                self.core.set_fleet_start(pos, self.exits, known.index(self.i))
             row = self.core.cost_row(self.own[k], self.exits, k)
             self.row_pub.publish(codec.encode_cost_row(self.i, k, row))
             self.row_sent.add(k)
@@ -243,15 +232,13 @@ class UavAgent(FleetNode):
         state = self.own.pop(k)
         live = self.status.pop(k)
         for j in [j for j in live if j != self.i]:
-            got = self.deltas.get(j, {}).pop(k - 1, None)
+            got = self.updates.get(j, {}).pop(k - 1, None)
             if got is not None:
-                self.core.merge(*got)
+                self.last_path[j] = (k - 1, got[0])
+                self.core.merge(got[1], got[2])
         delta = self.core.observe(state)
         others = []
         for j in [j for j in live if j != self.i]:
-            path = self.paths.get(j, {}).pop(k - 1, None)
-            if path is not None:
-                self.last_path[j] = (k - 1, path)
             if j in self.last_path:
                 stamp, xy = self.last_path[j]
                 others.append(predict_from_path(stamp, xy, k, self.p.hp_steps))
@@ -261,9 +248,10 @@ class UavAgent(FleetNode):
         target, shared, loiter = self._target(k, state, live)
         sol = self.core.plan(k, state, others_arr, target, shared, loiter)
         dt = self.p.dt_s
-        self.path_pub.publish(codec.encode_path(k, sol.states, dt))
+        self.coop_pub.publish(codec.encode_coop_update(self.i, k, sol.states[:, :2], *delta))
+        if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
+            self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         self.plans.append([k, np.round(sol.states[:, :2], 3).tolist()])
-        self.delta_pub.publish(codec.encode_grid_delta(self.i, k, *delta))
         self.cmd_pub.publish(codec.encode_cmd(self.i, k, sol.u[0], dt))
         if k == 0:
             for sub in self.peer_odom_subs:
@@ -273,10 +261,9 @@ class UavAgent(FleetNode):
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]
         # drop anything older than what tick k+1 can use
-        for store in (self.paths, self.deltas):
-            for j in store:
-                for t in [t for t in store[j] if t < k]:
-                    del store[j][t]
+        for j in self.updates:
+            for t in [t for t in self.updates[j] if t < k]:
+                del self.updates[j][t]
 
     def _target(self, k: int, state: np.ndarray, live: list[int]) -> tuple[np.ndarray, bool, bool]:
         """The core's shelter target, fed with the exit's live mates and their positions."""

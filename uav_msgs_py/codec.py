@@ -4,10 +4,16 @@ Every ``decode_*`` validates what it reads (sizes, finite numbers, known vehicle
 stamps) and raises :class:`MessageError` with the reason; a node logs that and drops the
 message.  Encodings of the multi-array topics (all indices 0-based):
 
-* grid delta, ``Float64MultiArray``: ``data = [vehicle, tick, idx_0, level_0, idx_1, ...]``,
-  ``layout.data_offset = 2``; dims ``cells`` (n) x ``index_level`` (2).  idx is the flat
-  row-major cell index (``row * n_side + col``, as in ``nav_msgs/OccupancyGrid``), level the
-  exploration level in [0, 1] as float64, so copies of the map agree exactly.
+* cooperation update (what a vehicle shares each tick), ``Float64MultiArray``:
+  ``data = [vehicle, tick, s, x_0 .. x_{s-1}, y_0 .. y_{s-1}, idx_0, level_0, idx_1, ...]``,
+  ``layout.data_offset = 3``; dims ``plan_xy`` (2 s) and ``cells_index_level`` (2 n).  The
+  plan is the predicted positions from the current one (s = Hp + 1), the cells the grid
+  delta of the tick: idx is the flat row-major cell index (``row * n_side + col``, as in
+  ``nav_msgs/OccupancyGrid``), level the exploration level in [0, 1] as float64, so copies
+  of the map agree exactly.  One flat message instead of a ``nav_msgs/Path`` plus a delta:
+  rclpy builds a Python object per pose when it deserialises a Path (0.39 ms for 22 poses,
+  measured) and a flat float64 array in 8 us, and each peer's update is read by every
+  other agent every tick.
 * exit costs (eq. 10 row), ``Float64MultiArray``: ``[vehicle, round, r_0 .. r_{m-1}]``,
   ``data_offset = 2``.  ``round`` is the tick of the allocation round.
 * assignment, ``Int32MultiArray``: ``[round, exit_of_vehicle_0 .. exit_of_vehicle_{n-1}]``,
@@ -159,29 +165,40 @@ def _ids(values, what: str, upper: int) -> np.ndarray:
     return arr.astype(np.int64)
 
 
-def encode_grid_delta(vehicle: int, tick: int, idx: np.ndarray, levels: np.ndarray) -> Float64MultiArray:
+def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray,
+                       levels: np.ndarray) -> Float64MultiArray:
+    """A vehicle's tick share: predicted positions (s, 2), current first, and its grid delta."""
     msg = Float64MultiArray()
+    xy = np.asarray(plan_xy, dtype=float)
     n = len(idx)
-    _layout(msg, [("cells", n), ("index_level", 2)], 2)
-    body = np.empty(2 * n)
-    body[0::2] = idx
-    body[1::2] = levels
-    msg.data = [float(vehicle), float(tick)] + body.tolist()
+    msg.layout.dim = [MultiArrayDimension(label="plan_xy", size=2 * len(xy), stride=2 * len(xy)),
+                      MultiArrayDimension(label="cells_index_level", size=2 * n, stride=2 * n)]
+    msg.layout.data_offset = 3
+    cells = np.empty(2 * n)
+    cells[0::2] = idx
+    cells[1::2] = levels
+    msg.data = np.concatenate([[vehicle, tick, len(xy)], xy[:, 0], xy[:, 1], cells]).tolist()
     return msg
 
 
-def decode_grid_delta(msg: Float64MultiArray, n_vehicles: int, n_cells: int):
-    """(vehicle, tick, idx, levels) of a grid delta."""
+def decode_coop_update(msg: Float64MultiArray, n_vehicles: int, steps: int, n_cells: int):
+    """(vehicle, tick, plan_xy (steps, 2), idx, levels) of a cooperation update."""
     data = np.asarray(msg.data, dtype=float)
-    if data.size < 2 or data.size % 2 or data.size > 2 + 2 * n_cells:
-        raise MessageError(f"grid delta of {data.size} numbers is malformed")
-    vehicle = int(_ids(data[:1], "grid delta vehicle", n_vehicles)[0])
-    tick = int(_ids(data[1:2], "grid delta tick", 2**31)[0])
-    idx = _ids(data[2::2], "grid delta cell index", n_cells)
-    levels = _finite(data[3::2], "grid delta level")
+    head = 3 + 2 * steps
+    if data.size < head or (data.size - head) % 2 or data.size > head + 2 * n_cells:
+        raise MessageError(f"cooperation update of {data.size} numbers is malformed "
+                           f"(expected 3 + 2 x {steps} plan numbers and index/level pairs)")
+    vehicle = int(_ids(data[:1], "cooperation update vehicle", n_vehicles)[0])
+    tick = int(_ids(data[1:2], "cooperation update tick", 2**31)[0])
+    if data[2] != steps:
+        raise MessageError(f"cooperation update plan has {data[2]:g} steps, expected {steps}")
+    xy = _finite(data[3:head], "cooperation update plan").reshape(2, steps).T
+    cells = data[head:]
+    idx = _ids(cells[0::2], "cooperation update cell index", n_cells)
+    levels = _finite(cells[1::2], "cooperation update level")
     if np.any(levels < 0.0) or np.any(levels > 1.0):
-        raise MessageError("grid delta level outside [0, 1]")
-    return vehicle, tick, idx, levels
+        raise MessageError("cooperation update level outside [0, 1]")
+    return vehicle, tick, xy, idx, levels
 
 
 def encode_cost_row(vehicle: int, round_tick: int, row: np.ndarray) -> Float64MultiArray:

@@ -8,7 +8,7 @@ topic                      type                              publisher     QoS
 /uav_<i>/odom              nav_msgs/Odometry                 fleet_sim     RELIABLE
 /uav_<i>/cmd_accel         geometry_msgs/AccelStamped        uav_agent     RELIABLE
 /uav_<i>/predicted_path    nav_msgs/Path                     uav_agent     RELIABLE
-/uav_<i>/grid_delta        std_msgs/Float64MultiArray        uav_agent     RELIABLE
+/uav_<i>/coop_update       std_msgs/Float64MultiArray        uav_agent     RELIABLE
 /uav_<i>/exit_costs        std_msgs/Float64MultiArray        uav_agent     LATCHED
 =========================  ================================  ============  =============
 
@@ -20,6 +20,7 @@ Fleet-wide:
 /fleet/exits               std_msgs/Float64MultiArray        fleet_sim     LATCHED
 /fleet/map                 nav_msgs/OccupancyGrid            fleet_sim     LATCHED
 /fleet/assignment          std_msgs/Int32MultiArray          exit_allocator LATCHED
+/fleet/markers             visualization_msgs/MarkerArray    fleet_viz     RELIABLE
 =========================  ================================  ============  =============
 """
 from __future__ import annotations
@@ -30,6 +31,7 @@ STATUS = "/fleet/status"
 EXITS = "/fleet/exits"
 MAP = "/fleet/map"
 ASSIGNMENT = "/fleet/assignment"
+MARKERS = "/fleet/markers"          # RViz view of the fleet (fleet_sim.viz_node), one array per tick
 
 SIM_NODE = "fleet_sim"
 ALLOCATOR_NODE = "exit_allocator"
@@ -59,8 +61,9 @@ def predicted_path(i: int) -> str:
     return f"{vehicle_ns(i)}/predicted_path"
 
 
-def grid_delta(i: int) -> str:
-    return f"{vehicle_ns(i)}/grid_delta"
+def coop_update(i: int) -> str:
+    """What peers plan with each tick: predicted positions and grid delta (codec)."""
+    return f"{vehicle_ns(i)}/coop_update"
 
 
 def exit_costs(i: int) -> str:
