@@ -101,8 +101,8 @@ class MissionParams:
                          "vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)",
                          choices=("hungarian", "fixed"))
     config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), "
-                     "D: C with dynamic reallocation; L: the lawnmower peer (uav_agent.lawnmower)",
-                     choices=("A", "B", "C", "D", "L"))
+                     "D: C with dynamic reallocation; E: ours, D with the e_* extensions; "
+                     "L: the lawnmower peer (uav_agent.lawnmower)", choices=("A", "B", "C", "D", "E", "L"))
     dt_s: float = _p(1.0, "s", "sampling time of the MPC and of the lockstep simulator", 0.05, 10.0)
     # --- vehicle model, eq. 3 --------------------------------------------------------------
     v_min: float = _p(0.3, "m/s", "minimum speed", 0.0, 100.0)
@@ -141,10 +141,17 @@ class MissionParams:
                           "point against its partners' collision penalty)", 1.0, 100.0)
     slot_settle_s: float = _p(20.0, "s", "vehicles sharing an exit plan to reach their ring this long "
                               "before the end", 0.0, 3600.0)
+    # --- configuration E, ours: D plus these (uav_agent.costs, "Configuration E") ---------
+    e_cruise_speed: float = _p(1.0, "m/s", "E: reference speed of phi_mv while exploring (blended "
+                               "back to v_opt as C_expl falls)", 0.0, 100.0)
+    e_claim_peers: bool = _p(True, "", "E: cells a peer's predicted path will see count as explored "
+                             "in this vehicle's exploration term")
+    e_frontier_weight: float = _p(1.0, "", "E: weight of the pull of the horizon's last point toward "
+                                  "the nearest unexplored cell (0: off)", 0.0, 1e6)
     # --- lawnmower peer, configuration L (uav_agent.lawnmower) ---------------------------
     lawnmower_spacing_m: float = _p(5.0, "m", "lane spacing of the lawnmower peer (about r_max: the "
                                     "swath of a straight pass)", 0.1, 1000.0)
-    lawnmower_lookahead_m: float = _p(3.0, "m", "pure-pursuit look-ahead of the lawnmower peer", 0.1, 100.0)
+    lawnmower_lookahead_m: float = _p(5.0, "m", "pure-pursuit look-ahead of the lawnmower peer", 0.1, 100.0)
     # --- dynamic weighting, Algorithm 1 ----------------------------------------------------
     f_safe: float = _p(1.1, "", "T_safe = f_safe T_danger + T_margin", 1.0, 100.0)
     t_margin_s: float = _p(15.0, "s", "T_margin of Algorithm 1 and eq. 11", 0.0, 36000.0)
@@ -187,7 +194,7 @@ class MissionParams:
         if self.sim_timeout_s <= self.agent_timeout_s:
             problems.append(f"sim_timeout_s={self.sim_timeout_s} must exceed agent_timeout_s="
                             f"{self.agent_timeout_s} (a tick may legally wait that long for a silent agent)")
-        if self.config == "D" and self.realloc_period_s < self.dt_s:
+        if self.reallocates and self.realloc_period_s < self.dt_s:
             problems.append(f"realloc_period_s={self.realloc_period_s} must be at least dt_s={self.dt_s}")
         if problems:
             raise ValueError("; ".join(problems))
@@ -222,9 +229,14 @@ class MissionParams:
         return sum(self.capacities)
 
     @property
+    def reallocates(self) -> bool:
+        """Whether the configuration reallocates exits during the mission (D and E)."""
+        return self.config in ("D", "E")
+
+    @property
     def round_ticks(self) -> int:
         """Ticks between allocation rounds (0: only the initial round)."""
-        if self.config != "D" or self.fixed_assignment:
+        if not self.reallocates or self.fixed_assignment:
             return 0
         return max(int(round(self.realloc_period_s / self.dt_s)), 1)
 

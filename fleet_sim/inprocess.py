@@ -31,10 +31,11 @@ def _overrides(p: MissionParams, extra: dict[str, Any]) -> list[Parameter]:
 class Fleet:
     """The nodes of one in-process mission, with what fault tests need to break them."""
 
-    def __init__(self, p: MissionParams, ctx: Context, out_dir: str):
+    def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = ""):
         self.p, self.ctx = p, ctx
         self.executor = SingleThreadedExecutor(context=ctx)
-        self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(p, {"out_dir": out_dir}))
+        self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
+            p, {"out_dir": out_dir, "wait_for_nodes": wait_for_nodes}))
         self.allocator: ExitAllocator | None = None
         self.allocators: list[ExitAllocator] = []
         self.start_allocator()
@@ -73,19 +74,21 @@ class Fleet:
 
 def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = None,
                   wall_timeout_s: float = 600.0, inspect: Callable | None = None,
-                  during: Callable | None = None, extra_nodes: Callable | None = None) -> dict:
+                  during: Callable | None = None, extra_nodes: Callable | None = None,
+                  wait_for_nodes: str = "") -> dict:
     """Fly mission ``p``; returns the simulator's summary plus ``wall_s`` and solve times.
 
     ``during(fleet)`` is called after every executor spin (fault injection);
     ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain);
-    ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed.
+    ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
+    ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder).
     """
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     fleet = None
     extras = []
     try:
-        fleet = Fleet(p, ctx, out_dir)
+        fleet = Fleet(p, ctx, out_dir, wait_for_nodes)
         extras = list(extra_nodes(ctx)) if extra_nodes else []
         for n in extras:
             fleet.executor.add_node(n)

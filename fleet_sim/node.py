@@ -44,6 +44,11 @@ class FleetSim(FleetNode):
         self.out_dir = self.declare_parameter(
             "out_dir", "", ParameterDescriptor(description="directory for trajectories.csv and "
                                                "summary.json ('' writes nothing)", read_only=True)).value
+        self.wait_for_nodes = [x for x in self.declare_parameter(
+            "wait_for_nodes", "", ParameterDescriptor(
+                description="comma-separated names of nodes besides the fleet (a recorder) that must "
+                            "read the status and every odometry before tick 0", read_only=True)
+        ).value.split(",") if x.strip()]
         self.scenario = make_scenario(self.p)
         self.world = FleetWorld(self.p, self.scenario)
         n = self.p.n_vehicles
@@ -84,19 +89,33 @@ class FleetSim(FleetNode):
         Reliable volatile topics only deliver to subscriptions matched before the publish, so
         every link tick 0 uses must exist first: each vehicle's odometry is read by its own
         agent and, at tick 0, by every peer; each agent's cooperation updates by every peer;
-        its cost row by the allocator; the status by everyone.
+        its cost row by the allocator; the status by everyone.  Readers are checked by node
+        name (FleetNode.readers_among), so other subscribers cannot stand in for them.  The
+        ``wait_for_nodes`` (a recorder) must read the clock, the status and every vehicle's
+        odometry, commands and cooperation updates.
         """
         n = self.p.n_vehicles
-        missing = []
+        agents = {topics.agent_node_name(i) for i in range(n)}
+        alloc = {topics.ALLOCATOR_NODE}
+        extra = set(self.wait_for_nodes)
+        missing: set[str] = set()
+
+        def need(topic: str, names: set[str]) -> None:
+            missing.update(names - self.readers_among(topic, names))
+
         for i in range(n):
-            if self.odom_pubs[i].get_subscription_count() < n or self.cmd_subs[i].get_publisher_count() < 1:
-                missing.append(topics.agent_node_name(i))
-            elif n > 1 and self.count_subscribers(topics.coop_update(i)) < n - 1:
-                missing.append(f"peers of {topics.agent_node_name(i)}")
-        if self.assign_sub.get_publisher_count() < 1 or self.status_pub.get_subscription_count() < n + 1 \
-                or any(self.count_subscribers(topics.exit_costs(i)) < 1 for i in range(n)):
-            missing.append(topics.ALLOCATOR_NODE)
-        return missing
+            me = topics.agent_node_name(i)
+            if not self.writers_among(topics.cmd_accel(i), {me}):
+                missing.add(me)
+            need(topics.odom(i), agents | extra)
+            need(topics.coop_update(i), (agents - {me}) | extra)
+            need(topics.cmd_accel(i), extra)
+            need(topics.exit_costs(i), alloc)
+        if not self.writers_among(topics.ASSIGNMENT, alloc):
+            missing |= alloc
+        need(topics.STATUS, agents | alloc | extra)
+        need(topics.CLOCK, extra)
+        return sorted(missing)
 
     def _publish_map(self) -> None:
         self.map_pub.publish(codec.encode_map(self.world.grid.G, self.p.d_grid,

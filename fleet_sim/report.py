@@ -16,6 +16,7 @@ import numpy as np
 
 from fleet_core.grid import ExplorationGrid
 
+from .markers import exit_colour
 from .world import CSV_HEADER
 
 
@@ -135,12 +136,44 @@ def summary_from_trajectories(p, path: str | os.PathLike) -> dict:
     return mission_summary(p, scenario, world, interrupted=True)
 
 
-def replay_map(cols: dict[str, np.ndarray], summary: dict) -> ExplorationGrid:
+def replay_map_by_tick(cols: dict[str, np.ndarray], summary: dict):
+    """Yield ``(tick, grid)`` after each recorded tick's map update, as the simulator made it:
+    every vehicle recorded at tick k observes from its position at k (the same grid object,
+    updated in place)."""
     grid = ExplorationGrid(summary["field_size_m"][0], summary["grid_spacing_m"], summary["r_max_m"])
-    for tick in np.unique(cols["tick"]):
-        sel = cols["tick"] == tick
+    ticks = cols["tick"]
+    for tick in np.unique(ticks):
+        sel = ticks == tick
         grid.observe(np.column_stack([cols["x"][sel], cols["y"][sel]]))
+        yield int(tick), grid
+
+
+def replay_map(cols: dict[str, np.ndarray], summary: dict) -> ExplorationGrid:
+    """The final map of a mission, replayed from its recorded positions."""
+    grid = ExplorationGrid(summary["field_size_m"][0], summary["grid_spacing_m"], summary["r_max_m"])
+    for _, grid in replay_map_by_tick(cols, summary):
+        pass
     return grid
+
+
+def draw_exits(ax, exits: np.ndarray, ball_radius: float, colours) -> list:
+    """Each exit as a hollow square with its reference ball (a circle of ``ball_radius``).
+
+    Returns the (square, ball) artists of each exit, so that an animation can recolour them
+    (:func:`set_exit_colour`)."""
+    from matplotlib.patches import Circle
+    artists = []
+    for (x, y), c in zip(exits, colours):
+        square, = ax.plot(x, y, "s", ms=11, mfc="none", mec=c, mew=2)
+        ball = ax.add_patch(Circle((x, y), ball_radius, fill=False, color=c, lw=0.8))
+        artists.append((square, ball))
+    return artists
+
+
+def set_exit_colour(artist: tuple, colour) -> None:
+    square, ball = artist
+    square.set_markeredgecolor(colour)
+    ball.set_edgecolor(colour)
 
 
 def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> Path:
@@ -159,7 +192,6 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
     im = ax.imshow(grid.G, origin="lower", extent=[0, grid.n * grid.d_grid, 0, grid.n * grid.d_grid],
                    cmap="Greys", vmin=0.0, vmax=1.8)   # G = 1 is mid-grey: every path colour stays visible
     fig.colorbar(im, ax=ax, shrink=0.7, label="exploration level G", ticks=[0, 0.25, 0.5, 0.75, 1.0])
-    colours = plt.get_cmap("tab10")
     for v in np.unique(cols["vehicle"]).astype(int):
         sel = cols["vehicle"] == v
         x, y, ex = cols["x"][sel], cols["y"][sel], cols["exit"][sel].astype(int)
@@ -168,17 +200,13 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
             seg = ex == e
             seg = seg | np.concatenate([[False], seg[:-1]])
             ax.plot(np.where(seg, x, np.nan), np.where(seg, y, np.nan), "-", lw=1.4,
-                    color=colours(int(e) % 10) if e >= 0 else "k")
+                    color=exit_colour(e, "k"))
         switch = np.flatnonzero(np.diff(ex) != 0) + 1
         ax.plot(x[switch], y[switch], "x", color="k", ms=8, mew=2)
         ax.plot(x[0], y[0], "o", color="k", ms=5)
-        ax.plot(x[-1], y[-1], "^", color=colours(int(ex[-1]) % 10) if ex[-1] >= 0 else "k", ms=7,
-                mec="k")
+        ax.plot(x[-1], y[-1], "^", color=exit_colour(ex[-1], "k"), ms=7, mec="k")
         ax.annotate(str(v), (x[0], y[0]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    for j, (x, y) in enumerate(exits):
-        ax.plot(x, y, "s", ms=11, mfc="none", mec=colours(j % 10), mew=2)
-        ax.add_patch(plt.Circle((x, y), summary.get("exit_ball_radius_m", 1.0), fill=False,
-                                color=colours(j % 10), lw=0.8))
+    draw_exits(ax, exits, summary.get("exit_ball_radius_m", 1.0), [exit_colour(j) for j in range(len(exits))])
     ax.set_xlim(0, L)
     ax.set_ylim(0, L)
     ax.set_aspect("equal")

@@ -54,8 +54,48 @@ def parse_args(argv):
     ap.add_argument("--list-params", action="store_true", help="print every parameter and exit")
     ap.add_argument("--dump-params", action="store_true",
                     help="print the mission's parameters as a ROS 2 parameter file and exit")
+    ap.add_argument("--record", action="store_true",
+                    help="record every topic into OUT/bag (rosbag2, MCAP); the mission waits for the recorder")
+    ap.add_argument("--rviz", action="store_true", help="also start fleet_viz: RViz markers on /fleet/markers")
+    ap.add_argument("--only", default=None, metavar="NODES",
+                    help="start only these nodes on this host: sim, allocator, agents, agent=I or agent=I-J, "
+                         "comma-separated (the others run elsewhere on the same ROS domain)")
+    ap.add_argument("--discovery", choices=("localhost", "subnet"), default=None,
+                    help="ROS 2 discovery range (default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost)")
+    ap.add_argument("--peers", default=None, metavar="HOSTS",
+                    help="static discovery peers (addresses or names, comma-separated) for networks "
+                         "without multicast; sets ROS_STATIC_PEERS")
     ap.add_argument("--quiet", action="store_true", help="no per-tick progress line")
     return ap.parse_args(argv)
+
+
+def parse_only(text: str | None, n: int) -> tuple[bool, bool, list[int]]:
+    """(simulator?, allocator?, agent ids) this host starts; everything without --only."""
+    if text is None:
+        return True, True, list(range(n))
+    sim = alloc = False
+    agents: set[int] = set()
+    for token in filter(None, (t.strip() for t in text.split(","))):
+        if token == "sim":
+            sim = True
+        elif token == "allocator":
+            alloc = True
+        elif token == "agents":
+            agents.update(range(n))
+        elif token.startswith("agent="):
+            lo, _, hi = token[6:].partition("-")
+            try:
+                ids = range(int(lo), int(hi or lo) + 1)
+            except ValueError:
+                raise ValueError(f"--only {token!r}: expected agent=I or agent=I-J") from None
+            if not ids or ids.start < 0 or ids.stop > n:
+                raise ValueError(f"--only {token!r}: agents are numbered 0..{n - 1}")
+            agents.update(ids)
+        else:
+            raise ValueError(f"--only {token!r}: expected sim, allocator, agents, agent=I or agent=I-J")
+    if not (sim or alloc or agents):
+        raise ValueError("--only names no node")
+    return sim, alloc, sorted(agents)
 
 
 def read_params_file(path: str) -> dict:
@@ -123,9 +163,14 @@ def ros_args(p: MissionParams, params_file: str | None, extra: dict) -> list[str
     return out
 
 
-def child_env() -> dict:
+def child_env(discovery: str | None = None, peers: str | None = None) -> dict:
     env = dict(os.environ)
+    if discovery is not None:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if peers:
+        # rmw's own variable: unicast discovery of these hosts, whatever the range
+        env["ROS_STATIC_PEERS"] = ";".join(x.strip() for x in peers.split(",") if x.strip())
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     env["PYTHONUNBUFFERED"] = "1"
     # one process per node already fills the cores; BLAS thread pools would oversubscribe them
@@ -181,6 +226,52 @@ def stop_all(procs: list[subprocess.Popen]) -> None:
         p.log.close()
 
 
+def fleet_node_names(p: MissionParams) -> set[str]:
+    return {"fleet_sim", "exit_allocator", *(f"uav_agent_{i}" for i in range(p.n_vehicles))}
+
+
+def wait_for_peers(p: MissionParams, local: set[str], env: dict, stop: dict) -> bool:
+    """A partial start (--only): wait until every fleet node is on the domain, saying who is
+    still missing, for at most startup_timeout_s.  Returns False (after one error line) on
+    timeout or a signal.
+
+    The nodes would wait for each other anyway (the simulator before tick 0, the agents for
+    the first tick); this is for the person at the terminal, who otherwise sees nothing
+    while another host is not up yet."""
+    import rclpy
+    from rclpy.context import Context
+    domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS") if k in env})
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("fleet_launcher_%d" % os.getpid(), context=ctx)
+    try:
+        expected = fleet_node_names(p)
+        t0 = time.monotonic()
+        said = None
+        while stop["sig"] is None:
+            missing = sorted(expected - set(node.get_node_names()))
+            if not missing:
+                print(f"all {len(expected)} fleet nodes are on ROS_DOMAIN_ID={domain} "
+                      f"({time.monotonic() - t0:.1f} s)", flush=True)
+                return True
+            if missing != said:
+                remote = [m for m in missing if m not in local]
+                print("waiting for " + ", ".join(missing) +
+                      (f" ({len(remote)} expected from other hosts)" if remote else ""), flush=True)
+                said = missing
+            if time.monotonic() - t0 > p.startup_timeout_s:
+                print(f"run_fleet.py: error: after {p.startup_timeout_s:.0f} s still missing on ROS_DOMAIN_ID="
+                      f"{domain}: {', '.join(missing)} (same domain, seed and --discovery on every host?)",
+                      file=sys.stderr)
+                return False
+            time.sleep(0.25)
+        return False
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
 def percentile_stats(values: list[float]) -> dict:
     import numpy as np
     if not values:
@@ -229,7 +320,7 @@ def print_summary(s: dict, out: Path) -> None:
           f"{'YES' if s['danger'] else 'no'})")
     print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +
           f"   mean {fmt(s['d_exit_mean_m'])} m")
-    if s.get("config") == "D" or max(s.get("exit_occupancy_final", [1])) > 1:
+    if s.get("config") in ("D", "E") or max(s.get("exit_occupancy_final", [1])) > 1:
         print("exits    " + "  ".join(f"#{j} {e['x']:.0f},{e['y']:.0f} cap {e['capacity']} holds "
                                       f"{s['exit_occupancy_final'][j]} (max {s['exit_occupancy_max'][j]})"
                                       for j, e in enumerate(s["exits"])))
@@ -255,6 +346,9 @@ def main(argv=None) -> int:
         p = MissionParams(**build_params(a))
         from fleet_sim.scenario import make_scenario
         make_scenario(p)               # an impossible scenario fails here, before any node starts
+        sim_here, alloc_here, agent_ids = parse_only(a.only, p.n_vehicles)
+        if (a.record or a.rviz) and not sim_here:
+            raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
     except ValueError as exc:
         print(f"run_fleet.py: error: {exc}", file=sys.stderr)
         return 2
@@ -267,7 +361,8 @@ def main(argv=None) -> int:
     logs.mkdir(parents=True, exist_ok=True)
     for stale in list(out.glob("agent_*.json")) + [out / "summary.json"]:
         stale.unlink(missing_ok=True)
-    env = child_env()
+    env = child_env(a.discovery, a.peers)
+    partial = a.only is not None
     stop = {"sig": None}
 
     def on_signal(signum, _frame):
@@ -278,19 +373,31 @@ def main(argv=None) -> int:
     sim_code = None
     try:
         pf = a.params_file
-        procs.append(start("fleet_sim", "fleet_sim.node", ros_args(p, pf, {"out_dir": str(out)}), logs, env))
-        procs.append(start("exit_allocator", "exit_allocator.node", ros_args(p, pf, {}), logs, env))
-        for i in range(p.n_vehicles):
+        sim = None
+        if a.record:      # first, so that it is there when the simulator looks for it
+            procs.append(start("fleet_recorder", "fleet_sim.recorder", ros_args(p, pf, {"out_dir": str(out)}),
+                               logs, env))
+        if sim_here:
+            sim = start("fleet_sim", "fleet_sim.node", ros_args(p, pf, {
+                "out_dir": str(out), "wait_for_nodes": "fleet_recorder" if a.record else ""}), logs, env)
+            procs.append(sim)
+        if alloc_here:
+            procs.append(start("exit_allocator", "exit_allocator.node", ros_args(p, pf, {}), logs, env))
+        if a.rviz:
+            procs.append(start("fleet_viz", "fleet_sim.viz_node", ros_args(p, pf, {}), logs, env))
+        for i in agent_ids:
             procs.append(start(f"uav_agent_{i}", "uav_agent.node",
                                ros_args(p, pf, {"vehicle_id": i, "out_dir": str(out)}) +
                                ["-r", f"__node:=uav_agent_{i}"], logs, env))
-        sim = procs[0]
-        print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}); "
-              f"logs in {logs}", flush=True)
-        while stop["sig"] is None and sim.poll() is None:
+        print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
+              f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
+        if partial and not wait_for_peers(p, {q.node_name for q in procs}, env, stop):
+            return 128 + int(stop["sig"]) if stop["sig"] is not None else 3      # stopped by finally
+        while stop["sig"] is None and (sim.poll() is None if sim is not None
+                                       else any(q.poll() is None for q in procs)):
             time.sleep(0.05)
         wall = time.monotonic() - t0
-        sim_code = sim.poll()
+        sim_code = sim.poll() if sim is not None else 0
         if stop["sig"] is None:
             # the others see the final status and leave on their own; after a simulator failure
             # they notice its silence within sim_timeout_s
@@ -302,6 +409,14 @@ def main(argv=None) -> int:
         stop_all(procs)
         for s, h in old.items():
             signal.signal(s, h)
+    if sim is None:
+        codes = {q.node_name: q.returncode for q in procs}
+        print(f"this host's nodes are done in {wall:.1f} s: " +
+              ", ".join(f"{name} exit {code}" for name, code in codes.items()) +
+              "; the simulator's host writes the mission's results")
+        if stop["sig"] is not None:
+            return 128 + int(stop["sig"])
+        return 0 if all(c == 0 for c in codes.values()) else 1
     interrupted = stop["sig"] is not None or sim_code != 0
     summary = finalise(out, p, wall, interrupted, sim_code)
     if summary is None:

@@ -26,7 +26,7 @@ from fleet_core.params import MissionParams
 
 from .mpc import feasible_interval
 
-HEADING_GAIN = 1.2          # 1/s: desired turn rate per rad of heading error
+STEER_MARGIN = 0.7          # of the time-optimal turn rate: one-second steps overshoot at 1
 
 
 def strip_lanes(strip: int, n_strips: int, p: MissionParams) -> np.ndarray:
@@ -97,7 +97,10 @@ class PurePursuit:
         p = self.p
         carrot = self._carrot(state[:2])
         err = float(wrap_angle(math.atan2(carrot[1] - state[1], carrot[0] - state[0]) - state[3]))
-        w_des = float(np.clip(HEADING_GAIN * err, -p.omega_max, p.omega_max))
+        # the fastest turn rate from which the heading can still settle on the bearing: the
+        # turn rate changes by at most domega_max per s, and a rate w takes w^2 / (2 domega_max)
+        # rad to bring to 0 (a plain proportional law overshoots and loops, measured)
+        w_des = math.copysign(min(p.omega_max, STEER_MARGIN * math.sqrt(2.0 * p.domega_max * abs(err))), err)
         av, bv = feasible_interval(np.array([state[2]]), p.v_min, p.v_max, p.dv_max, p.dt_s)
         aw, bw = feasible_interval(np.array([state[4]]), -p.omega_max, p.omega_max, p.domega_max, p.dt_s)
         u_v = float(np.clip((p.v_max - state[2]) / p.dt_s, av[0], bv[0]))

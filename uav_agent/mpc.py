@@ -35,7 +35,7 @@ from fleet_core.grid import f_expl
 from fleet_core.params import MissionParams
 
 from .costs import Problem, Weights, ball_distance, collision_penalty, evaluate, reference_path, \
-    smooth_norm, step_mask, terminal_step
+    smooth_norm, speed_reference, step_mask, terminal_step
 
 
 @contextlib.contextmanager
@@ -203,7 +203,7 @@ class MpcPlanner:
         j_expl = -w.expl * c_expl * ca.sum1(best - cells[:, 2])
         # eq. 8-9
         steps = ca.DM(np.arange(1, hp + 1)).T
-        j_mv = w.mv * ca.sum2((V - p.v_opt) ** 2 * mask)
+        j_mv = w.mv * ca.sum2((V - speed_reference(c_expl, p)) ** 2 * mask)
         j_mom = w.momega * ca.sum2(OM**2 * mask)
         j_mt = w.mt * c_mt * ca.sum2(smooth_norm(PX - ref[:, 0].T, PY - ref[:, 1].T, CASADI) * mask / steps)
         pxf = ca.dot(PX.T, term)

@@ -186,9 +186,14 @@ class UavAgent(FleetNode):
             self._solve(k, late)
             force = False
 
-    def _links_ready(self, peers: int) -> bool:
-        """Whether every subscriber of this agent's first messages is matched (see fleet_sim)."""
-        return self.cmd_pub.get_subscription_count() >= 1 and self.coop_pub.get_subscription_count() >= peers
+    def _links_ready(self, peers: list[int]) -> bool:
+        """Whether the simulator and every live peer read this agent's first messages: named in
+        the graph (not just counted, see fleet_sim) and matched by the publishers."""
+        names = {topics.agent_node_name(j) for j in peers}
+        return (self.readers_among(topics.cmd_accel(self.i), {topics.SIM_NODE}) == {topics.SIM_NODE}
+                and self.readers_among(topics.coop_update(self.i), names) == names
+                and self.cmd_pub.get_subscription_count() >= 1
+                and self.coop_pub.get_subscription_count() >= len(names))
 
     def _round_prepare(self, k: int) -> bool:
         """At an allocation round: send this vehicle's eq. 10 row once, then wait for the round's
@@ -199,7 +204,7 @@ class UavAgent(FleetNode):
         After tick 0, an allocator silent for ``peer_timeout_s`` is not waited for: the agent
         keeps the assignment it has.
         """
-        if k == 0 and not self._links_ready(len(self.status[0]) - 1):
+        if k == 0 and not self._links_ready([j for j in self.status[0] if j != self.i]):
             if self._links_since is None:
                 self._links_since = time.monotonic()
             if time.monotonic() - self._links_since < self.p.peer_timeout_s:

@@ -35,6 +35,19 @@ class FleetNode(Node):
             self.warn(key, f"dropped {what}: {exc}")
             return None
 
+    def readers_among(self, topic: str, names: set[str]) -> set[str]:
+        """The nodes of ``names`` that subscribe to ``topic`` (from the ROS graph).
+
+        Start-up checks ask who reads a topic, not how many: a viewer, a recorder or
+        ``ros2 topic echo`` subscribing early must not pass for a fleet node that is not
+        there yet (tick 0's reliable volatile messages would then be lost to it).
+        """
+        return {e.node_name for e in self.get_subscriptions_info_by_topic(topic)} & names
+
+    def writers_among(self, topic: str, names: set[str]) -> set[str]:
+        """The nodes of ``names`` that publish ``topic`` (from the ROS graph)."""
+        return {e.node_name for e in self.get_publishers_info_by_topic(topic)} & names
+
     def watch_simulator(self, sim_timeout_s: float, startup_timeout_s: float) -> None:
         """Leave (exit code 4) when the simulator stops ticking: no status for ``sim_timeout_s``
         once the mission runs, or none at all within ``startup_timeout_s``."""

@@ -1,0 +1,190 @@
+"""Smoke tests of the benchmark scripts and the campaign aggregation they rely on.
+
+The aggregation is checked against numbers computed by hand; the scripts end to end with
+tiny settings (2 missions of 20 s, 10 s scaling missions), so that the file stays well under
+a minute on a loaded 2-core machine.
+"""
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fleet_sim import campaign
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rec(config, seed, expl, danger, d_exit, min_sep):
+    return {"config": config, "seed": seed, "expl_pct": expl, "danger": danger, "d_exit_mean_m": d_exit,
+            "min_separation_m": min_sep}
+
+
+def test_mean_and_sample_std_by_hand():
+    # the textbook example: population std 2, sample std sqrt(32 / 7)
+    m, s = campaign.mean_std([2, 4, 4, 4, 5, 5, 7, 9])
+    assert m == pytest.approx(5.0)
+    assert s == pytest.approx(math.sqrt(32 / 7)) and s == pytest.approx(2.13809, abs=1e-5)
+    assert campaign.mean_std([3.5]) == (3.5, None)
+    assert campaign.mean_std([None, None]) == (None, None)
+
+
+def test_aggregation_and_markdown_rows_by_hand():
+    records = [
+        _rec("A", 1, 10.0, True, 1.0, 3.5),
+        _rec("A", 2, 20.0, False, None, 12.0),      # every vehicle lost: no d_exit
+        _rec("A", 3, 30.0, False, 3.0, 9.0),
+        _rec("E", 1, 55.0, False, 0.5, 9.0),
+        _rec("Z", 1, 99.0, True, 9.9, 0.1),         # not asked for: ignored
+    ]
+    rows = campaign.aggregate(records, ["A", "L", "E"])
+    a, l, e = rows
+    assert (a.config, a.missions) == ("A", 3)
+    assert a.expl_mean == pytest.approx(20.0) and a.expl_std == pytest.approx(10.0)
+    assert a.danger_pct == pytest.approx(100.0 / 3.0)
+    assert a.d_exit_mean == pytest.approx(2.0) and a.d_exit_std == pytest.approx(math.sqrt(2.0))
+    assert a.min_sep_min == pytest.approx(3.5)
+    assert l.missions == 0 and l.expl_mean is None and l.danger_pct is None
+    assert campaign.table_row(a) == "| A | 3 | 20.0 (10.0) | 20.9 (3.0) | 33.3 | 1.4 | 2.00 (1.41) | 4.2 (0.2) | 3.50 |"
+    # no paper figure for L or E, and no std from a single mission: dashes
+    assert campaign.table_row(e) == "| E | 1 | 55.0 (\u2013) | \u2013 | 0.0 | \u2013 | 0.50 (\u2013) | \u2013 | 9.00 |"
+    assert campaign.table_row(l) == "| L | 0 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 |"
+    table = campaign.markdown_table(rows).splitlines()
+    assert table[0] == campaign.TABLE_HEADER and table[1].count("---") == 9 and len(table) == 5
+
+
+def test_the_paper_figures_are_table_3():
+    assert campaign.PAPER_TABLE3["C"] == {"expl": (58.3, 3.2), "danger_pct": 11.4, "d_exit": (6.2, 1.7)}
+    assert set(campaign.PAPER_TABLE3) == {"A", "B", "C", "D"}
+    # the danger column counts missions out of 70 (D's 8.5 being 6/70 truncated)
+    for c, n in (("A", 1), ("B", 4), ("C", 8), ("D", 6)):
+        assert math.floor(1000 * n / 70) / 10 == campaign.PAPER_TABLE3[c]["danger_pct"]
+
+
+def test_mission_record_seeds_progress_and_atomic_files(tmp_path):
+    summary = {"config": "C", "seed": 4, "expl_pct": 57.5, "danger": False, "min_separation_m": float("inf"),
+               "min_separation_tick": -1, "d_exit_m": [0.5, float("nan"), 1.5], "d_exit_mean_m": 1.0,
+               "reassignments": [0, 2, 1], "lost_vehicles": [], "ticks": 300, "interrupted": False,
+               "wall_s": 12.5, "solve_ms": [1.0, 2.0, 3.0, 4.0], "solve_cpu_ms": [1.0, 1.0, 1.0, 5.0],
+               "params": {"duration_s": 300.0}}
+    r = campaign.mission_record(summary)
+    assert r["min_separation_m"] is None and r["d_exit_m"] == [0.5, None, 1.5]
+    assert r["d_exit_max_m"] == 1.5 and r["reassignments_total"] == 3 and r["vehicle_steps"] == 4
+    assert r["solve_ms_median"] == pytest.approx(2.5) and r["solve_cpu_ms_median"] == pytest.approx(1.0)
+    assert r["solve_ms_p95"] == pytest.approx(3.85)       # linear: position 0.95 * 3 = 2.85 -> 3 + 0.85
+    path = tmp_path / campaign.record_name("C", 4)
+    campaign.write_json_atomic(r, path)
+    assert campaign.load_record(path) == r and [f.name for f in tmp_path.iterdir()] == ["C_seed4.json"]
+    path.write_text("{trunc")
+    assert campaign.load_record(path) is None
+    assert campaign.param_differences({"duration_s": 20.0, "n": 4, "gone": 1}, {"duration_s": 300.0, "n": 4}) == \
+        ["duration_s 20.0 on disk, 300.0 now"]
+    # a parameter newer than the record counts at its default
+    assert campaign.param_differences({}, {"new": 2.0}, {"new": 2.0}) == []
+    assert campaign.param_differences({}, {"new": 3.0}, {"new": 2.0}) == ["new 2.0 on disk, 3.0 now"]
+    assert campaign.mission_seeds(5, 3) == [5, 6, 7]
+    # 2 missions done here in 30 s: 15 s each, 7 left -> 105 s
+    line = campaign.progress_line(3, 10, 30.0, 2, width=10)
+    assert line == "[###.......] 3/10  elapsed 30s  ETA 1m45s"
+    assert campaign.progress_line(0, 4, 5.0, 0, width=4).endswith("ETA ?")
+    assert campaign.fmt_duration(3725) == "1h02m"
+
+
+def _run(script, *args, timeout=120):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=str(ROOT), env=env)
+
+
+def test_campaign_end_to_end_and_resume(tmp_path, ros_domain):
+    out = tmp_path / "t3"
+    args = ["--configs", "C", "--missions", "2", "--seed", "1", "--set", "duration_s=20", "--workers", "2",
+            "--domain-base", str(ros_domain), "--out", str(out)]
+    r = _run("benchmark_table3.py", *args)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "0 done, 2 to run" in r.stdout
+    files = sorted((out / "missions").glob("*.json"))
+    assert [f.name for f in files] == ["C_seed1.json", "C_seed2.json"]
+    recs = [json.loads(f.read_text()) for f in files]
+    for seed, rec in zip((1, 2), recs):
+        assert rec["config"] == "C" and rec["seed"] == seed and rec["ticks"] == 20
+        assert rec["params"]["duration_s"] == 20.0 and rec["vehicle_steps"] == 4 * 20
+        assert 0.0 < rec["expl_pct"] < 100.0 and rec["solve_cpu_ms_median"] > 0.0
+        assert rec["danger"] == (rec["min_separation_m"] < 4.0)
+        assert rec["d_exit_mean_m"] == pytest.approx(sum(rec["d_exit_m"]) / 4)
+    mtimes = [f.stat().st_mtime_ns for f in files]
+
+    again = _run("benchmark_table3.py", *args)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "2 done, 0 to run" in again.stdout
+    assert [f.stat().st_mtime_ns for f in files] == mtimes
+
+    with open(out / "missions.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(row["config"], row["seed"]) for row in rows] == [("C", "1"), ("C", "2")]
+    assert [float(row["expl_pct"]) for row in rows] == pytest.approx([rec["expl_pct"] for rec in recs])
+    md = (out / "table3.md").read_text()
+    assert campaign.TABLE_HEADER in md
+    mean, std = campaign.mean_std([rec["expl_pct"] for rec in recs])
+    danger = 50.0 * sum(rec["danger"] for rec in recs)
+    row_c = next(line for line in md.splitlines() if line.startswith("| C |"))
+    assert row_c.startswith(f"| C | 2 | {mean:.1f} ({std:.1f}) | 58.3 (3.2) | {danger:.1f} | 11.4 |")
+    assert campaign.TABLE_HEADER in again.stdout and row_c in again.stdout      # printed too
+    assert (out / "table3.png").stat().st_size > 10_000
+
+    # the same --out with other parameters is refused, not mixed in
+    other = _run("benchmark_table3.py", *args[:-2], "--out", str(out), "--set", "dt_s=0.5")
+    assert other.returncode == 2 and "dt_s 1.0 on disk, 0.5 now" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("bad", [["--configs", "C,Q"], ["--set", "seed=4"], ["--missions", "0"],
+                                 ["--set", "duration_s=-3"], ["--workers", "two"]])
+def test_campaign_bad_arguments_exit_2_with_one_line(tmp_path, bad):
+    r = _run("benchmark_table3.py", "--out", str(tmp_path / "x"), *bad, timeout=30)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_bench_perf_tiny(tmp_path, ros_domain):
+    out = tmp_path / "perf.json"
+    r = _run("bench_perf.py", "--n", "2", "--duration", "10", "--sizes", "2,4", "--scaling-duration", "5",
+             "--domain-id", str(ros_domain), "--out", str(out), timeout=150)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads(out.read_text())
+    fleet = rep["fleet"]
+    assert fleet["ticks"] == 10 and fleet["inprocess"]["ticks"] == 10
+    rf = fleet["run_fleet"]
+    # from outside, the subprocess lasts longer than its own summary's wall time, itself longer than the loop
+    assert rf["subprocess_wall_s"] > rf["summary_wall_s"] > rf["loop_s"] > 0
+    assert set(rf["nodes"]) == {"fleet_sim", "exit_allocator", "uav_agent_0", "uav_agent_1"}
+    for name, node in rf["nodes"].items():
+        assert 30.0 < node["peak_rss_mib"] < 2000.0 and node["cpu_s"] > 0.1, name
+    for block in (rf["solve"], fleet["inprocess"]["solve"]):
+        assert block["vehicle_steps"] == 2 * 10
+        assert 0 < block["cpu_ms"]["median"] <= block["cpu_ms"]["p95"] <= block["cpu_ms"]["p99"]
+    assert [row["n"] for row in rep["scaling"]] == [2, 4]
+    for row in rep["scaling"]:
+        n = row["n"]
+        assert row["ticks"] == 5 and row["vehicle_steps"] == n * 5 and not row["interrupted"]
+        assert row["field_size_m"] == pytest.approx(78.0 * math.sqrt(n / 4))
+        assert row["per_vehicle_step_ms"] == pytest.approx(1000 * row["loop_s"] / (n * 5))
+        assert row["realtime_factor"] == pytest.approx(5 / row["loop_s"]) and row["realtime_factor"] > 0
+        assert row["solve_cpu_ms_median"] > 0 and row["peak_rss_mib"] > 50
+    micro = rep["micro"]
+    assert micro["source"] == "fleet" and micro["solve"]["vehicle_steps"] == 2 * 10
+    assert micro["solve"]["cpu_ms"]["median"] > 0
+    # the two vehicles of seed 1 stay farther apart than d_safe, so the millimetre rounding of the
+    # recorded peer paths cannot matter: the replay must give back every recorded command
+    assert micro["commands_reproduced"] == 2 * 10
+    assert "| n | field m | ticks |" in r.stdout and "uav_agent_1" in r.stdout
+
+
+def test_bench_perf_bad_arguments_exit_2_with_one_line():
+    for bad in (["--sizes", "4,0"], ["--sizes", "a"], ["--domain-id", "400"], ["--config", "Q"]):
+        r = _run("bench_perf.py", "--skip-fleet", *bad, timeout=30)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (bad, r.stderr)
