@@ -12,7 +12,7 @@
     seed: 1    # scenario seed (starts, headings, exits)
     scenario: 'random'    # random: the paper's protocol; crossing: Fig. 4, vehicles on a circle swap to the opposite side (exits fixed)
     allocation: 'hungarian'    # hungarian: optimal assignment of eq. 10 rows; fixed: vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)
-    config: 'C'    # A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), D: C with dynamic reallocation; E: ours, D with the e_* extensions; L: the lawnmower peer (uav_agent.lawnmower)
+    config: 'C'    # A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), D: C with dynamic reallocation; E: ours, D cruising at e_cruise_speed while exploring; L: the lawnmower peer (uav_agent.lawnmower)
     dt_s: 1.0    # sampling time of the MPC and of the lockstep simulator [s]
     v_min: 0.3    # minimum speed [m/s]
     v_opt: 0.7    # preferred speed [m/s]
@@ -41,8 +41,6 @@
     slot_pull: 5.0    # factor on Phi_mf for a vehicle sharing an exit (holds its loiter point against its partners' collision penalty)
     slot_settle_s: 20.0    # vehicles sharing an exit plan to reach their ring this long before the end [s]
     e_cruise_speed: 1.0    # E: reference speed of phi_mv while exploring (blended back to v_opt as C_expl falls) [m/s]
-    e_claim_peers: true    # E: cells a peer's predicted path will see count as explored in this vehicle's exploration term
-    e_frontier_weight: 1.0    # E: weight of the pull of the horizon's last point toward the nearest unexplored cell (0: off)
     lawnmower_spacing_m: 5.0    # lane spacing of the lawnmower peer (about r_max: the swath of a straight pass) [m]
     lawnmower_lookahead_m: 5.0    # pure-pursuit look-ahead of the lawnmower peer [m]
     f_safe: 1.1    # T_safe = f_safe T_danger + T_margin

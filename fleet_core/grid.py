@@ -77,24 +77,6 @@ class ExplorationGrid:
         keep = f > 0.0
         return idx[keep], f[keep]
 
-    def seen_from(self, positions: np.ndarray) -> np.ndarray:
-        """A copy of G as it would be after vehicles passed through ``positions`` (k, 2); G
-        itself is left alone (configuration E: what peers' predicted paths will see)."""
-        out = self.G.copy()
-        pts = np.asarray(positions, float).reshape(-1, 2)
-        if pts.size == 0:
-            return out
-        offs = np.arange(-self._reach, self._reach + 1)
-        cols = np.floor(pts[:, 0] / self.d_grid).astype(np.int64)[:, None, None] + offs[None, None, :]
-        rows = np.floor(pts[:, 1] / self.d_grid).astype(np.int64)[:, None, None] + offs[None, :, None]
-        cols, rows = np.broadcast_arrays(cols, rows)
-        inside = (cols >= 0) & (cols < self.n) & (rows >= 0) & (rows < self.n)
-        dx = (cols + 0.5) * self.d_grid - pts[:, 0, None, None]
-        dy = (rows + 0.5) * self.d_grid - pts[:, 1, None, None]
-        f = f_expl(np.hypot(dx, dy), self.r_max)
-        np.maximum.at(out.reshape(-1), (rows * self.n + cols)[inside], f[inside])
-        return out
-
     def observe(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Apply the §4.1 update for vehicles at ``positions`` (k, 2).
 

@@ -101,7 +101,7 @@ class MissionParams:
                          "vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)",
                          choices=("hungarian", "fixed"))
     config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), "
-                     "D: C with dynamic reallocation; E: ours, D with the e_* extensions; "
+                     "D: C with dynamic reallocation; E: ours, D cruising at e_cruise_speed while exploring; "
                      "L: the lawnmower peer (uav_agent.lawnmower)", choices=("A", "B", "C", "D", "E", "L"))
     dt_s: float = _p(1.0, "s", "sampling time of the MPC and of the lockstep simulator", 0.05, 10.0)
     # --- vehicle model, eq. 3 --------------------------------------------------------------
@@ -141,13 +141,9 @@ class MissionParams:
                           "point against its partners' collision penalty)", 1.0, 100.0)
     slot_settle_s: float = _p(20.0, "s", "vehicles sharing an exit plan to reach their ring this long "
                               "before the end", 0.0, 3600.0)
-    # --- configuration E, ours: D plus these (uav_agent.costs, "Configuration E") ---------
+    # --- configuration E, ours: D plus this (uav_agent.costs.speed_reference) -------------
     e_cruise_speed: float = _p(1.0, "m/s", "E: reference speed of phi_mv while exploring (blended "
                                "back to v_opt as C_expl falls)", 0.0, 100.0)
-    e_claim_peers: bool = _p(True, "", "E: cells a peer's predicted path will see count as explored "
-                             "in this vehicle's exploration term")
-    e_frontier_weight: float = _p(1.0, "", "E: weight of the pull of the horizon's last point toward "
-                                  "the nearest unexplored cell (0: off)", 0.0, 1e6)
     # --- lawnmower peer, configuration L (uav_agent.lawnmower) ---------------------------
     lawnmower_spacing_m: float = _p(5.0, "m", "lane spacing of the lawnmower peer (about r_max: the "
                                     "swath of a straight pass)", 0.1, 1000.0)

@@ -11,7 +11,7 @@ from fleet_core.params import MissionParams
 from fleet_core.slots import group_aims
 
 from .cost_to_go import DoubleIntegratorRows
-from .costs import Problem, allocation_row, frontier_map, k_d, mean_distance, neighbours_in_reach
+from .costs import Problem, allocation_row, k_d, mean_distance, neighbours_in_reach
 from .lawnmower import PurePursuit, assign_patterns
 from .mpc import MpcPlanner, Solution, candidate_inputs
 from .weighting import Balance, balance, time_bounds
@@ -126,15 +126,9 @@ class AgentCore:
                 return self._fly_pattern(state)
         # the lawnmower goes home as configuration A does: exit terms at full weight
         bal = Balance(0.0, 1.0, 1.0) if self.homing else balance(self.p.config, dist, plan_t, self.p)
-        levels, frontier = self.grid.G, None
-        if self.p.config == "E":
-            if self.p.e_claim_peers and others.size:
-                levels = self.grid.seen_from(others.reshape(-1, 2))
-            if self.p.e_frontier_weight > 0.0:
-                frontier = frontier_map(levels, self.p)
-        prob = Problem(state, np.asarray(target_xy, float), neighbours_in_reach(state, others, self.p), levels,
+        prob = Problem(state, np.asarray(target_xy, float), neighbours_in_reach(state, others, self.p), self.grid.G,
                        remaining, bal, plan_t, self.p.slot_ball_m if loiter else None,
-                       self.p.slot_pull if loiter else 1.0, frontier)
+                       self.p.slot_pull if loiter else 1.0)
         sol = self.planner.solve(prob)
         self.solve_ms.append(sol.solve_ms)
         self.solve_cpu_ms.append(sol.solve_cpu_ms)

@@ -62,8 +62,6 @@ class Weights:
     mt: float
     mf: float
     u: float
-    front: float = 0.0
-
 
     @staticmethod
     def from_params(p: MissionParams) -> "Weights":
@@ -79,7 +77,6 @@ class Weights:
             mt=p.w_mt / (hp * (p.v_max + p.v_opt) * dt),
             mf=p.w_mf / (p.v_max * hp * dt),
             u=p.w_u / (p.hc_steps * (p.dv_max**2 + p.domega_max**2)),
-            front=p.e_frontier_weight / (p.v_max * hp * dt) if p.config == "E" else 0.0,
         )
 
 
@@ -100,8 +97,12 @@ def speed_reference(c_expl, p: MissionParams):
 
     Why E flies faster: a pass explores a swath of about r_max per metre flown, so coverage
     per second grows with speed, and v_opt = 0.7 m/s leaves 30 % of v_max unused.  Back to v_opt
-    for homing, because a vehicle that reaches its exit at 1 m/s overshoots it (measured: 3.6
-    and 4.4 m misses on seed 1 with the cruise speed held to the end).
+    for homing, because a vehicle that comes in at 1 m/s overshoots its exit: with the cruise
+    speed held to the end (and used for Algorithm 1's and eq. 11's T_danger), seed 1 left two
+    vehicles 3.6 and 4.4 m from their exits; blended, every vehicle of seeds 1-7 ended within
+    0.7 m.  Also tried for E and dropped, no gain beyond the seed-to-seed spread on seeds 1-7:
+    counting cells under peers' predicted paths as explored, a pull of the horizon's end toward
+    the nearest unexplored cell, Hp = 30, T_margin = 5 s (which also cost 2.7-5.1 m misses).
     """
     if p.config != "E":
         return p.v_opt
@@ -185,7 +186,6 @@ class Problem:
     arrive_in: float | None = None
     ball: float | None = None          # reference ball radius (default: exit_ball_radius_m)
     pull: float = 1.0                  # factor on Phi_mf (vehicles sharing an exit, fleet_core.slots)
-    frontier: np.ndarray | None = None  # E: distance (m) from each cell to the nearest unexplored one
 
     @property
     def arrival_time(self) -> float:
@@ -262,30 +262,6 @@ def exploration_gain(px: np.ndarray, py: np.ndarray, grid: np.ndarray, p: Missio
     return np.bincount(live // width, weights=rise, minlength=ncand)[:ncand]
 
 
-def frontier_map(levels: np.ndarray, p: MissionParams) -> np.ndarray | None:
-    """Configuration E: distance (m) from each cell's centre to the nearest cell below half
-    explored (0 on such cells); None when no such cell is left."""
-    from scipy.ndimage import distance_transform_edt
-    explored = levels >= 0.5
-    if explored.all():
-        return None
-    return distance_transform_edt(explored) * p.d_grid
-
-
-def frontier_distance(px: np.ndarray, py: np.ndarray, frontier: np.ndarray, p: MissionParams) -> np.ndarray:
-    """Configuration E's pull beyond the horizon: the frontier distance (m) at the cell of each
-    point (points off the field take the nearest edge cell).
-
-    Why: eq. 7 only sees the Hp steps ahead.  Once everything within reach is explored its
-    gain is flat, and the vehicle drifts; this term points the end of the horizon at the
-    nearest unexplored ground.
-    """
-    n = frontier.shape[0]
-    col = np.clip(np.floor(px / p.d_grid).astype(np.int64), 0, n - 1)
-    row = np.clip(np.floor(py / p.d_grid).astype(np.int64), 0, n - 1)
-    return frontier[row, col]
-
-
 def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,
              with_parts: bool = False):
     """Total cost J = J_coll + J_expl + J_m (eq. 12) of candidate inputs ``u`` (C, Hc, 2).
@@ -320,8 +296,6 @@ def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,
     j_mf = prob.pull * w.mf * bal.c_mf * ball_distance(px[:, k] - prob.exit_xy[0], py[:, k] - prob.exit_xy[1],
                                             p.exit_ball_radius_m if prob.ball is None else prob.ball)
     total = j_coll + j_expl + j_mv + j_mom + j_mt + j_mf
-    if prob.frontier is not None and bal.c_expl > 0.0 and w.front > 0.0:
-        total = total + w.front * bal.c_expl * frontier_distance(px[:, k], py[:, k], prob.frontier, p)
     if not with_parts:
         return total
     parts = dict(coll=j_coll, expl=j_expl, mv=j_mv, momega=j_mom, mt=j_mt, mf=j_mf,
