@@ -54,13 +54,10 @@ class ExitAllocator(FleetNode):
 
     # -- inputs --------------------------------------------------------------------------
     def _on_exits(self, msg: Float64MultiArray) -> None:
-        got = self.decode("exits", "exits", codec.decode_exits, msg)
+        got = self.decode("exits", "exits", codec.decode_exits, msg, self.n_exits)
         if got is None:
             return
         exits, caps = got
-        if len(exits) != self.n_exits:
-            self.warn("exits", f"dropped exits: {len(exits)} exits, expected {self.n_exits}")
-            return
         self.exits, self.capacities = exits, caps
         self._try_solve()
 

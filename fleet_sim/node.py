@@ -64,6 +64,7 @@ class FleetSim(FleetNode):
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.status_pub = self.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
         self.exits_pub = self.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
+        self.initial_pub = self.create_publisher(Float64MultiArray, topics.INITIAL_STATES, qos.LATCHED)
         self.map_pub = self.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
         self.odom_pubs = [self.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)]
         self.cmd_subs = [self.create_subscription(AccelStamped, topics.cmd_accel(i),
@@ -77,6 +78,7 @@ class FleetSim(FleetNode):
             Path(self.out_dir).mkdir(parents=True, exist_ok=True)
             self._csv = TrajectoryWriter(Path(self.out_dir) / "trajectories.csv")
         self.exits_pub.publish(codec.encode_exits(self.scenario.exits, self.scenario.capacities))
+        self.initial_pub.publish(codec.encode_states(self.scenario.states))
         self._publish_map()
         self.timer = self.create_timer(0.01, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
@@ -88,11 +90,11 @@ class FleetSim(FleetNode):
 
         Reliable volatile topics only deliver to subscriptions matched before the publish, so
         every link tick 0 uses must exist first: each vehicle's odometry is read by its own
-        agent and, at tick 0, by every peer; each agent's cooperation updates by every peer;
+        agent; the cooperation updates by every agent;
         its cost row by the allocator; the status by everyone.  Readers are checked by node
         name (FleetNode.readers_among), so other subscribers cannot stand in for them.  The
-        ``wait_for_nodes`` (a recorder) must read the clock, the status and every vehicle's
-        odometry, commands and cooperation updates.
+        ``wait_for_nodes`` (a recorder) must read the clock, the status, the cooperation
+        updates and every vehicle's odometry and commands.
         """
         n = self.p.n_vehicles
         agents = {topics.agent_node_name(i) for i in range(n)}
@@ -107,12 +109,14 @@ class FleetSim(FleetNode):
             me = topics.agent_node_name(i)
             if not self.writers_among(topics.cmd_accel(i), {me}):
                 missing.add(me)
-            need(topics.odom(i), agents | extra)
-            need(topics.coop_update(i), (agents - {me}) | extra)
+            need(topics.odom(i), {me} | extra)
             need(topics.cmd_accel(i), extra)
             need(topics.exit_costs(i), alloc)
+            if self.p.round_ticks:            # the allocator reads positions at every round
+                need(topics.odom(i), alloc)
         if not self.writers_among(topics.ASSIGNMENT, alloc):
             missing |= alloc
+        need(topics.COOP, agents | extra)
         need(topics.STATUS, agents | alloc | extra)
         need(topics.CLOCK, extra)
         return sorted(missing)

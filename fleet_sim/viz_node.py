@@ -91,13 +91,10 @@ class FleetViz(FleetNode):
         return 0 <= tick <= min(upper, self.p.n_ticks)
 
     def _on_exits(self, msg: Float64MultiArray) -> None:
-        got = self.decode("exits", "exits", codec.decode_exits, msg)
+        got = self.decode("exits", "exits", codec.decode_exits, msg, self.p.exits_count)
         if got is None:
             return
         exits, caps = got
-        if len(exits) != self.p.exits_count:
-            self.warn("exits", f"dropped exits: {len(exits)} exits, expected {self.p.exits_count}")
-            return
         self.feed.set_exits(exits, caps)
         self._flush()
 

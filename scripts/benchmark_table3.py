@@ -79,7 +79,7 @@ def parse_args(argv):
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a mission parameter for every mission (repeatable)")
     ap.add_argument("--domain-base", type=int, default=None,
-                    help="ROS domain of worker 0; worker w uses base + w (default $ROS_DOMAIN_ID, else 100)")
+                    help="ROS domain of worker 0; worker w uses base + w (default $ROS_DOMAIN_ID, else 210: clear of the 1-200 the test suite draws from)")
     ap.add_argument("--mission-timeout", type=float, default=600.0,
                     help="wall seconds after which a mission is abandoned (default 600)")
     ap.add_argument("--keep-runs", action="store_true",
@@ -122,7 +122,7 @@ def plan_campaign(a) -> dict:
         seed_spec.check(s)
     env_domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
     try:
-        base = a.domain_base if a.domain_base is not None else int(env_domain or 100)
+        base = a.domain_base if a.domain_base is not None else int(env_domain or 210)
     except ValueError:
         raise ValueError(f"ROS_DOMAIN_ID={env_domain!r}: expected a whole number") from None
     workers = a.workers

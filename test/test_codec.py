@@ -80,10 +80,13 @@ def test_rows_assignment_exits_status():
     assert rnd == 30 and ex.tolist() == [2, -1, 0]
     with pytest.raises(codec.MessageError):
         codec.decode_assignment(Int32MultiArray(data=[0, 5, 0, 1]), 3, 3)
-    exits, caps = codec.decode_exits(codec.encode_exits(np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([1, 2])))
+    msg = codec.encode_exits(np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([1, 2]))
+    with pytest.raises(codec.MessageError, match="2 exits, expected 3"):    # another mission's exits
+        codec.decode_exits(msg, 3)
+    exits, caps = codec.decode_exits(msg, 2)
     assert exits.tolist() == [[1.0, 2.0], [3.0, 4.0]] and caps.tolist() == [1, 2]
     with pytest.raises(codec.MessageError):
-        codec.decode_exits(Float64MultiArray(data=[1.0, 2.0, 0.0]))
+        codec.decode_exits(Float64MultiArray(data=[1.0, 2.0, 0.0]), 1)
     assert codec.decode_status(codec.encode_status(7, codec.RUNNING, [2, 0]), 4) == (7, codec.RUNNING, [0, 2])
     for data in ([7, 9], [7, 0, 4], [7, 0, 1, 1], [-1, 0]):
         with pytest.raises(codec.MessageError):
@@ -95,3 +98,14 @@ def test_map_encoding():
     msg = codec.encode_map(G, 2.5, codec.tick_to_stamp(3, 1.0))
     assert (msg.info.width, msg.info.height, msg.info.resolution) == (2, 2, 2.5)
     assert list(msg.data) == [0, 50, 100, 25]
+
+
+def test_initial_states_round_trip_and_validation():
+    states = np.arange(15.0).reshape(3, 5) / 7.0
+    msg = codec.encode_states(states)
+    assert [d.label for d in msg.layout.dim] == ["vehicles", "x_y_v_psi_omega"]
+    assert np.array_equal(codec.decode_states(msg, 3), states)
+    with pytest.raises(codec.MessageError, match="expected 5 x 4"):
+        codec.decode_states(msg, 4)
+    with pytest.raises(codec.MessageError):
+        codec.decode_states(Float64MultiArray(data=[math.nan] * 15), 3)

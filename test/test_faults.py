@@ -81,19 +81,20 @@ class Stranger:
             "odom": [nd.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)],
             "cmd": [nd.create_publisher(AccelStamped, topics.cmd_accel(i), qos.RELIABLE) for i in range(n)],
             "path": [nd.create_publisher(PathMsg, topics.predicted_path(i), qos.RELIABLE) for i in range(n)],
-            "update": [nd.create_publisher(Float64MultiArray, topics.coop_update(i), qos.RELIABLE) for i in range(n)],
+            "update": [nd.create_publisher(Float64MultiArray, topics.COOP, qos.fleet_reliable(n))] * n,
             "row": [nd.create_publisher(Float64MultiArray, topics.exit_costs(i), qos.LATCHED) for i in range(n)],
         }
         self.status = nd.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
         self.assign = nd.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.exits = nd.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
+        self.initial = nd.create_publisher(Float64MultiArray, topics.INITIAL_STATES, qos.LATCHED)
         self.clock = nd.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         self.map = nd.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
         self.k = 0
         self.replay: dict = {}          # first real messages seen, replayed later: stamps from the past
         nd.create_subscription(Int32MultiArray, topics.STATUS, lambda m: self.replay.setdefault("status", m),
                                qos.RELIABLE)
-        nd.create_subscription(Float64MultiArray, topics.coop_update(0),
+        nd.create_subscription(Float64MultiArray, topics.COOP,
                                lambda m: self.replay.setdefault("update", m), qos.RELIABLE)
         nd.create_subscription(Odometry, topics.odom(0), lambda m: self.replay.setdefault("odom", m), qos.RELIABLE)
         nd.create_timer(0.1, self.burst)          # ~500 bad messages a second across the topics
@@ -115,8 +116,6 @@ class Stranger:
             plan = np.ones((22, 2))
             self.pubs["update"][i].publish(Float64MultiArray(data=[float(i), 1.0, 3.0]))     # too short
             self.pubs["update"][i].publish(codec.encode_coop_update(99, 1, plan, np.array([1]), np.array([0.5])))
-            self.pubs["update"][i].publish(codec.encode_coop_update((i + 1) % n, 1, plan, np.array([1]),
-                                                                    np.array([0.5])))   # someone else's
             self.pubs["update"][i].publish(codec.encode_coop_update(i, future, plan, np.array([1]), np.array([1.0])))
             self.pubs["update"][i].publish(codec.encode_coop_update(i, 1, plan, np.array([5]), np.array([math.nan])))
             self.pubs["update"][i].publish(codec.encode_coop_update(i, 1, np.ones((5, 2)), np.array([1]),
@@ -139,6 +138,7 @@ class Stranger:
         self.assign.publish(Int32MultiArray(data=[0] + [n + 5] * n))
         self.assign.publish(codec.encode_assignment(future, np.arange(n)))
         self.exits.publish(Float64MultiArray(data=[1.0, math.nan]))
+        self.initial.publish(Float64MultiArray(data=[1.0] * (5 * self.n - 1)))            # one number short
         self.clock.publish(Clock())
         self.map.publish(OccupancyGrid())
 

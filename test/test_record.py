@@ -213,12 +213,12 @@ def test_a_recorded_mission_reads_back_as_flown(ros_domain, tmp_path):
     rows_per_vehicle = [int(np.sum(cols["vehicle"] == i)) for i in range(n)]
     assert rows_per_vehicle == [ticks + 1] * n
     want = {topics.CLOCK: ticks + 1, topics.STATUS: ticks + 1, topics.EXITS: 1, topics.ASSIGNMENT: 1,
-            topics.MAP: 1 + math.ceil(ticks / 10)}
+            topics.INITIAL_STATES: 1, topics.MAP: 1 + math.ceil(ticks / 10), topics.COOP: n * ticks}
     for i in range(n):
         want |= {topics.odom(i): rows_per_vehicle[i], topics.exit_costs(i): 1}
-        # the agent's own topics (command, plan, cooperation update): one per tick it solved
+        # the agent's own topics (command, plan): one per tick it solved
         want |= {name: ticks for name in counts if name.startswith(f"/uav_{i}/") and name not in want}
-    assert counts == want and counts[topics.cmd_accel(0)] == ticks and len(counts) >= 5 + 4 * n
+    assert counts == want and counts[topics.cmd_accel(0)] == ticks and len(counts) >= 7 + 3 * n
     assert meta["message_count"] == sum(want.values())
     # the odometry of every tick is the simulator's record of it
     for i in range(n):

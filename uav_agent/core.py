@@ -54,6 +54,7 @@ class AgentCore:
         self.refined = 0
         self.pilot: PurePursuit | None = None         # configuration L until it heads home
         self.homing = False
+        self.pattern_ticks = 0                         # ticks flown by the lawnmower pilot
 
     def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray, own: int | None = None) -> None:
         """Fix k_d from eq. 13 with every vehicle's start and every exit; in configuration L,
@@ -139,6 +140,7 @@ class AgentCore:
         """Configuration L before homing: the pure-pursuit lawnmower (uav_agent.lawnmower)."""
         t0, c0 = time.perf_counter(), time.thread_time()
         u0, states = self.pilot.predict(state)
+        self.pattern_ticks += 1
         u = np.zeros((self.p.hc_steps, 2))
         u[0] = u0
         sol = Solution(u, states, 0.0, 0.0, False, 1000.0 * (time.perf_counter() - t0),

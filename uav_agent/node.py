@@ -2,8 +2,8 @@
 
 Tick k is solved once the agent holds, for every vehicle the simulator lists as live: its
 own state of tick k, and each peer's cooperation update of tick k-1 (its predicted
-positions and grid delta; at tick 0:
-each peer's state, and the first assignment).  Data is buffered by tick and only what
+positions and grid delta, on the fleet-wide ``/fleet/coop_update``; at tick 0: every peer's
+initial state, latched on ``/fleet/initial_states``, and the first assignment).  Data is buffered by tick and only what
 belongs to the tick being solved is used, so the outcome does not depend on message
 arrival order.  A peer silent for ``peer_timeout_s`` is planned around with its last known
 prediction.  After solving, the agent publishes its cooperation update (its predicted
@@ -63,25 +63,21 @@ class UavAgent(FleetNode):
         self._links_since: float | None = None
         self._round_since = 0.0
         n = self.p.n_vehicles
-        peers = [j for j in range(n) if j != vid]
 
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
         # for people and tools (RViz, a recorder); the fleet itself reads the coop updates
         self.path_pub = self.create_publisher(PathMsg, topics.predicted_path(vid), qos.RELIABLE)
-        self.coop_pub = self.create_publisher(Float64MultiArray, topics.coop_update(vid), qos.RELIABLE)
+        self.coop_pub = self.create_publisher(Float64MultiArray, topics.COOP, qos.fleet_reliable(n))
         # latched: an allocator that (re)starts late still finds every agent's latest row
         self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.LATCHED)
         self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         self.create_subscription(Int32MultiArray, topics.ASSIGNMENT, self._on_assignment, qos.LATCHED_READER)
-        # peers' states are needed only at tick 0 (before any path exists); dropped after it
-        self.peer_odom_subs = [self.create_subscription(Odometry, topics.odom(j),
-                                                        lambda m, j=j: self._on_odom(j, m), qos.RELIABLE)
-                               for j in peers]
-        for j in peers:
-            self.create_subscription(Float64MultiArray, topics.coop_update(j),
-                                     lambda m, j=j: self._on_update(j, m), qos.RELIABLE)
+        # the peers' start, for tick 0 (before any of their plans exists)
+        self.create_subscription(Float64MultiArray, topics.INITIAL_STATES, self._on_initial_states,
+                                 qos.LATCHED_READER)
+        self.create_subscription(Float64MultiArray, topics.COOP, self._on_update, qos.fleet_reliable(n))
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
 
@@ -100,8 +96,6 @@ class UavAgent(FleetNode):
             return
         if vehicle == self.i:
             self.own[tick] = state
-        elif tick == 0:
-            self.peer_states[vehicle] = state
         self._try_solve()
 
     def _on_status(self, msg: Int32MultiArray) -> None:
@@ -122,7 +116,7 @@ class UavAgent(FleetNode):
         self._try_solve()
 
     def _on_exits(self, msg: Float64MultiArray) -> None:
-        got = self.decode("exits", "exits", codec.decode_exits, msg)
+        got = self.decode("exits", "exits", codec.decode_exits, msg, self.p.exits_count)
         if got is None:
             return
         exits, _ = got
@@ -141,16 +135,21 @@ class UavAgent(FleetNode):
         self.assignments[rnd] = exit_of
         self._try_solve()
 
-    def _on_update(self, sender: int, msg: Float64MultiArray) -> None:
-        got = self.decode(f"update{sender}", f"cooperation update on uav_{sender}'s topic", codec.decode_coop_update,
+    def _on_initial_states(self, msg: Float64MultiArray) -> None:
+        got = self.decode("initial", "initial states", codec.decode_states, msg, self.p.n_vehicles)
+        if got is None:
+            return
+        self.peer_states = {j: got[j] for j in range(self.p.n_vehicles) if j != self.i}
+        self._try_solve()
+
+    def _on_update(self, msg: Float64MultiArray) -> None:
+        got = self.decode("update", "cooperation update", codec.decode_coop_update,
                           msg, self.p.n_vehicles, self.p.hp_steps + 1, self.core.grid.n_cells)
         if got is None:
             return
         peer, tick, xy, idx, levels = got
-        if peer != sender:
-            self.warn(f"update{sender}", f"dropped cooperation update on uav_{sender}'s topic claiming to be "
-                      f"uav_{peer}'s")
-            return
+        if peer == self.i:
+            return                            # its own, looped back by the shared topic
         # a peer publishes tick k's update while this agent is at tick k or k+1
         if self.next_tick - 1 <= tick <= self.next_tick:
             self.updates.setdefault(peer, {})[tick] = (xy, idx, levels)
@@ -166,8 +165,7 @@ class UavAgent(FleetNode):
             return ["own state/status/exits"], []
         peers = [j for j in self.status[k] if j != self.i]
         if k == 0:
-            late = [j for j in peers if j not in self.peer_states]
-            return [], late
+            return (["peers' initial states"] if not self.peer_states and peers else []), []
         late = [j for j in peers if (k - 1) not in self.updates.get(j, {})]
         return [], late
 
@@ -191,7 +189,7 @@ class UavAgent(FleetNode):
         the graph (not just counted, see fleet_sim) and matched by the publishers."""
         names = {topics.agent_node_name(j) for j in peers}
         return (self.readers_among(topics.cmd_accel(self.i), {topics.SIM_NODE}) == {topics.SIM_NODE}
-                and self.readers_among(topics.coop_update(self.i), names) == names
+                and self.readers_among(topics.COOP, names) == names
                 and self.cmd_pub.get_subscription_count() >= 1
                 and self.coop_pub.get_subscription_count() >= len(names))
 
@@ -258,10 +256,6 @@ class UavAgent(FleetNode):
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         self.plans.append([k, np.round(sol.states[:, :2], 3).tolist()])
         self.cmd_pub.publish(codec.encode_cmd(self.i, k, sol.u[0], dt))
-        if k == 0:
-            for sub in self.peer_odom_subs:
-                self.destroy_subscription(sub)
-            self.peer_odom_subs = []
         self.next_tick = k + 1
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]

@@ -19,6 +19,8 @@ message.  Encodings of the multi-array topics (all indices 0-based):
 * assignment, ``Int32MultiArray``: ``[round, exit_of_vehicle_0 .. exit_of_vehicle_{n-1}]``,
   ``data_offset = 1``; -1 for a vehicle without an exit (lost).
 * exits, ``Float64MultiArray``: rows ``(x, y, capacity)``; dims ``exits`` x ``x_y_capacity``.
+* initial states, ``Float64MultiArray``: rows ``(x, y, v, psi, omega)``, one per vehicle; dims
+  ``vehicles`` x ``x_y_v_psi_omega``.
 * status, ``Int32MultiArray``: ``[tick, phase, live_id ...]``, ``data_offset = 2``; phase is
   :data:`RUNNING`, :data:`ENDED` (the final tick, no command expected) or :data:`ABORTED`.
 
@@ -242,15 +244,33 @@ def encode_exits(exits: np.ndarray, capacities: np.ndarray) -> Float64MultiArray
     return msg
 
 
-def decode_exits(msg: Float64MultiArray) -> tuple[np.ndarray, np.ndarray]:
+def decode_exits(msg: Float64MultiArray, n_exits: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mission's ``n_exits`` exits (positions (n_exits, 2), capacities)."""
     data = _finite(msg.data, "exits")
     if data.size == 0 or data.size % 3:
         raise MessageError(f"exits message of {data.size} numbers is not rows of (x, y, capacity)")
+    if data.size != 3 * n_exits:
+        raise MessageError(f"{data.size // 3} exits, expected {n_exits}")
     rows = data.reshape(-1, 3)
     caps = rows[:, 2]
     if np.any(caps < 1) or np.any(caps != np.round(caps)):
         raise MessageError("exit capacities must be whole numbers >= 1")
     return rows[:, :2].copy(), caps.astype(np.int64)
+
+
+def encode_states(states: np.ndarray) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    _layout(msg, [("vehicles", len(states)), ("x_y_v_psi_omega", 5)], 0)
+    msg.data = np.asarray(states, dtype=float).ravel().tolist()
+    return msg
+
+
+def decode_states(msg: Float64MultiArray, n_vehicles: int) -> np.ndarray:
+    """Every vehicle's state (n, 5) at the start of the mission."""
+    data = _finite(msg.data, "initial states")
+    if data.size != 5 * n_vehicles:
+        raise MessageError(f"initial states of {data.size} numbers, expected 5 x {n_vehicles} vehicles")
+    return data.reshape(n_vehicles, 5)
 
 
 def encode_status(tick: int, phase: int, live: list[int]) -> Int32MultiArray:

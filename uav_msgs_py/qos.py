@@ -14,6 +14,16 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+def fleet_reliable(n_vehicles: int) -> QoSProfile:
+    """RELIABLE for a topic every vehicle publishes on once a tick (``/fleet/coop_update``).
+
+    KEEP_LAST depth is per reader across all writers of a keyless topic, so it must hold a
+    few ticks of the whole fleet's messages, or a reader busy solving would lose the oldest.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(50, 4 * n_vehicles),
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 

@@ -8,7 +8,6 @@ topic                      type                              publisher     QoS
 /uav_<i>/odom              nav_msgs/Odometry                 fleet_sim     RELIABLE
 /uav_<i>/cmd_accel         geometry_msgs/AccelStamped        uav_agent     RELIABLE
 /uav_<i>/predicted_path    nav_msgs/Path                     uav_agent     RELIABLE
-/uav_<i>/coop_update       std_msgs/Float64MultiArray        uav_agent     RELIABLE
 /uav_<i>/exit_costs        std_msgs/Float64MultiArray        uav_agent     LATCHED
 =========================  ================================  ============  =============
 
@@ -18,6 +17,8 @@ Fleet-wide:
 /clock                     rosgraph_msgs/Clock               fleet_sim     RELIABLE
 /fleet/status              std_msgs/Int32MultiArray          fleet_sim     RELIABLE
 /fleet/exits               std_msgs/Float64MultiArray        fleet_sim     LATCHED
+/fleet/initial_states      std_msgs/Float64MultiArray        fleet_sim     LATCHED
+/fleet/coop_update         std_msgs/Float64MultiArray        uav_agent     qos.fleet_reliable(n)
 /fleet/map                 nav_msgs/OccupancyGrid            fleet_sim     LATCHED
 /fleet/assignment          std_msgs/Int32MultiArray          exit_allocator LATCHED
 /fleet/markers             visualization_msgs/MarkerArray    fleet_viz     RELIABLE
@@ -29,6 +30,10 @@ MAP_FRAME = "map"
 CLOCK = "/clock"
 STATUS = "/fleet/status"
 EXITS = "/fleet/exits"
+INITIAL_STATES = "/fleet/initial_states"
+# every agent's tick share, on one topic: each agent then holds one subscription for all its
+# peers instead of n - 1, so what an agent's executor waits on does not grow with the fleet
+COOP = "/fleet/coop_update"
 MAP = "/fleet/map"
 ASSIGNMENT = "/fleet/assignment"
 MARKERS = "/fleet/markers"          # RViz view of the fleet (fleet_sim.viz_node), one array per tick
@@ -59,11 +64,6 @@ def cmd_accel(i: int) -> str:
 
 def predicted_path(i: int) -> str:
     return f"{vehicle_ns(i)}/predicted_path"
-
-
-def coop_update(i: int) -> str:
-    """What peers plan with each tick: predicted positions and grid delta (codec)."""
-    return f"{vehicle_ns(i)}/coop_update"
 
 
 def exit_costs(i: int) -> str:
