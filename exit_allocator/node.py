@@ -49,7 +49,6 @@ class ExitAllocator(FleetNode):
             if self.p.round_ticks:
                 self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
                                          qos.RELIABLE)
-        self.last_tick = -1
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
 
     # -- inputs --------------------------------------------------------------------------
@@ -62,19 +61,10 @@ class ExitAllocator(FleetNode):
         self._try_solve()
 
     def _on_status(self, msg: Int32MultiArray) -> None:
-        got = self.decode("status", "status", codec.decode_status, msg, self.p.n_vehicles)
+        got = self.follow_status(msg, self.p.n_vehicles, self.p.n_ticks)
         if got is None:
             return
         tick, phase, live = got
-        # the simulator's status comes tick after tick: only the current or the next is legal
-        # (the first one, for an allocator started late, must be a running tick of the mission)
-        legal = (phase == codec.RUNNING and 0 <= tick < self.p.n_ticks) if self.last_tick < 0 \
-            else self.last_tick <= tick <= self.last_tick + 1
-        if not legal:
-            self.warn("statustick", f"dropped status for tick {tick} (phase {phase}) after tick {self.last_tick}")
-            return
-        self.last_tick = tick
-        self.heard_tick(tick)
         if phase != codec.RUNNING:
             self.done = True
             return

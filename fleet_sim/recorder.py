@@ -74,7 +74,6 @@ class FleetRecorder(FleetNode):
         self.offered: dict[str, list[Qos]] = {}     # topic -> publishers' profiles when subscribed
         self.running = False                        # a /clock was recorded
         self._skipped: set[str] = set()
-        self._last_tick = -1
         self._end_at: float | None = None
         self._last_write = time.monotonic()
         self._last_discover = -1e9
@@ -149,19 +148,10 @@ class FleetRecorder(FleetNode):
 
     # -- the end -------------------------------------------------------------------------
     def _on_status(self, msg: Int32MultiArray) -> None:
-        got = self.decode("status", "status", codec.decode_status, msg, self.p.n_vehicles)
+        got = self.follow_status(msg, self.p.n_vehicles, self.p.n_ticks)
         if got is None:
             return
         tick, phase, _ = got
-        # only the simulator's next status is believed (as the allocator does): the first one a
-        # running tick of the mission, then the same tick or the one after
-        legal = (phase == codec.RUNNING and 0 <= tick < self.p.n_ticks) if self._last_tick < 0 \
-            else self._last_tick <= tick <= self._last_tick + 1
-        if not legal:
-            self.warn("statustick", f"ignored status for tick {tick} (phase {phase}) after tick {self._last_tick}")
-            return
-        self._last_tick = tick
-        self.heard_tick(tick)
         if phase != codec.RUNNING and self._end_at is None:
             self._end_at = time.monotonic()
             self.get_logger().info(f"mission {'ended' if phase == codec.ENDED else 'aborted'} at tick {tick}")

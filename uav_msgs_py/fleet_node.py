@@ -19,6 +19,7 @@ class FleetNode(Node):
         self.done = False
         self.exit_code = 0
         self._warned: dict[str, float] = {}
+        self.last_tick = -1               # the latest legal status tick (follow_status)
 
     def warn(self, key: str, text: str, every_s: float = WARN_EVERY_S) -> None:
         """Log a warning at most once per ``every_s`` for each ``key`` (per topic, per peer)."""
@@ -34,6 +35,23 @@ class FleetNode(Node):
         except codec.MessageError as exc:
             self.warn(key, f"dropped {what}: {exc}")
             return None
+
+    def follow_status(self, msg, n_vehicles: int, n_ticks: int) -> tuple[int, int, list[int]] | None:
+        """Decode a status of a node that may join a running mission (the allocator, a
+        recorder): (tick, phase, live ids), or None after a warning if it is malformed or out of
+        turn.  The simulator's status comes tick after tick: the first one believed must be a
+        running tick of the mission, then only the same tick or the next."""
+        got = self.decode("status", "status", codec.decode_status, msg, n_vehicles)
+        if got is None:
+            return None
+        tick, phase, _ = got
+        last = self.last_tick
+        if not ((phase == codec.RUNNING and 0 <= tick < n_ticks) if last < 0 else last <= tick <= last + 1):
+            self.warn("statustick", f"dropped status for tick {tick} (phase {phase}) after tick {last}")
+            return None
+        self.last_tick = tick
+        self.heard_tick(tick)
+        return got
 
     def readers_among(self, topic: str, names: set[str]) -> set[str]:
         """The nodes of ``names`` that subscribe to ``topic`` (from the ROS graph).
