@@ -26,7 +26,12 @@ It prints, and writes as JSON with ``--out``:
    node had.  The recorded mission is the fleet mission above, or with ``--skip-fleet`` the
    first mission of the scaling sweep.  Solve times there are free of the other nodes'
    contention (but not of other users of the machine: the CPU time is the robust figure).
-3. **scaling** (``--skip-scaling``): in-process missions of n = ``--sizes`` vehicles (4, 8, 16,
+3. **scaling** (``--skip-scaling``; ``--scaling-mode`` picks one or both kinds).  Through
+   ``run_fleet.py`` (one process per node, as on a real fleet): each agent process's CPU time per
+   tick once running (all its threads: rclpy, DDS and the solve, from ``agent_<i>.json``), what
+   one vehicle's computer pays per step, and the real-time factor; the n agents share this
+   machine's cores, so the real-time factor falls with n while the per-vehicle cost should not.
+   In-process (one executor for the whole fleet): missions of n = ``--sizes`` vehicles (4, 8, 16,
    32, 64) with n exits on a field of side 78 sqrt(n / 4) m (the paper's density, 4 vehicles on
    78 m), ``--scaling-duration`` s each (60: long enough for every per-tick cost to settle,
    short enough for the whole sweep to take minutes, not hours, at n = 64).  For each:
@@ -36,7 +41,7 @@ It prints, and writes as JSON with ``--out``:
    listed too.
 
 Every in-process mission runs in a fresh ``spawn`` process (rclpy and fork do not mix) on ROS
-domain ``--domain-id`` (default $ROS_DOMAIN_ID, else 100); the run_fleet mission too, one after
+domain ``--domain-id`` (default $ROS_DOMAIN_ID, else 212: clear of the 1-200 the test suite draws from); the run_fleet mission too, one after
 the other.  BLAS thread pools are held to one thread, as run_fleet.py does for its nodes.
 A bad argument exits 2 with one line.
 """
@@ -94,11 +99,14 @@ def parse_args(argv):
                     help="fleet sizes of the scaling sweep (default 4,8,16,32,64)")
     ap.add_argument("--scaling-duration", type=float, default=60.0,
                     help="mission time of each scaling mission in s (default 60)")
+    ap.add_argument("--scaling-mode", choices=("both", "processes", "inprocess"), default="both",
+                    help="scaling missions through run_fleet.py (one process per node: what each vehicle "
+                         "pays), in-process (one executor for the whole fleet), or both (default)")
     ap.add_argument("--skip-fleet", action="store_true", help="no run_fleet / in-process fleet mission")
     ap.add_argument("--skip-scaling", action="store_true", help="no scaling sweep")
     ap.add_argument("--skip-micro", action="store_true", help="no single-core planning microbenchmark")
     ap.add_argument("--domain-id", type=int, default=None,
-                    help="ROS domain of every mission (default $ROS_DOMAIN_ID, else 100)")
+                    help="ROS domain of every mission (default $ROS_DOMAIN_ID, else 212: clear of the 1-200 the test suite draws from)")
     ap.add_argument("--out", default=None, metavar="FILE.json", help="also write the figures as JSON")
     ap.add_argument("--runs-dir", default=None, metavar="DIR",
                     help="keep the missions' files here (default: a temporary directory, removed at the end)")
@@ -111,7 +119,7 @@ def check_args(a) -> dict:
     from fleet_sim.scenario import make_scenario
     env_domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
     try:
-        domain = a.domain_id if a.domain_id is not None else int(env_domain or 100)
+        domain = a.domain_id if a.domain_id is not None else int(env_domain or 212)
     except ValueError:
         raise ValueError(f"ROS_DOMAIN_ID={env_domain!r}: expected a whole number") from None
     if not 0 <= domain <= MAX_DOMAIN_ID:
@@ -190,6 +198,7 @@ def run_fleet_measured(p, out_dir: Path, domain: int) -> dict:
     """run_fleet.py as a subprocess, timed, its children's peak memory and CPU polled."""
     cmd = [sys.executable, str(ROOT / "scripts" / "run_fleet.py"), "--n", str(p.n_vehicles),
            "--duration", repr(p.duration_s), "--seed", str(p.seed), "--config", p.config,
+           "--exits", str(p.n_exits), "--set", f"field_size_m={p.field_size_m!r}",
            "--quiet", "--out", str(out_dir)]
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     nodes: dict[int, dict] = {}
@@ -238,6 +247,18 @@ def loop_seconds_from_log(path: Path) -> float | None:
     if "fleet ready: tick 0" in stamps and "mission complete" in stamps:
         return stamps["mission complete"] - stamps["fleet ready: tick 0"]
     return None
+
+
+def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
+    """Each agent process's CPU time per tick once running (all its threads: rclpy, DDS, the
+    solve), from agent_<i>.json: what one vehicle's computer pays per step."""
+    out = []
+    for f in sorted(out_dir.glob("agent_*.json")):
+        stats = json.loads(f.read_text())
+        ticks = stats.get("ticks_solved", 0) - 1
+        if stats.get("loop_cpu_s") is not None and ticks > 0:
+            out.append(1000.0 * stats["loop_cpu_s"] / ticks)
+    return out
 
 
 def solve_times_from_agents(out_dir: Path) -> tuple[list[float], list[float]]:
@@ -455,7 +476,39 @@ def run_all(a, plan: dict, report: dict, tmp: Path) -> int:
         print(stats_line("run_fleet.py agents", wall, cpu))
         print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))
 
-    if plan["scaling"]:
+    if plan["scaling"] and a.scaling_mode in ("both", "processes"):
+        print(f"\nscaling sweep through run_fleet.py (one process per node), config {a.config}, "
+              f"{a.scaling_duration:g} s missions, field 78 sqrt(n/4) m, n exits:", flush=True)
+        rows = []
+        for p in plan["scaling"]:
+            run_dir = tmp / f"procs_n{p.n_vehicles}"
+            m = run_fleet_measured(p, run_dir, domain)
+            s = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
+            per = agent_cpu_per_tick_ms(run_dir)
+            loop = loop_seconds_from_log(run_dir / "logs" / "fleet_sim.log")
+            sim = m["nodes"].get("fleet_sim", {})
+            agents_rss = [r["peak_rss_mib"] for name, r in m["nodes"].items()
+                          if name.startswith("uav_agent_") and "peak_rss_mib" in r]
+            rows.append({"n": p.n_vehicles, "field_size_m": p.field_size_m, "exit_code": m["exit_code"],
+                         "ticks": s.get("ticks"), "lost_vehicles": len(s.get("lost_vehicles", [])),
+                         "agent_cpu_ms_per_tick_median": percentiles(per)["median"],
+                         "agent_cpu_ms_per_tick_max": percentiles(per)["max"],
+                         "sim_cpu_s": sim.get("cpu_s"), "loop_s": loop,
+                         "realtime_factor": p.duration_s / loop if loop else None,
+                         "subprocess_wall_s": m["subprocess_wall_s"],
+                         "agent_peak_rss_mib_median": percentiles(agents_rss)["median"]})
+            print(f"  n = {p.n_vehicles}: exit {m['exit_code']}, loop {_f(loop, 1)} s, "
+                  f"{m['subprocess_wall_s']:.1f} s in all", flush=True)
+        report["scaling_processes"] = rows
+        print("\n| n | field m | ticks | agent CPU ms per tick, median (max) | loop s | real-time factor "
+              "| wall s with start-up | agent peak MiB |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for r in rows:
+            print(f"| {r['n']} | {r['field_size_m']:.0f} | {r['ticks']} | {_f(r['agent_cpu_ms_per_tick_median'])} "
+                  f"({_f(r['agent_cpu_ms_per_tick_max'])}) | {_f(r['loop_s'], 1)} | {_f(r['realtime_factor'], 1)} "
+                  f"| {r['subprocess_wall_s']:.1f} | {_f(r['agent_peak_rss_mib_median'], 0)} |")
+
+    if plan["scaling"] and a.scaling_mode in ("both", "inprocess"):
         print(f"\nscaling sweep (in-process, config {a.config}, {a.scaling_duration:g} s missions, "
               f"field 78 sqrt(n/4) m, n exits):", flush=True)
         rows = []

@@ -153,7 +153,7 @@ def test_campaign_bad_arguments_exit_2_with_one_line(tmp_path, bad):
 def test_bench_perf_tiny(tmp_path, ros_domain):
     out = tmp_path / "perf.json"
     r = _run("bench_perf.py", "--n", "2", "--duration", "10", "--sizes", "2,4", "--scaling-duration", "5",
-             "--domain-id", str(ros_domain), "--out", str(out), timeout=150)
+             "--domain-id", str(ros_domain), "--out", str(out), timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     rep = json.loads(out.read_text())
     fleet = rep["fleet"]
@@ -175,6 +175,13 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert row["per_vehicle_step_ms"] == pytest.approx(1000 * row["loop_s"] / (n * 5))
         assert row["realtime_factor"] == pytest.approx(5 / row["loop_s"]) and row["realtime_factor"] > 0
         assert row["solve_cpu_ms_median"] > 0 and row["peak_rss_mib"] > 50
+    assert [row["n"] for row in rep["scaling_processes"]] == [2, 4]
+    for row in rep["scaling_processes"]:
+        assert row["exit_code"] == 0 and row["ticks"] == 5 and row["lost_vehicles"] == 0
+        # one agent process's CPU per tick: at least its solve, and not more than a tick of two cores
+        assert 0.5 < row["agent_cpu_ms_per_tick_median"] < 2000.0
+        assert row["agent_cpu_ms_per_tick_median"] <= row["agent_cpu_ms_per_tick_max"]
+        assert row["realtime_factor"] == pytest.approx(5 / row["loop_s"])
     micro = rep["micro"]
     assert micro["source"] == "fleet" and micro["solve"]["vehicle_steps"] == 2 * 10
     assert micro["solve"]["cpu_ms"]["median"] > 0

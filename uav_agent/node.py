@@ -50,6 +50,10 @@ class UavAgent(FleetNode):
         self.core = AgentCore(self.p, vid)
         self.next_tick = 0
         self.plans: list = []          # what agent_<i>.json keeps of each solve, for figures
+        # process CPU time (all threads: rclpy, DDS, the solve) at the first and latest solve's end,
+        # what this vehicle costs per tick once running (bench_perf.py's scaling sweep)
+        self._cpu_first: float | None = None
+        self._cpu_last: float | None = None
         self.exits: np.ndarray | None = None
         self.assignments: dict[int, np.ndarray] = {}           # round -> exit of every vehicle
         self.exit_of: np.ndarray | None = None                  # the assignment in force
@@ -255,6 +259,9 @@ class UavAgent(FleetNode):
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         self.plans.append([k, np.round(sol.states[:, :2], 3).tolist()])
+        self._cpu_last = time.process_time()
+        if self._cpu_first is None:
+            self._cpu_first = self._cpu_last
         self.cmd_pub.publish(codec.encode_cmd(self.i, k, sol.u[0], dt))
         self.next_tick = k + 1
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
@@ -291,6 +298,8 @@ class UavAgent(FleetNode):
         return {"vehicle": self.i, "ticks_solved": len(self.core.solve_ms), "refined": self.core.refined,
                 "solve_ms": np.round(self.core.solve_ms, 4).tolist(),
                 "solve_cpu_ms": np.round(self.core.solve_cpu_ms, 4).tolist(),
+                # process CPU seconds from the end of the first solve to the end of the last one
+                "loop_cpu_s": None if self._cpu_first is None else self._cpu_last - self._cpu_first,
                 # [tick, [[x, y] per predicted step, current position first]] per solved tick
                 "plans": self.plans}
 
