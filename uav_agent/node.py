@@ -81,7 +81,8 @@ class UavAgent(FleetNode):
         # the peers' start, for tick 0 (before any of their plans exists)
         self.create_subscription(Float64MultiArray, topics.INITIAL_STATES, self._on_initial_states,
                                  qos.LATCHED_READER)
-        self.create_subscription(Float64MultiArray, topics.COOP, self._on_update, qos.fleet_reliable(n))
+        self.coop_sub = self.create_subscription(Float64MultiArray, topics.COOP, self._on_updates,
+                                                 qos.fleet_reliable(n))
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
 
@@ -146,7 +147,13 @@ class UavAgent(FleetNode):
         self.peer_states = {j: got[j] for j in range(self.p.n_vehicles) if j != self.i}
         self._try_solve()
 
-    def _on_update(self, msg: Float64MultiArray) -> None:
+    def _on_updates(self, msg: Float64MultiArray) -> None:
+        """The peers' updates of a tick arrive together: take them all, then try the tick."""
+        self._take_update(msg)
+        self.drain(self.coop_sub, self._take_update)
+        self._try_solve()
+
+    def _take_update(self, msg: Float64MultiArray) -> None:
         got = self.decode("update", "cooperation update", codec.decode_coop_update,
                           msg, self.p.n_vehicles, self.p.hp_steps + 1, self.core.grid.n_cells)
         if got is None:
@@ -157,7 +164,6 @@ class UavAgent(FleetNode):
         # a peer publishes tick k's update while this agent is at tick k or k+1
         if self.next_tick - 1 <= tick <= self.next_tick:
             self.updates.setdefault(peer, {})[tick] = (xy, idx, levels)
-            self._try_solve()
         elif tick > self.next_tick:
             self.warn(f"updatefuture{peer}", f"dropped cooperation update of uav_{peer} for tick {tick}: "
                       f"expected {self.next_tick - 1} or {self.next_tick}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 
 from . import codec
@@ -35,6 +36,26 @@ class FleetNode(Node):
         except codec.MessageError as exc:
             self.warn(key, f"dropped {what}: {exc}")
             return None
+
+    def drain(self, sub, handle, limit: int = 10_000) -> None:
+        """Hand ``handle`` every message already queued on ``sub``, in arrival order.
+
+        The executor takes one message per wake-up, and each wake-up rebuilds the wait set of
+        every entity of the node (about 1 ms here); on a topic every vehicle writes each tick
+        that made an agent's cost per tick grow with the fleet.  Called from the
+        subscription's callback, this takes the rest of a burst at once, through the handle
+        rclpy's own executor takes messages with (if that internal API is ever missing, the
+        executor simply delivers them one by one, as before).
+        """
+        try:
+            with sub.handle:
+                for _ in range(limit):
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if got is None:
+                        return
+                    handle(got[0])
+        except (AttributeError, InvalidHandle):
+            return
 
     def follow_status(self, msg, n_vehicles: int, n_ticks: int) -> tuple[int, int, list[int]] | None:
         """Decode a status of a node that may join a running mission (the allocator, a
