@@ -158,6 +158,14 @@ class FleetSim(FleetNode):
         return self.assignments[max(self.assignments)] if self.assignments else None
 
     def _on_cmd(self, vehicle: int, msg: AccelStamped) -> None:
+        """A tick's commands arrive together: take every one already queued, then try the tick
+        (FleetNode.drain: one executor wake-up for the burst, not one per vehicle)."""
+        self._take_cmd(vehicle, msg)
+        for j, sub in enumerate(self.cmd_subs):
+            self.drain(sub, lambda m, j=j: self._take_cmd(j, m))
+        self._try_advance()
+
+    def _take_cmd(self, vehicle: int, msg: AccelStamped) -> None:
         got = self.decode(f"cmd{vehicle}", f"command for uav_{vehicle}", codec.decode_cmd, msg, vehicle, self.p.dt_s)
         if got is None:
             return
@@ -165,7 +173,6 @@ class FleetSim(FleetNode):
         if self.phase != "running" or vehicle not in self.world.live or tick != self.world.tick:
             return
         self._cmds[vehicle] = u
-        self._try_advance()
 
     def _try_advance(self, late_ok: bool = False) -> None:
         """Advance once every live command of this tick is in and the tick's round is decided.

@@ -194,12 +194,12 @@ def children_of(pid: int) -> list[int]:
     return kids
 
 
-def run_fleet_measured(p, out_dir: Path, domain: int) -> dict:
+def run_fleet_measured(p, out_dir: Path, domain: int, extra: tuple[str, ...] = ()) -> dict:
     """run_fleet.py as a subprocess, timed, its children's peak memory and CPU polled."""
     cmd = [sys.executable, str(ROOT / "scripts" / "run_fleet.py"), "--n", str(p.n_vehicles),
            "--duration", repr(p.duration_s), "--seed", str(p.seed), "--config", p.config,
            "--exits", str(p.n_exits), "--set", f"field_size_m={p.field_size_m!r}",
-           "--quiet", "--out", str(out_dir)]
+           "--quiet", "--out", str(out_dir), *extra]
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     nodes: dict[int, dict] = {}
     log = open(out_dir.parent / f"{out_dir.name}_run_fleet.out", "w")
@@ -482,7 +482,9 @@ def run_all(a, plan: dict, report: dict, tmp: Path) -> int:
         rows = []
         for p in plan["scaling"]:
             run_dir = tmp / f"procs_n{p.n_vehicles}"
-            m = run_fleet_measured(p, run_dir, domain)
+            # n processes importing rclpy, numpy and CasADi share two cores: start-up takes about
+            # 1.5 s of CPU per node, past the default startup_timeout_s at n = 64
+            m = run_fleet_measured(p, run_dir, domain, ("--set", f"startup_timeout_s={60.0 + 10.0 * p.n_vehicles}"))
             s = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
             per = agent_cpu_per_tick_ms(run_dir)
             loop = loop_seconds_from_log(run_dir / "logs" / "fleet_sim.log")
