@@ -176,6 +176,11 @@ def set_exit_colour(artist: tuple, colour) -> None:
     ball.set_edgecolor(colour)
 
 
+def _or_none(value, digits: int) -> str:
+    """A figure for a title or a line; 'n/a' where there is none (one vehicle has no separation)."""
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
 def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> Path:
     """Final exploration map, trajectories coloured by assigned exit, starts and exits."""
     import matplotlib
@@ -220,8 +225,8 @@ def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> P
         ax.plot([], [], "kx", ms=8, mew=2, label="reassignment")
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     ax.set_title(f"config {summary['config']}, seed {summary['seed']}: Expl {summary['expl_pct']:.1f} %, "
-                 f"min sep {summary['min_separation_m']:.1f} m, mean d_exit "
-                 f"{dex if dex is None else round(dex, 2)} m", fontsize=9)
+                 f"min sep {_or_none(summary['min_separation_m'], 1)} m, mean d_exit "
+                 f"{_or_none(dex, 2)} m", fontsize=9)
     path = out_dir / filename
     fig.tight_layout()
     fig.savefig(path, dpi=110)

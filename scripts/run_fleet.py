@@ -316,7 +316,7 @@ def print_summary(s: dict, out: Path) -> None:
     print(f"mission  config {s['config']}  seed {s['seed']}  {s['n_vehicles']} UAVs  "
           f"{s['duration_s']:.0f} s  {'INTERRUPTED' if s['interrupted'] else 'complete'}")
     print(f"Expl     {s['expl_pct']:.1f} %")
-    print(f"min sep  {s['min_separation_m']:.2f} m  (danger below {s['d_danger_m']} m: "
+    print(f"min sep  {fmt(s['min_separation_m'])} m  (danger below {s['d_danger_m']} m: "
           f"{'YES' if s['danger'] else 'no'})")
     print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +
           f"   mean {fmt(s['d_exit_mean_m'])} m")

@@ -116,3 +116,12 @@ def test_plot_mission_redraws_and_refuses_a_bad_directory(tmp_path, ros_domain):
     r = subprocess.run([sys.executable, str(plot), str(tmp_path / "nowhere")], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "has no summary.json" in r.stderr
+
+
+def test_a_single_vehicle_mission_has_no_separation_and_still_reports(tmp_path, ros_domain):
+    r = run(["--n", "1", "--duration", "5", "--quiet", "--out", str(tmp_path / "one")], tmp_path, ros_domain)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert s["min_separation_m"] is None and not s["danger"] and s["ticks"] == 5
+    assert "min sep  n/a m" in r.stdout and (tmp_path / "one" / "mission.png").stat().st_size > 1000
+
