@@ -230,14 +230,16 @@ def fleet_node_names(p: MissionParams) -> set[str]:
     return {"fleet_sim", "exit_allocator", *(f"uav_agent_{i}" for i in range(p.n_vehicles))}
 
 
-def wait_for_peers(p: MissionParams, local: set[str], env: dict, stop: dict) -> bool:
+def wait_for_peers(p: MissionParams, procs: list, env: dict, stop: dict) -> bool:
     """A partial start (--only): wait until every fleet node is on the domain, saying who is
     still missing, for at most startup_timeout_s.  Returns False (after one error line) on
     timeout or a signal.
 
     The nodes would wait for each other anyway (the simulator before tick 0, the agents for
     the first tick); this is for the person at the terminal, who otherwise sees nothing
-    while another host is not up yet."""
+    while another host is not up yet.  A node seen once counts as there (a short mission can
+    be over, and its nodes gone, before this watcher has discovered them all), and the wait
+    ends as soon as one of this host's nodes is done."""
     import rclpy
     from rclpy.context import Context
     domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
@@ -247,10 +249,15 @@ def wait_for_peers(p: MissionParams, local: set[str], env: dict, stop: dict) -> 
     node = rclpy.create_node("fleet_launcher_%d" % os.getpid(), context=ctx)
     try:
         expected = fleet_node_names(p)
+        local = {q.node_name for q in procs}
+        seen: set[str] = set()
         t0 = time.monotonic()
         said = None
         while stop["sig"] is None:
-            missing = sorted(expected - set(node.get_node_names()))
+            seen |= set(node.get_node_names())
+            missing = sorted(expected - seen)
+            if any(q.poll() is not None for q in procs):
+                return True                    # the mission ran (or a node failed): main() takes over
             if not missing:
                 print(f"all {len(expected)} fleet nodes are on ROS_DOMAIN_ID={domain} "
                       f"({time.monotonic() - t0:.1f} s)", flush=True)
@@ -391,7 +398,7 @@ def main(argv=None) -> int:
                                ["-r", f"__node:=uav_agent_{i}"], logs, env))
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
               f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
-        if partial and not wait_for_peers(p, {q.node_name for q in procs}, env, stop):
+        if partial and not wait_for_peers(p, procs, env, stop):
             return 128 + int(stop["sig"]) if stop["sig"] is not None else 3      # stopped by finally
         while stop["sig"] is None and (sim.poll() is None if sim is not None
                                        else any(q.poll() is None for q in procs)):

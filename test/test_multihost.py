@@ -24,8 +24,10 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=20)
 
 
-@pytest.fixture
-def two_hosts():
+@pytest.fixture(params=["multicast", "static"])
+def two_hosts(request):
+    """Two namespaces; with "multicast" a multicast route on the link (SUBNET discovery), with
+    "static" none, so that only ROS_STATIC_PEERS can join them."""
     if shutil.which("ip") is None:
         pytest.skip("no `ip` command (iproute2) to create network namespaces")
     if os.geteuid() != 0:
@@ -44,14 +46,14 @@ def two_hosts():
             _ip("-n", ns, "addr", "add", addr, "dev", dev)
             _ip("-n", ns, "link", "set", dev, "up")
             _ip("-n", ns, "link", "set", "lo", "up")
-            # DDS discovery is multicast (SPDP); give it a route over the link
-            _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)
+            if request.param == "multicast":      # SUBNET discovery (SPDP) needs a route over the link
+                _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)
     except subprocess.CalledProcessError as exc:
         for ns in made:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         pytest.skip(f"cannot create network namespaces here: {exc.stderr.strip() or exc}")
     try:
-        yield a, b
+        yield a, b, request.param
     finally:
         for ns in made:                     # deleting a namespace removes its end of the veth
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
@@ -78,27 +80,30 @@ def _finish(proc, timeout=240):
 
 
 def test_a_mission_split_across_two_hosts_flies_as_on_one(two_hosts, tmp_path, ros_domain):
-    ns_a, ns_b = two_hosts
+    ns_a, ns_b, how = two_hosts
     t0 = time.monotonic()
     code, log = _finish(_fleet([], tmp_path / "one", ros_domain))
     one_wall = time.monotonic() - t0
     assert code == 0, log
     t0 = time.monotonic()
+    if how == "multicast":
+        net_a = net_b = ["--discovery", "subnet"]
+    else:                                   # no multicast: each host names the other
+        net_a, net_b = ["--peers", "198.18.0.2"], ["--peers", "198.18.0.1"]
     # the agents' host first: the split start must wait for the other host, and say so
-    agents = _fleet(["--only", "agents", "--discovery", "subnet"], tmp_path / "b", ros_domain, ns_b)
+    agents = _fleet(["--only", "agents", *net_b], tmp_path / "b", ros_domain, ns_b)
     time.sleep(1.0)
-    sim = _fleet(["--only", "sim,allocator", "--discovery", "subnet"], tmp_path / "a", ros_domain, ns_a)
+    sim = _fleet(["--only", "sim,allocator", *net_a], tmp_path / "a", ros_domain, ns_a)
     code_a, log_a = _finish(sim)
     code_b, log_b = _finish(agents)
     split_wall = time.monotonic() - t0
     assert code_a == 0 and code_b == 0, log_a + log_b
     assert "waiting for" in log_b and "expected from other hosts" in log_b
-    assert "all 5 fleet nodes are on" in log_a and "all 5 fleet nodes are on" in log_b
     assert "the simulator's host writes the mission's results" in log_b
     assert (tmp_path / "a" / "trajectories.csv").read_text() == (tmp_path / "one" / "trajectories.csv").read_text()
     assert not (tmp_path / "b" / "trajectories.csv").exists()
     assert sorted(p.name for p in (tmp_path / "b").glob("agent_*.json")) == [f"agent_{i}.json" for i in range(3)]
-    print(f"one host {one_wall:.1f} s, two namespaces {split_wall:.1f} s")
+    print(f"{how}: one host {one_wall:.1f} s, two namespaces {split_wall:.1f} s")
 
 
 def test_a_missing_host_is_named_and_times_out(tmp_path, ros_domain):
