@@ -337,8 +337,11 @@ def print_summary(s: dict, out: Path) -> None:
         print("lost     " + ", ".join(f"uav_{x['vehicle']} at tick {x['tick']}" for x in s["lost_vehicles"]))
     c = s["mpc_solve_cpu_ms"]
     print(f"wall     {s['wall_s']:.1f} s")
-    print(f"MPC      per vehicle-step, wall ms: median {fmt(m['median'])}  p95 {fmt(m['p95'])}  "
-          f"max {fmt(m['max'])};  CPU ms: median {fmt(c['median'])}  p95 {fmt(c['p95'])}")
+    if m["median"] is None:
+        print("MPC      n/a here (no agent_<i>.json in the output: the agents ran on other hosts)")
+    else:
+        print(f"MPC      per vehicle-step, wall ms: median {fmt(m['median'])}  p95 {fmt(m['p95'])}  "
+              f"max {fmt(m['max'])};  CPU ms: median {fmt(c['median'])}  p95 {fmt(c['p95'])}")
     print(f"output   {out}")
 
 
