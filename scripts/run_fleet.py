@@ -27,6 +27,9 @@ if str(ROOT) not in sys.path:
 from fleet_core.params import MissionParams, all_specs, parse_overrides  # noqa: E402
 
 STOP_GRACE_S = (2.0, 1.5, 1.0)     # after SIGINT, after SIGTERM, after SIGKILL
+# rmw_fastrtps's LOCALHOST range probes the unicast ports of 32 participant indices; with 34
+# participants on one host the last two never discovered each other (measured, n = 32 agents)
+LOCALHOST_PARTICIPANTS = 32
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -373,6 +376,11 @@ def main(argv=None) -> int:
         stale.unlink(missing_ok=True)
     env = child_env(a.discovery, a.peers)
     partial = a.only is not None
+    local_nodes = int(sim_here) + int(alloc_here) + len(agent_ids) + int(a.record) + int(a.rviz)
+    if env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and local_nodes > LOCALHOST_PARTICIPANTS:
+        print(f"run_fleet.py: warning: {local_nodes} nodes on this host, but Fast DDS's localhost discovery "
+              f"reaches {LOCALHOST_PARTICIPANTS} participants: the last ones may never discover each other "
+              f"(measured with 34); split the fleet across hosts or use --discovery subnet", file=sys.stderr)
     stop = {"sig": None}
 
     def on_signal(signum, _frame):
