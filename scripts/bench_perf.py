@@ -393,6 +393,14 @@ def _f(v, digits=2) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+def print_table(headers: list[str], rows: list[list]) -> None:
+    """A markdown table of right-aligned columns, after a blank line."""
+    print("\n| " + " | ".join(headers) + " |")
+    print("|" + " ---: |" * len(headers))
+    for row in rows:
+        print("| " + " | ".join(str(c) for c in row) + " |")
+
+
 def stats_line(label: str, wall: list[float], cpu: list[float]) -> str:
     w, c = percentiles(wall), percentiles(cpu)
     return (f"  {label:34s} {len(wall):6d} solves  wall ms median {_f(w['median'])}  p95 {_f(w['p95'])}  "
@@ -502,13 +510,12 @@ def run_all(a, plan: dict, report: dict, tmp: Path) -> int:
             print(f"  n = {p.n_vehicles}: exit {m['exit_code']}, loop {_f(loop, 1)} s, "
                   f"{m['subprocess_wall_s']:.1f} s in all", flush=True)
         report["scaling_processes"] = rows
-        print("\n| n | field m | ticks | agent CPU ms per tick, median (max) | loop s | real-time factor "
-              "| wall s with start-up | agent peak MiB |")
-        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-        for r in rows:
-            print(f"| {r['n']} | {r['field_size_m']:.0f} | {r['ticks']} | {_f(r['agent_cpu_ms_per_tick_median'])} "
-                  f"({_f(r['agent_cpu_ms_per_tick_max'])}) | {_f(r['loop_s'], 1)} | {_f(r['realtime_factor'], 1)} "
-                  f"| {r['subprocess_wall_s']:.1f} | {_f(r['agent_peak_rss_mib_median'], 0)} |")
+        print_table(["n", "field m", "ticks", "agent CPU ms per tick, median (max)", "loop s", "real-time factor",
+                     "wall s with start-up", "agent peak MiB"],
+                    [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"],
+                      f"{_f(r['agent_cpu_ms_per_tick_median'])} ({_f(r['agent_cpu_ms_per_tick_max'])})",
+                      _f(r["loop_s"], 1), _f(r["realtime_factor"], 1), f"{r['subprocess_wall_s']:.1f}",
+                      _f(r["agent_peak_rss_mib_median"], 0)] for r in rows])
 
     if plan["scaling"] and a.scaling_mode in ("both", "inprocess"):
         print(f"\nscaling sweep (in-process, config {a.config}, {a.scaling_duration:g} s missions, "
@@ -535,13 +542,12 @@ def run_all(a, plan: dict, report: dict, tmp: Path) -> int:
                          "lost_vehicles": r["lost_vehicles"]})
             print(f"  n = {p.n_vehicles}: {r['ticks']} ticks, loop {_f(loop, 1)} s", flush=True)
         report["scaling"] = rows
-        print("\n| n | field m | ticks | vehicle-steps | wall s (with start-up) | loop s | ms per vehicle-step "
-              "| solve ms median (CPU) | real-time factor | peak MiB |")
-        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-        for r in rows:
-            print(f"| {r['n']} | {r['field_size_m']:.0f} | {r['ticks']} | {r['vehicle_steps']} | {r['wall_s']:.1f} "
-                  f"| {_f(r['loop_s'], 1)} | {_f(r['per_vehicle_step_ms'])} | {_f(r['solve_wall_ms_median'])} "
-                  f"({_f(r['solve_cpu_ms_median'])}) | {_f(r['realtime_factor'], 1)} | {r['peak_rss_mib']:.0f} |")
+        print_table(["n", "field m", "ticks", "vehicle-steps", "wall s (with start-up)", "loop s", "ms per vehicle-step",
+                     "solve ms median (CPU)", "real-time factor", "peak MiB"],
+                    [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"], r["vehicle_steps"], f"{r['wall_s']:.1f}",
+                      _f(r["loop_s"], 1), _f(r["per_vehicle_step_ms"]),
+                      f"{_f(r['solve_wall_ms_median'])} ({_f(r['solve_cpu_ms_median'])})",
+                      _f(r["realtime_factor"], 1), f"{r['peak_rss_mib']:.0f}"] for r in rows])
 
     if not a.skip_micro and micro_source is not None:
         print(f"\nsingle-core planning (AgentCore replaying {micro_source.name}, pinned to one CPU):", flush=True)
