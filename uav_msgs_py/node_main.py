@@ -9,13 +9,18 @@ handled; the node's exit code is returned (128 + signal number when stopped by o
 """
 from __future__ import annotations
 
+import os
 import signal
 import sys
+import threading
 
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+
+
+SHUTDOWN_GRACE_S = 5.0
 
 
 def run_node(factory, args=None) -> int:
@@ -47,6 +52,24 @@ def run_node(factory, args=None) -> int:
             try:
                 node.on_shutdown(code)
             finally:
+                _exit_if_stuck(code)
                 node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _exit_if_stuck(code: int) -> None:
+    """Leave with ``code`` if tearing the middleware down takes over SHUTDOWN_GRACE_S.
+
+    Everything the node owes is written by then (``on_shutdown``).  Measured once in some
+    hundreds of missions: the simulator spun for minutes inside Fast DDS's participant
+    destruction (``DomainParticipant::set_listener``) after a complete mission, and
+    run_fleet.py waited for it.
+    """
+    def leave():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    t = threading.Timer(SHUTDOWN_GRACE_S, leave)
+    t.daemon = True
+    t.start()
