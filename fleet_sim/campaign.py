@@ -31,6 +31,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from .metrics import percentiles
+
 # The paper's Table 3 as printed (70 missions): Expl % mean (std), danger %, d_exit m mean (std).
 # The danger column is a count out of 70: 1/70 = 1.4, 4/70 = 5.7, 8/70 = 11.4; D's 8.5 reads as
 # 6/70 = 8.57 truncated (or 5.95 missions).  Configurations the paper did not fly have no entry.
@@ -56,15 +58,6 @@ def mission_seeds(seed: int, missions: int) -> list[int]:
 
 def record_name(config: str, seed: int) -> str:
     return f"{config}_seed{seed}.json"
-
-
-def percentiles(values: Sequence[float]) -> dict[str, float | None]:
-    """Median, p95, p99 and max of a list of times (None everywhere for an empty list)."""
-    if len(values) == 0:
-        return {"median": None, "p95": None, "p99": None, "max": None}
-    a = np.asarray(values, dtype=float)
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
-            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def _finite(v):

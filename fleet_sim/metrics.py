@@ -1,6 +1,8 @@
 """Mission metrics of Table 3 as READING_NOTES defines them."""
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 
@@ -25,3 +27,12 @@ def exit_distances(positions: np.ndarray, exits: np.ndarray, exit_of: np.ndarray
     tgt = np.asarray(exits, dtype=float)[np.asarray(exit_of)[ok]]
     out[ok] = np.hypot(pos[ok, 0] - tgt[:, 0], pos[ok, 1] - tgt[:, 1])
     return out
+
+
+def percentiles(values: Sequence[float]) -> dict[str, float | None]:
+    """Median, p95, p99 and max of a list of times (None everywhere for an empty list)."""
+    if len(values) == 0:
+        return {"median": None, "p95": None, "p99": None, "max": None}
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}

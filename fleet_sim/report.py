@@ -176,6 +176,21 @@ def set_exit_colour(artist: tuple, colour) -> None:
     ball.set_edgecolor(colour)
 
 
+def agent_solve_times(out_dir: str | os.PathLike) -> tuple[list[float], list[float]]:
+    """Every vehicle-step's solve time (wall ms, CPU ms) from the agent_<i>.json files of a
+    mission's directory; a file an interrupted agent left unreadable is skipped."""
+    wall: list[float] = []
+    cpu: list[float] = []
+    for f in sorted(Path(out_dir).glob("agent_*.json")):
+        try:
+            stats = json.loads(f.read_text())
+            wall += stats["solve_ms"]
+            cpu += stats["solve_cpu_ms"]
+        except (ValueError, KeyError):
+            pass
+    return wall, cpu
+
+
 def _or_none(value, digits: int) -> str:
     """A figure for a title or a line; 'n/a' where there is none (one vehicle has no separation)."""
     return "n/a" if value is None else f"{value:.{digits}f}"

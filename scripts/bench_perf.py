@@ -68,7 +68,8 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")         # before numpy loads; inherited by every child
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-from fleet_sim.campaign import percentiles  # noqa: E402
+from fleet_sim.metrics import percentiles  # noqa: E402
+from fleet_sim.report import agent_solve_times  # noqa: E402
 
 MAX_DOMAIN_ID = 232
 POLL_S = 0.1
@@ -261,15 +262,6 @@ def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
     return out
 
 
-def solve_times_from_agents(out_dir: Path) -> tuple[list[float], list[float]]:
-    wall, cpu = [], []
-    for f in sorted(out_dir.glob("agent_*.json")):
-        stats = json.loads(f.read_text())
-        wall += stats["solve_ms"]
-        cpu += stats["solve_cpu_ms"]
-    return wall, cpu
-
-
 # -- children (spawned) ------------------------------------------------------------------------
 
 def inprocess_child(values: dict, out_dir: str, domain: int) -> dict:
@@ -451,7 +443,7 @@ def run_all(a, plan: dict, report: dict, tmp: Path) -> int:
             print(f"bench_perf.py: error: run_fleet.py exited {m['exit_code']}; see {tmp}", file=sys.stderr)
             return 1
         s = json.loads(summary_path.read_text())
-        wall, cpu = solve_times_from_agents(fleet_dir)
+        wall, cpu = agent_solve_times(fleet_dir)
         loop = loop_seconds_from_log(fleet_dir / "logs" / "fleet_sim.log")
         inproc = in_child(inprocess_child, {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s,
                                             "seed": p.seed, "config": p.config}, str(tmp / "fleet_inprocess"),

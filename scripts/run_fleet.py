@@ -283,15 +283,13 @@ def wait_for_peers(p: MissionParams, procs: list, env: dict, stop: dict) -> bool
 
 
 def percentile_stats(values: list[float]) -> dict:
-    import numpy as np
-    if not values:
-        return {"median": None, "p95": None, "max": None}
-    a = np.asarray(values)
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+    """The summary's median, p95 and max of solve times (fleet_sim.metrics.percentiles)."""
+    from fleet_sim.metrics import percentiles
+    return {k: v for k, v in percentiles(values).items() if k != "p99"}
 
 
 def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_code) -> dict | None:
-    from fleet_sim.report import plot_mission, summary_from_trajectories, write_json
+    from fleet_sim.report import agent_solve_times, plot_mission, summary_from_trajectories, write_json
     path = out / "summary.json"
     csv_path = out / "trajectories.csv"
     if path.exists():
@@ -301,14 +299,7 @@ def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_co
         summary = summary_from_trajectories(p, csv_path)
     else:
         return None
-    solve, solve_cpu = [], []
-    for f in sorted(out.glob("agent_*.json")):
-        try:
-            stats = json.loads(f.read_text())
-            solve += stats["solve_ms"]
-            solve_cpu += stats["solve_cpu_ms"]
-        except (ValueError, KeyError):
-            pass
+    solve, solve_cpu = agent_solve_times(out)
     summary["wall_s"] = wall
     summary["mpc_solve_ms"] = percentile_stats(solve)
     summary["mpc_solve_cpu_ms"] = percentile_stats(solve_cpu)
