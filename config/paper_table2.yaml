@@ -12,7 +12,7 @@
     seed: 1    # scenario seed (starts, headings, exits)
     scenario: 'random'    # random: the paper's protocol; crossing: Fig. 4, vehicles on a circle swap to the opposite side (exits fixed)
     allocation: 'hungarian'    # hungarian: optimal assignment of eq. 10 rows; fixed: vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)
-    config: 'C'    # A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), D: C with dynamic reallocation; E: ours, D cruising at e_cruise_speed while exploring; L: the lawnmower peer (uav_agent.lawnmower)
+    config: 'C'    # A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), D: C with dynamic reallocation; E: ours, D with the e_* changes (cruise, reciprocal avoidance, turn-aware homing, comfortable reallocation); L: the lawnmower peer (uav_agent.lawnmower)
     dt_s: 1.0    # sampling time of the MPC and of the lockstep simulator [s]
     v_min: 0.3    # minimum speed [m/s]
     v_opt: 0.7    # preferred speed [m/s]
@@ -41,6 +41,11 @@
     slot_pull: 5.0    # factor on Phi_mf for a vehicle sharing an exit (holds its loiter point against its partners' collision penalty)
     slot_settle_s: 20.0    # vehicles sharing an exit plan to reach their ring this long before the end [s]
     e_cruise_speed: 1.0    # E: reference speed of phi_mv while exploring (blended back to v_opt as C_expl falls) [m/s]
+    e_comfortable_only: true    # E: reallocation moves a vehicle only to exits it can reach within T_safe (exit_allocator.assignment.reallocate)
+    e_turn_aware: true    # E: Algorithm 1 counts the time to turn towards the exit (uav_agent.weighting.homing_distance)
+    e_reciprocity: 0.5    # E: share of this vehicle's deviation from its published plan that it expects each neighbour to make in the opposite direction (uav_agent.costs.effective_path)
+    e_barrier_m: 5.0    # E: predicted distance to a neighbour under which the quadratic barrier of uav_agent.costs.barrier_penalty acts [m]
+    e_barrier_weight: 10.0    # E: curvature of that barrier, per step, in units of eq. 5's maximum [1/m^2]
     lawnmower_spacing_m: 5.0    # lane spacing of the lawnmower peer (about r_max: the swath of a straight pass) [m]
     lawnmower_lookahead_m: 5.0    # pure-pursuit look-ahead of the lawnmower peer [m]
     f_safe: 1.1    # T_safe = f_safe T_danger + T_margin

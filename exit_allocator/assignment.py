@@ -110,7 +110,7 @@ UNREACHABLE = 1e6
 
 def reallocate(rows: np.ndarray, distances: np.ndarray, remaining: float, current: np.ndarray | None,
                capacities: np.ndarray, v_opt: float, v_max: float, f_safe: float, t_margin: float,
-               hysteresis: float, method: str = "exact") -> tuple[np.ndarray, dict]:
+               hysteresis: float, method: str = "exact", comfortable_only: bool = False) -> tuple[np.ndarray, dict]:
     """One reallocation round (§5.3) for the vehicles of ``rows`` (n, n_t).
 
     ``R' = R + S`` (eq. 11).  On top of the paper:
@@ -118,6 +118,11 @@ def reallocate(rows: np.ndarray, distances: np.ndarray, remaining: float, curren
     * an exit farther than ``v_max T`` (out of reach even at full speed) costs UNREACHABLE
       for every vehicle but the one already assigned to it, so no vehicle is ever sent to an
       exit it cannot reach while a reachable one is free;
+    * ``comfortable_only`` (configuration E): an exit the vehicle cannot reach within T_safe
+      (where eq. 11's s_ij > 0) is priced the same way, its current exit excepted.  A vehicle
+      moved late to an exit it can only just reach arrives with no time to settle: 7 of 70
+      E missions (seeds 1-70) ended with a vehicle 1.0-2.3 m from its exit, on seed 2 after a
+      swap 30 s before the end to an exit 12 m away (s_ij = 0.06, too little to stop it);
     * hysteresis against chatter: the new assignment replaces the current one only if it
       lowers the total of R' by more than ``hysteresis`` times the current total (and the
       current one is still admissible); two near-equal options never alternate.
@@ -129,6 +134,8 @@ def reallocate(rows: np.ndarray, distances: np.ndarray, remaining: float, curren
     caps = np.asarray(capacities, dtype=np.int64)
     cost = r + reachability_penalty(d, remaining, v_opt, f_safe, t_margin)
     out_of_reach = d > v_max * max(remaining, 0.0)
+    if comfortable_only:
+        out_of_reach |= remaining < f_safe * d / v_opt + t_margin
     if current is not None:
         out_of_reach[np.arange(len(current)), current] = False
     cost = np.where(out_of_reach, cost + UNREACHABLE, cost)

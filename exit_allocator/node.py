@@ -142,7 +142,8 @@ class ExitAllocator(FleetNode):
                 current = None
             try:
                 chosen, _ = reallocate(rows, dist, remaining, current, self.capacities, p.v_opt, p.v_max,
-                                       p.f_safe, p.t_margin_s, p.realloc_hysteresis, p.allocation_method)
+                                       p.f_safe, p.t_margin_s, p.realloc_hysteresis, p.allocation_method,
+                                       p.realloc_comfortable_only)
             except ValueError as exc:
                 self.get_logger().error(f"round {rnd}: {exc}")
                 return

@@ -137,8 +137,13 @@ def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin
         x0, y0, v0, p0, w0 = (np.broadcast_to(a, shape)[..., None] for a in (x, y, v, psi, om))
         k = np.arange(rest)
         psi_k = p0 + w0 * (k * dt)                                # heading at each step's start
-        dx = sum(w * np.cos(psi_k + w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
-        dy = sum(w * np.sin(psi_k + w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
+        # sum_j w_j cos(psi_k + w0 tau_j) by the angle-addition formula: the tau_j part is
+        # the same at every step, so 2 trig calls per step instead of 6 (same sums, to round-off)
+        a = sum(w * np.cos(w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
+        b = sum(w * np.sin(w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
+        cp, sp = np.cos(psi_k), np.sin(psi_k)
+        dx = cp * a - sp * b
+        dy = sp * a + cp * b
         xs = x0 + np.cumsum(dt * v0 * dx, axis=-1)
         ys = y0 + np.cumsum(dt * v0 * dy, axis=-1)
         tail = (xs, ys, np.broadcast_to(v0, xs.shape), psi_k + w0 * dt, np.broadcast_to(w0, xs.shape))

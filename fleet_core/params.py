@@ -101,7 +101,8 @@ class MissionParams:
                          "vehicle i to exit i mod n_t (the paper's §7.1-7.2 illustrations)",
                          choices=("hungarian", "fixed"))
     config: str = _p("C", "", "A: no exploration, B: constant weights, C: dynamic weights (Alg. 1), "
-                     "D: C with dynamic reallocation; E: ours, D cruising at e_cruise_speed while exploring; "
+                     "D: C with dynamic reallocation; E: ours, D with the e_* changes (cruise, reciprocal avoidance, "
+                     "turn-aware homing, comfortable reallocation); "
                      "L: the lawnmower peer (uav_agent.lawnmower)", choices=("A", "B", "C", "D", "E", "L"))
     dt_s: float = _p(1.0, "s", "sampling time of the MPC and of the lockstep simulator", 0.05, 10.0)
     # --- vehicle model, eq. 3 --------------------------------------------------------------
@@ -144,6 +145,17 @@ class MissionParams:
     # --- configuration E, ours: D plus this (uav_agent.costs.speed_reference) -------------
     e_cruise_speed: float = _p(1.0, "m/s", "E: reference speed of phi_mv while exploring (blended "
                                "back to v_opt as C_expl falls)", 0.0, 100.0)
+    e_comfortable_only: bool = _p(True, "", "E: reallocation moves a vehicle only to exits it can reach "
+                                  "within T_safe (exit_allocator.assignment.reallocate)")
+    e_turn_aware: bool = _p(True, "", "E: Algorithm 1 counts the time to turn towards the exit "
+                            "(uav_agent.weighting.homing_distance)")
+    e_reciprocity: float = _p(0.5, "", "E: share of this vehicle's deviation from its published plan that "
+                              "it expects each neighbour to make in the opposite direction (uav_agent."
+                              "costs.effective_path)", 0.0, 1.0)
+    e_barrier_m: float = _p(5.0, "m", "E: predicted distance to a neighbour under which the quadratic "
+                            "barrier of uav_agent.costs.barrier_penalty acts", 0.0, 1000.0)
+    e_barrier_weight: float = _p(10.0, "1/m^2", "E: curvature of that barrier, per step, in units of "
+                                 "eq. 5's maximum", 0.0, 1e6)
     # --- lawnmower peer, configuration L (uav_agent.lawnmower) ---------------------------
     lawnmower_spacing_m: float = _p(5.0, "m", "lane spacing of the lawnmower peer (about r_max: the "
                                     "swath of a straight pass)", 0.1, 1000.0)
@@ -228,6 +240,26 @@ class MissionParams:
     def reallocates(self) -> bool:
         """Whether the configuration reallocates exits during the mission (D and E)."""
         return self.config in ("D", "E")
+
+    @property
+    def reciprocity(self) -> float:
+        """The neighbour's expected share of an avoidance manoeuvre (configuration E only)."""
+        return self.e_reciprocity if self.config == "E" else 0.0
+
+    @property
+    def realloc_comfortable_only(self) -> bool:
+        """Whether reallocation may only move vehicles to exits within T_safe (E only)."""
+        return self.config == "E" and self.e_comfortable_only
+
+    @property
+    def turn_aware(self) -> bool:
+        """Whether Algorithm 1's T_danger includes the turn towards the exit (E only)."""
+        return self.config == "E" and self.e_turn_aware
+
+    @property
+    def barrier_weight(self) -> float:
+        """Weight of the collision barrier below e_barrier_m (configuration E only)."""
+        return self.e_barrier_weight if self.config == "E" else 0.0
 
     @property
     def round_ticks(self) -> int:

@@ -159,6 +159,7 @@ class Row:
     d_exit_mean: float | None
     d_exit_std: float | None
     min_sep_min: float | None
+    d_exit_worst: float | None = None      # the largest final distance of any vehicle, any mission
 
 
 def aggregate(records: Iterable[Mapping[str, Any]], configs: Sequence[str]) -> list[Row]:
@@ -174,7 +175,9 @@ def aggregate(records: Iterable[Mapping[str, Any]], configs: Sequence[str]) -> l
         dex_m, dex_s = mean_std(r["d_exit_mean_m"] for r in rs)
         danger = 100.0 * sum(bool(r["danger"]) for r in rs) / len(rs) if rs else None
         seps = [r["min_separation_m"] for r in rs if r["min_separation_m"] is not None]
-        rows.append(Row(c, len(rs), expl_m, expl_s, danger, dex_m, dex_s, min(seps) if seps else None))
+        worst = [r["d_exit_max_m"] for r in rs if r.get("d_exit_max_m") is not None]
+        rows.append(Row(c, len(rs), expl_m, expl_s, danger, dex_m, dex_s, min(seps) if seps else None,
+                        max(worst) if worst else None))
     return rows
 
 
@@ -189,7 +192,7 @@ def _mean_std(m: float | None, s: float | None, digits: int) -> str:
 
 
 TABLE_HEADER = ("| config | missions | Expl % mean (std) | paper | danger % | paper "
-                "| d_exit m mean (std) | paper | min sep m |")
+                "| d_exit m mean (std) | paper | worst d_exit m | min sep m |")
 
 
 def table_row(row: Row, paper: Mapping[str, Mapping[str, Any]] = PAPER_TABLE3) -> str:
@@ -201,7 +204,7 @@ def table_row(row: Row, paper: Mapping[str, Mapping[str, Any]] = PAPER_TABLE3) -
     p_dexit = _mean_std(*ref["d_exit"], 1) if ref else DASH
     cells = [row.config, str(row.missions), _mean_std(row.expl_mean, row.expl_std, 1), p_expl,
              _num(row.danger_pct, 1), p_danger, _mean_std(row.d_exit_mean, row.d_exit_std, 2), p_dexit,
-             _num(row.min_sep_min, 2)]
+             _num(row.d_exit_worst, 2), _num(row.min_sep_min, 2)]
     return "| " + " | ".join(cells) + " |"
 
 
@@ -218,7 +221,8 @@ def table_notes(d_danger: float, seeds: Sequence[int]) -> str:
     return (f"Missions: {span}, the same for every configuration.  Expl: graded coverage at the end; "
             f"danger: % of missions where some pair came closer than d_danger = {d_danger:g} m at some tick; "
             f"d_exit: mean over vehicles of the final distance to the assigned exit; std: sample standard "
-            f"deviation (M - 1) over missions; min sep: smallest separation over all missions.  "
+            f"deviation (M - 1) over missions; worst d_exit: the farthest any vehicle ended from its exit in "
+            f"any mission; min sep: smallest separation over all missions.  "
             f"paper: Table 3 of the reference paper (70 missions; {DASH} where it has no figure).\n")
 
 

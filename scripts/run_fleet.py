@@ -42,7 +42,8 @@ def parse_args(argv):
     ap.add_argument("--n", type=int, default=None, help="number of UAVs (default 4)")
     ap.add_argument("--seed", type=int, default=None, help="scenario seed (default 1)")
     ap.add_argument("--duration", type=float, default=None, help="mission time in s (default 300)")
-    ap.add_argument("--config", default=None, help="A, B, C or D (default C); D = C with reallocation")
+    ap.add_argument("--config", default=None, help="A, B, C, D (the paper's; D = C with reallocation), E (ours) "
+                    "or L (the lawnmower peer); default C")
     ap.add_argument("--exits", type=int, default=None, help="number of exits (default: one per UAV)")
     ap.add_argument("--capacity", type=int, default=None, help="vehicles each exit can shelter (default 1)")
     ap.add_argument("--realloc-period", type=float, default=None, help="s between reallocations in D (default 10)")

@@ -123,3 +123,19 @@ def test_time_penalty_alone_steers_to_the_reachable_exit():
     new, _ = reallocate(rows, dist, 60.0, None, np.array([1, 1]), hysteresis=0.05, **KW)
     assert new.tolist() == [1, 0]
     assert UNREACHABLE > 1e5
+
+
+def test_comfortable_only_keeps_a_late_swap_from_happening():
+    # 30 s left; vehicle 0 would gain by moving to exit 1, 12 m away: T_danger 17.1 s,
+    # T_safe 33.9 s > 30 s, so eq. 11 only adds s = 0.06 and the paper's rule swaps
+    rows = np.array([[3.0, 1.0], [1.0, 3.0]])
+    dist = np.array([[5.0, 12.0], [12.0, 5.0]])
+    swapped, _ = reallocate(rows, dist, 30.0, np.array([0, 1]), np.array([1, 1]), hysteresis=0.05, **KW)
+    assert swapped.tolist() == [1, 0]
+    kept, _ = reallocate(rows, dist, 30.0, np.array([0, 1]), np.array([1, 1]), hysteresis=0.05,
+                         comfortable_only=True, **KW)
+    assert kept.tolist() == [0, 1]
+    # with T_safe to spare (60 s) the same swap goes ahead
+    swapped, _ = reallocate(rows, dist, 60.0, np.array([0, 1]), np.array([1, 1]), hysteresis=0.05,
+                            comfortable_only=True, **KW)
+    assert swapped.tolist() == [1, 0]

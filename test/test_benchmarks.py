@@ -19,9 +19,9 @@ from fleet_sim import campaign
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _rec(config, seed, expl, danger, d_exit, min_sep):
+def _rec(config, seed, expl, danger, d_exit, min_sep, worst=None):
     return {"config": config, "seed": seed, "expl_pct": expl, "danger": danger, "d_exit_mean_m": d_exit,
-            "min_separation_m": min_sep}
+            "d_exit_max_m": worst, "min_separation_m": min_sep}
 
 
 def test_mean_and_sample_std_by_hand():
@@ -35,9 +35,9 @@ def test_mean_and_sample_std_by_hand():
 
 def test_aggregation_and_markdown_rows_by_hand():
     records = [
-        _rec("A", 1, 10.0, True, 1.0, 3.5),
+        _rec("A", 1, 10.0, True, 1.0, 3.5, 1.25),
         _rec("A", 2, 20.0, False, None, 12.0),      # every vehicle lost: no d_exit
-        _rec("A", 3, 30.0, False, 3.0, 9.0),
+        _rec("A", 3, 30.0, False, 3.0, 9.0, 4.5),
         _rec("E", 1, 55.0, False, 0.5, 9.0),
         _rec("Z", 1, 99.0, True, 9.9, 0.1),         # not asked for: ignored
     ]
@@ -47,14 +47,14 @@ def test_aggregation_and_markdown_rows_by_hand():
     assert a.expl_mean == pytest.approx(20.0) and a.expl_std == pytest.approx(10.0)
     assert a.danger_pct == pytest.approx(100.0 / 3.0)
     assert a.d_exit_mean == pytest.approx(2.0) and a.d_exit_std == pytest.approx(math.sqrt(2.0))
-    assert a.min_sep_min == pytest.approx(3.5)
+    assert a.min_sep_min == pytest.approx(3.5) and a.d_exit_worst == pytest.approx(4.5)
     assert l.missions == 0 and l.expl_mean is None and l.danger_pct is None
-    assert campaign.table_row(a) == "| A | 3 | 20.0 (10.0) | 20.9 (3.0) | 33.3 | 1.4 | 2.00 (1.41) | 4.2 (0.2) | 3.50 |"
+    assert campaign.table_row(a) == "| A | 3 | 20.0 (10.0) | 20.9 (3.0) | 33.3 | 1.4 | 2.00 (1.41) | 4.2 (0.2) | 4.50 | 3.50 |"
     # no paper figure for L or E, and no std from a single mission: dashes
-    assert campaign.table_row(e) == "| E | 1 | 55.0 (\u2013) | \u2013 | 0.0 | \u2013 | 0.50 (\u2013) | \u2013 | 9.00 |"
-    assert campaign.table_row(l) == "| L | 0 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 |"
+    assert campaign.table_row(e) == "| E | 1 | 55.0 (\u2013) | \u2013 | 0.0 | \u2013 | 0.50 (\u2013) | \u2013 | \u2013 | 9.00 |"
+    assert campaign.table_row(l) == "| L | 0 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 | \u2013 |"
     table = campaign.markdown_table(rows).splitlines()
-    assert table[0] == campaign.TABLE_HEADER and table[1].count("---") == 9 and len(table) == 5
+    assert table[0] == campaign.TABLE_HEADER and table[1].count("---") == 10 and len(table) == 5
 
 
 def test_the_paper_figures_are_table_3():

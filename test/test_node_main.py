@@ -38,3 +38,35 @@ def test_a_node_stuck_in_teardown_leaves_after_the_grace_with_its_exit_code(ros_
     assert r.returncode == 7, r.stderr
     assert "outputs written" in r.stdout          # on_shutdown ran before the watchdog could fire
     assert took < 15.0                            # not the 60 s the teardown would have taken
+
+
+def test_the_executor_is_the_events_executor_unless_asked_otherwise(monkeypatch):
+    import pytest
+    from rclpy.executors import SingleThreadedExecutor
+
+    import rclpy
+    from rclpy.context import Context
+
+    import uav_msgs_py.node_main as nm
+    monkeypatch.delenv(nm.EXECUTOR_ENV, raising=False)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        assert type(nm.make_executor(ctx)).__name__ == "EventsExecutor"
+        monkeypatch.setenv(nm.EXECUTOR_ENV, "single")
+        assert isinstance(nm.make_executor(ctx), SingleThreadedExecutor)
+        monkeypatch.setenv(nm.EXECUTOR_ENV, "multi")
+        with pytest.raises(ValueError, match="expected events or single"):
+            nm.make_executor(ctx)
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_a_bad_executor_choice_is_one_line_and_status_2(ros_domain):
+    code = ("import sys; sys.path.insert(0, {root!r}); import uav_msgs_py.node_main as nm; "
+            "from uav_msgs_py.fleet_node import FleetNode; sys.exit(nm.run_node(lambda: FleetNode('n')))")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), FLEET_EXECUTOR="multi")
+    r = subprocess.run([sys.executable, "-c", code.format(root=str(ROOT))], capture_output=True, text=True,
+                       timeout=30, env=env)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "error: FLEET_EXECUTOR='multi': expected events or single"

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 
 from uav_agent.weighting import algorithm1, balance, time_bounds
@@ -38,3 +40,30 @@ def test_configurations(params):
     assert balance("C", 35.0, 300.0, params) == algorithm1(35.0, 300.0, params)
     with pytest.raises(ValueError):
         balance("C", float("nan"), 1.0, params)
+
+
+def test_turn_time_is_bang_bang_on_the_turn_rate(params):
+    from uav_agent.weighting import turn_time
+    # omega ramps at 0.1 rad/s^2: 1 rad needs 2 sqrt(1 / 0.1) s, below omega_max's 0.5 rad/s
+    assert turn_time(1.0, params) == pytest.approx(2.0 * 10.0 ** 0.5)
+    assert turn_time(-1.0, params) == turn_time(1.0, params)
+    # a half turn reaches omega_max: pi / 0.5 + 0.5 / 0.1 s
+    assert turn_time(math.pi, params) == pytest.approx(2 * math.pi + 5.0)
+    assert turn_time(0.0, params) == 0.0
+
+
+def test_e_counts_the_turn_towards_the_exit_and_the_paper_does_not():
+    from fleet_core.params import MissionParams
+    from uav_agent.weighting import homing_distance, turn_time
+    e = MissionParams(config="E")
+    # facing away: the whole half turn at v_opt, 0.7 x 11.28 m
+    assert homing_distance(20.0, math.pi, e) == pytest.approx(20.0 + 0.7 * (2 * math.pi + 5.0))
+    # a quarter turn: its time less the progress at the mean error, 1 - cos(pi / 4)
+    q = math.pi / 2
+    assert homing_distance(20.0, q, e) == pytest.approx(20.0 + 0.7 * turn_time(q, e) * (1 - math.cos(q / 2)))
+    assert homing_distance(20.0, 0.0, e) == 20.0
+    for config in "ABCDL":
+        assert homing_distance(20.0, math.pi, MissionParams(config=config)) == 20.0
+    # so an E vehicle facing away from an exit 20 m off starts homing earlier: C_expl < 1 at T = 50 s
+    assert algorithm1(homing_distance(20.0, math.pi, e), 50.0, e).c_expl < 1.0
+    assert algorithm1(20.0, 50.0, e).c_expl == 1.0

@@ -1,11 +1,12 @@
 """One agent's decision-making without ROS: its map copy, peers' predictions, MPC, eq. 10 row."""
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
-from fleet_core.dynamics import rollout
+from fleet_core.dynamics import rollout, wrap_angle
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
 from fleet_core.slots import group_aims
@@ -14,7 +15,7 @@ from .cost_to_go import DoubleIntegratorRows
 from .costs import Problem, allocation_row, k_d, mean_distance, neighbours_in_reach
 from .lawnmower import PurePursuit, assign_patterns
 from .mpc import MpcPlanner, Solution, candidate_inputs
-from .weighting import Balance, balance, time_bounds
+from .weighting import Balance, balance, homing_distance, time_bounds
 
 
 def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np.ndarray:
@@ -55,6 +56,7 @@ class AgentCore:
         self.pilot: PurePursuit | None = None         # configuration L until it heads home
         self.homing = False
         self.pattern_ticks = 0                         # ticks flown by the lawnmower pilot
+        self.last_plan: tuple[int, np.ndarray] | None = None   # (tick, (Hp+1, 2)) last published path
 
     def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray, own: int | None = None) -> None:
         """Fix k_d from eq. 13 with every vehicle's start and every exit; in configuration L,
@@ -124,19 +126,34 @@ class AgentCore:
         if self.p.config == "L" and not self.homing:
             self.homing = self.pilot is None or remaining <= time_bounds(dist, self.p)[1]
             if not self.homing:
-                return self._fly_pattern(state)
+                return self._fly_pattern(tick, state)
         # the lawnmower goes home as configuration A does: exit terms at full weight
-        bal = Balance(0.0, 1.0, 1.0) if self.homing else balance(self.p.config, dist, plan_t, self.p)
+        if self.homing:
+            bal = Balance(0.0, 1.0, 1.0)
+        else:
+            bearing = math.atan2(target_xy[1] - state[1], target_xy[0] - state[0])
+            bal = balance(self.p.config, homing_distance(dist, wrap_angle(bearing - state[3]), self.p),
+                          plan_t, self.p)
         prob = Problem(state, np.asarray(target_xy, float), neighbours_in_reach(state, others, self.p), self.grid.G,
                        remaining, bal, plan_t, self.p.slot_ball_m if loiter else None,
-                       self.p.slot_pull if loiter else 1.0)
+                       self.p.slot_pull if loiter else 1.0, self.nominal(tick, state))
         sol = self.planner.solve(prob)
+        self.last_plan = (tick, sol.states[:, :2].copy())
         self.solve_ms.append(sol.solve_ms)
         self.solve_cpu_ms.append(sol.solve_cpu_ms)
         self.refined += int(sol.refined)
         return sol
 
-    def _fly_pattern(self, state: np.ndarray) -> Solution:
+    def nominal(self, tick: int, state: np.ndarray) -> np.ndarray:
+        """What the peers predict for this vehicle at ticks tick+1 .. tick+Hp: its last
+        published path read as they read it (:func:`predict_from_path`), or before any path,
+        its state held with zero input (:func:`predict_from_state`), as at tick 0."""
+        if self.last_plan is None:
+            return predict_from_state(state, self.p)
+        stamp, xy = self.last_plan
+        return predict_from_path(stamp, xy, tick, self.p.hp_steps)
+
+    def _fly_pattern(self, tick: int, state: np.ndarray) -> Solution:
         """Configuration L before homing: the pure-pursuit lawnmower (uav_agent.lawnmower)."""
         t0, c0 = time.perf_counter(), time.thread_time()
         u0, states = self.pilot.predict(state)
@@ -145,6 +162,7 @@ class AgentCore:
         u[0] = u0
         sol = Solution(u, states, 0.0, 0.0, False, 1000.0 * (time.perf_counter() - t0),
                        1000.0 * (time.thread_time() - c0))
+        self.last_plan = (tick, states[:, :2].copy())
         self.solve_ms.append(sol.solve_ms)
         self.solve_cpu_ms.append(sol.solve_cpu_ms)
         return sol

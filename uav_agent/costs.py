@@ -38,6 +38,7 @@ speed and turn-rate terms of 16 post-mission steps outweighed loitering at the e
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -119,6 +120,41 @@ def collision_penalty(d, p: MissionParams, ops=NUMPY):
     return ops.where(d > p.d_safe, 0.0, 0.5 * (1.0 - ops.tanh((d - beta) * alpha)))
 
 
+def barrier_penalty(d, p: MissionParams, ops=NUMPY):
+    """Configuration E's addition to eq. 5: ``e_barrier_weight max(e_barrier_m - d, 0)^2``.
+
+    Eq. 5 saturates inside d_danger (0.997 of its maximum at 4 m, 0.99995 at 2.7 m), so once
+    every candidate enters the danger zone it no longer tells a near miss from a collision and
+    the other terms choose.  The barrier keeps a slope there: the candidate that stays farthest
+    away wins.  0 outside E (``MissionParams.barrier_weight``).
+    """
+    if p.barrier_weight <= 0.0:
+        return 0.0 * d
+    return p.barrier_weight * ops.fmax(p.e_barrier_m - d, 0.0) ** 2
+
+
+def effective_path(px, py, nominal_x, nominal_y, p: MissionParams):
+    """Where a candidate puts this vehicle relative to its neighbours, under reciprocity.
+
+    Configuration E.  Each neighbour planned against ``nominal``, the path it predicts for
+    this vehicle (this vehicle's last published plan).  If the candidate deviates from it by
+    delta, we expect each neighbour to deviate by ``-r delta`` (r = ``e_reciprocity``), as the
+    neighbour expects of us: the separation then changes by ``(1 + r) delta``, which is the
+    same as this vehicle flying ``nominal + (1 + r) delta`` against the neighbour's published
+    plan.  Why: facing a vehicle head-on 8.3 m away (seed 52), the pair stays 4.9 m apart only
+    if both brake and turn right at once, but against a neighbour that holds its course the
+    best single manoeuvre is to speed up and turn (3.0 m apart), and two vehicles each doing
+    that came within 2.4 m.  With the reciprocal model (and the barrier) both brake and turn
+    and pass 4.7 m apart.  r = 0 (every configuration but E) is the paper's model: the
+    neighbour flies its published plan.  ``nominal_x, nominal_y`` broadcast against ``px, py``
+    (numpy arrays, or CasADi rows in the local solve); None before any plan was published.
+    """
+    r = p.reciprocity
+    if r <= 0.0 or nominal_x is None:
+        return px, py
+    return (1.0 + r) * px - r * nominal_x, (1.0 + r) * py - r * nominal_y
+
+
 def smooth_norm(dx, dy, ops=NUMPY):
     """Euclidean norm with a 1 mm floor inside the root so its gradient exists at 0."""
     return ops.sqrt(dx * dx + dy * dy + 1e-6)
@@ -171,7 +207,8 @@ class Problem:
     """One vehicle's MPC problem at one tick (all SI, map frame).
 
     ``others`` holds the neighbours' predicted positions at steps 1..Hp, shape (J, Hp, 2).
-    ``grid`` is the agent's copy of the exploration map G (n x n).  ``exit_xy`` is the point
+    ``grid`` is the agent's copy of the exploration map G (n x n).  ``nominal`` is what the
+    neighbours predict for this vehicle (its last published plan), used in E only.  ``exit_xy`` is the point
     the vehicle shelters at: its exit, or its loiter point when it shares the exit
     (fleet_core.slots).  ``arrive_in`` is the time phi_mt's reference takes to get there
     (default: the remaining time).
@@ -186,6 +223,12 @@ class Problem:
     arrive_in: float | None = None
     ball: float | None = None          # reference ball radius (default: exit_ball_radius_m)
     pull: float = 1.0                  # factor on Phi_mf (vehicles sharing an exit, fleet_core.slots)
+    nominal: np.ndarray | None = None  # (Hp, 2) what the neighbours predict for us (E: effective_path)
+
+    @property
+    def nominal_xy(self):
+        """``nominal``'s x and y rows for :func:`effective_path` (None, None without one)."""
+        return (None, None) if self.nominal is None else (self.nominal[:, 0], self.nominal[:, 1])
 
     @property
     def arrival_time(self) -> float:
@@ -199,17 +242,24 @@ def neighbours_in_reach(state: np.ndarray, others: np.ndarray, p: MissionParams)
     and eq. 5 is exactly 0 beyond d_safe, so a neighbour whose predicted position at every
     step t is farther than ``v_max t dt + d_safe`` from here adds nothing to any candidate.
     Dropping those keeps the collision term's cost local: it depends on the vehicles nearby,
-    not on the size of the fleet.
+    not on the size of the fleet.  Under E's reciprocity (:func:`effective_path`) the
+    effective position can be ``(1 + 2 r) v_max t dt`` away, and the barrier may reach past
+    d_safe: the reach grows accordingly.
     """
     if others.shape[0] == 0:
         return others
-    reach = p.v_max * p.dt_s * np.arange(1, others.shape[1] + 1) + p.d_safe
+    r = p.reciprocity
+    sees = max(p.d_safe, p.e_barrier_m if p.barrier_weight > 0.0 else 0.0)
+    reach = (1.0 + 2.0 * r) * p.v_max * p.dt_s * np.arange(1, others.shape[1] + 1) + sees
     dist = np.hypot(others[:, :, 0] - state[0], others[:, :, 1] - state[1])
     return others[(dist <= reach).any(axis=1)]
 
 
+@functools.lru_cache(maxsize=8)
 def footprint_offsets(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarray]:
     """(row, col) offsets from a vehicle's cell to every cell whose centre can be within r_max.
+
+    Cached (read-only arrays): every evaluation of the exploration gain needs them.
 
     A cell (dr, dc) away has its centre at least ``max(|dr| - 1/2, 0) d_grid`` away along
     rows (likewise columns) from any point of the vehicle's cell; corner cells of the
@@ -220,7 +270,10 @@ def footprint_offsets(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarr
     orow, ocol = (a.ravel() for a in np.meshgrid(offs, offs, indexing="ij"))
     gap = np.hypot(np.maximum(np.abs(orow) - 0.5, 0.0), np.maximum(np.abs(ocol) - 0.5, 0.0)) * d_grid
     keep = gap < r_max
-    return orow[keep], ocol[keep]
+    orow, ocol = orow[keep], ocol[keep]
+    orow.setflags(write=False)
+    ocol.setflags(write=False)
+    return orow, ocol
 
 
 def exploration_gain(px: np.ndarray, py: np.ndarray, grid: np.ndarray, p: MissionParams) -> np.ndarray:
@@ -251,11 +304,14 @@ def exploration_gain(px: np.ndarray, py: np.ndarray, grid: np.ndarray, p: Missio
     width = wr * wc
     base = (cy - r0) * wc + (cx - c0) + (np.arange(ncand) * width)[:, None]
     flat = (base[:, :, None] + (orow * wc + ocol)).ravel()
-    dx = ((cx + 0.5) * d - px)[:, :, None] + ocol * d
-    dy = ((cy + 0.5) * d - py)[:, :, None] + orow * d
+    # squared distances per axis for each distinct offset (2 reach + 1 of them), then gathered:
+    # a third of the arithmetic of squaring every footprint entry's dx and dy
+    span = np.arange(-reach, reach + 1) * d
+    dx2 = (((cx + 0.5) * d - px)[:, :, None] + span) ** 2
+    dy2 = (((cy + 0.5) * d - py)[:, :, None] + span) ** 2
     r2 = p.r_max * p.r_max
     dmin2 = np.full(ncand * width, r2)
-    np.minimum.at(dmin2, flat, (dx * dx + dy * dy).ravel())
+    np.minimum.at(dmin2, flat, (dx2[:, :, ocol + reach] + dy2[:, :, orow + reach]).ravel())
     g_all = np.broadcast_to(g_win.reshape(1, -1), (ncand, width)).reshape(-1)
     live = np.flatnonzero((dmin2 < r2) & (g_all < 1.0))
     rise = np.maximum(f_expl(np.sqrt(dmin2[live]), p.r_max) - g_all[live], 0.0)
@@ -273,11 +329,12 @@ def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,
     ncand = px.shape[0]
     bal = prob.balance
     mask = step_mask(prob.remaining, p)
-    # eq. 5
+    # eq. 5 (in E: against the reciprocal model, plus the barrier)
     if prob.others.shape[0]:
-        dx = px[:, None, :] - prob.others[None, :, :, 0]
-        dy = py[:, None, :] - prob.others[None, :, :, 1]
-        j_coll = w.coll * (collision_penalty(np.hypot(dx, dy), p).sum(axis=1) * mask).sum(axis=1)
+        ex, ey = effective_path(px, py, *prob.nominal_xy, p)
+        dist = np.hypot(ex[:, None, :] - prob.others[None, :, :, 0], ey[:, None, :] - prob.others[None, :, :, 1])
+        pen = collision_penalty(dist, p) + barrier_penalty(dist, p)
+        j_coll = w.coll * (pen.sum(axis=1) * mask).sum(axis=1)
     else:
         j_coll = np.zeros(ncand)
     # eq. 7 (the steps after T_end see nothing: truncate the trajectory)

@@ -34,8 +34,8 @@ from fleet_core.dynamics import rollout
 from fleet_core.grid import f_expl
 from fleet_core.params import MissionParams
 
-from .costs import Problem, Weights, ball_distance, collision_penalty, evaluate, reference_path, \
-    smooth_norm, speed_reference, step_mask, terminal_step
+from .costs import Problem, Weights, ball_distance, barrier_penalty, collision_penalty, \
+    effective_path, evaluate, reference_path, smooth_norm, speed_reference, step_mask, terminal_step
 
 
 @contextlib.contextmanager
@@ -69,10 +69,12 @@ CASADI = CasadiOps()
 # Sizes of the local solve's parameter slots.  Unused slots are padded so they contribute 0.
 CELL_SLOTS = 10
 MAX_NEIGHBOURS = 6
-# Half the local solves converge in 5 SQP iterations or fewer; stopping at 6 instead of 10
-# cut the p95 solve time by a fifth for a mean cost change of 7e-5 (measured on 200
-# problems of a configuration-D mission; the numpy re-scoring keeps the better answer).
-MAX_SQP_ITER = 6
+# The first SQP iterations make nearly all the gain: on 200 random problems the local solve
+# lowered the summed cost from the lattice's by 1.40 with 10 iterations, 1.31 with 2 and
+# 1.36 with 3.  Stopping at 3 instead of 6 cut the median solve by 12 % and the p95 by 29 %
+# (4.65 -> 4.10 ms, 6.65 -> 4.70 ms) for a mean cost change of 2e-4 per problem; the numpy
+# re-scoring keeps the better answer.
+MAX_SQP_ITER = 3
 _FAR = 1e4
 
 
@@ -161,7 +163,7 @@ class MpcPlanner:
         p, w = self.p, self.w
         hp, hc = p.hp_steps, p.hc_steps
         z = ca.SX.sym("u", 2 * hc)
-        n_par = 5 + 3 + 2 * hp + 3 + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
+        n_par = 5 + 3 + 2 * hp + 3 + 2 * hp + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
         par = ca.SX.sym("p", n_par)
         i = 0
 
@@ -178,6 +180,7 @@ class MpcPlanner:
         c_expl, c_mt, c_mf = ca.vertsplit(take(3))           # c_mf already carries Problem.pull
         term = take(hp)                     # one-hot selector of the Phi_mf step
         mask = take(hp).T                   # 1 for the steps up to T_end
+        nom = ca.reshape(take(2 * hp), hp, 2)   # what the neighbours predict for us (E)
         oth = ca.reshape(take(2 * MAX_NEIGHBOURS * hp), MAX_NEIGHBOURS, 2 * hp)
         cells = ca.reshape(take(3 * CELL_SLOTS * hp), CELL_SLOTS * hp, 3)
         u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
@@ -186,10 +189,13 @@ class MpcPlanner:
         PY = ca.horzcat(*py)
         V = ca.horzcat(*v)
         OM = ca.horzcat(*om)
-        # eq. 5
-        dxo = ca.repmat(PX, MAX_NEIGHBOURS, 1) - oth[:, :hp]
-        dyo = ca.repmat(PY, MAX_NEIGHBOURS, 1) - oth[:, hp:]
-        j_coll = w.coll * ca.sum2(ca.sum1(collision_penalty(ca.sqrt(dxo**2 + dyo**2), p, CASADI)) * mask)
+        # eq. 5 (in E: against the reciprocal model, plus the barrier)
+        EX, EY = effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)
+        dxo = ca.repmat(EX, MAX_NEIGHBOURS, 1) - oth[:, :hp]
+        dyo = ca.repmat(EY, MAX_NEIGHBOURS, 1) - oth[:, hp:]
+        do = ca.sqrt(dxo**2 + dyo**2)
+        pen = collision_penalty(do, p, CASADI) + barrier_penalty(do, p, CASADI)
+        j_coll = w.coll * ca.sum2(ca.sum1(pen) * mask)
         # eq. 7 on slots: CELL_SLOTS cells per step t, each one whose nearest seed point is at
         # step t; since f_expl decreases with distance, max_t f(d_t) is f at the nearest
         # point, which a local move can only shift to a neighbouring step.
@@ -232,8 +238,10 @@ class MpcPlanner:
         term[terminal_step(prob.remaining, p) - 1] = 1.0
         mask = step_mask(prob.remaining, p)
         oth = np.full((MAX_NEIGHBOURS, 2 * hp), _FAR)
+        nominal = np.zeros((hp, 2)) if prob.nominal is None else np.asarray(prob.nominal, float)
         if prob.others.shape[0]:
-            dmin = np.hypot(prob.others[:, :, 0] - seed_px, prob.others[:, :, 1] - seed_py).min(axis=1)
+            ex, ey = effective_path(seed_px, seed_py, *prob.nominal_xy, p)
+            dmin = np.hypot(prob.others[:, :, 0] - ex, prob.others[:, :, 1] - ey).min(axis=1)
             near = np.argsort(dmin)[:MAX_NEIGHBOURS]
             near = near[dmin[near] < p.d_safe + 2 * p.v_max * p.hc_steps * p.dt_s * hp]
             oth[:near.size, :hp] = prob.others[near, :, 0]
@@ -276,7 +284,7 @@ class MpcPlanner:
         b = prob.balance
         ball = p.exit_ball_radius_m if prob.ball is None else prob.ball
         return np.concatenate([prob.state, prob.exit_xy, [ball], ref.T.ravel(), [b.c_expl, b.c_mt, prob.pull * b.c_mf],
-                               term, mask, oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major
+                               term, mask, nominal.T.ravel(), oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major
 
     def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py) -> np.ndarray | None:
         p = self.p

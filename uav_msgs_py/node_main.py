@@ -36,11 +36,11 @@ def run_node(factory, args=None) -> int:
     code = 0
     try:
         try:
+            executor = make_executor()
             node = factory()
         except (ValueError, ParameterException) as exc:   # invalid parameters: one readable line
             print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not node.done and stop["sig"] is None:
             executor.spin_once(timeout_sec=0.1)
@@ -56,6 +56,29 @@ def run_node(factory, args=None) -> int:
                 node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+EXECUTOR_ENV = "FLEET_EXECUTOR"
+
+
+def make_executor(context=None):
+    """The executor a node process spins: rclpy's EventsExecutor unless ``$FLEET_EXECUTOR`` is
+    ``single`` (SingleThreadedExecutor).
+
+    Why: an agent hears every peer's cooperation update each tick, and they arrive one by one
+    as the peers finish solving.  The SingleThreadedExecutor rebuilds its wait set in Python at
+    every wake-up, so an agent's CPU per tick grew with the fleet (13.5 ms at n = 12, for a 4.9 ms
+    solve); the EventsExecutor (C++, shipped with these Jazzy wheels as rclpy.experimental)
+    dispatches each message without that: 9.1 ms (measured in the same conditions, 40 s missions
+    through run_fleet.py).  Lockstep makes the trajectories identical with either.
+    """
+    choice = os.environ.get(EXECUTOR_ENV, "events").strip().lower()
+    if choice == "single":
+        return SingleThreadedExecutor(context=context)
+    if choice != "events":
+        raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected events or single")
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
 
 
 def _exit_if_stuck(code: int) -> None:

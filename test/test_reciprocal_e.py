@@ -1,0 +1,109 @@
+"""Configuration E's collision model: reciprocity (costs.effective_path) and the barrier."""
+import numpy as np
+import pytest
+
+from fleet_core.dynamics import step
+from fleet_core.params import MissionParams
+from uav_agent.core import AgentCore, predict_from_path, predict_from_state
+from uav_agent.costs import (Problem, Weights, barrier_penalty, collision_penalty, effective_path, evaluate,
+                             neighbours_in_reach)
+from uav_agent.mpc import MpcPlanner, candidate_inputs
+from uav_agent.weighting import Balance
+
+E = MissionParams(config="E")
+
+
+def test_the_barrier_is_quadratic_below_its_distance_and_only_in_e():
+    d = np.array([2.0, 4.0, 4.5, 5.0, 7.0])
+    # 10 (5 - d)^2 with e_barrier_m = 5 m, e_barrier_weight = 10 per m^2
+    np.testing.assert_allclose(barrier_penalty(d, E), [90.0, 10.0, 2.5, 0.0, 0.0])
+    for config in "ABCDL":
+        np.testing.assert_array_equal(barrier_penalty(d, MissionParams(config=config)), 0.0)
+    # eq. 5 alone cannot tell 2.7 m from 4 m: within 0.3 % of each other
+    assert collision_penalty(2.7, E) / collision_penalty(4.0, E) == pytest.approx(1.0, abs=3e-3)
+
+
+def test_reciprocity_scales_the_deviation_from_the_published_plan():
+    nominal = np.column_stack([np.arange(1.0, 22.0), np.zeros(21)])     # straight along y = 0
+    px = nominal[:, 0][None, :]
+    py = np.ones((1, 21))                                              # 1 m to the left of it
+    ex, ey = effective_path(px, py, nominal[:, 0], nominal[:, 1], E)
+    np.testing.assert_allclose(ex, px)
+    np.testing.assert_allclose(ey, 1.5)                                # (1 + 0.5) x 1 m
+    for config in "ABCDL":
+        same = effective_path(px, py, nominal[:, 0], nominal[:, 1], MissionParams(config=config))
+        assert same[0] is px and same[1] is py
+    # no published plan yet: nothing to deviate from
+    assert effective_path(px, py, None, None, E)[1] is py
+
+
+def test_e_reaches_as_far_as_its_effective_position_can_and_no_farther():
+    state = np.array([10.0, 10.0, 0.7, 0.0, 0.0])
+    steps = np.arange(1, 22)
+    # (1 + 2 r) v_max t dt + d_safe = 2 t + 8 m in E; t + 8 m in D
+    edge = np.stack([10.0 + 2 * steps + 8.0, np.full(21, 10.0)], axis=1)
+    far = np.stack([10.0 + 2 * steps + 8.01, np.full(21, 10.0)], axis=1)
+    others = np.stack([edge, far])
+    assert neighbours_in_reach(state, others, E).shape[0] == 1
+    assert neighbours_in_reach(state, others, MissionParams(config="D")).shape[0] == 0
+    u = candidate_inputs(state, E)
+    nominal = predict_from_state(state, E)
+    grid = np.zeros((32, 32))
+    w = Weights.from_params(E)
+    full = Problem(state, np.array([60.0, 60.0]), others, grid, 200.0, Balance(1, 0.2, 0.2), nominal=nominal)
+    cut = Problem(state, np.array([60.0, 60.0]), others[:1], grid, 200.0, Balance(1, 0.2, 0.2), nominal=nominal)
+    assert np.array_equal(evaluate(u, full, E, w), evaluate(u, cut, E, w))
+
+
+def test_the_local_objective_has_es_collision_model():
+    """The CasADi graph scores a close encounter as the numpy evaluator does."""
+    planner = MpcPlanner(E)
+    state = np.array([35.0, 40.0, 0.7, 0.0, 0.0])
+    nominal = predict_from_state(state, E)
+    peer = predict_from_state(np.array([43.3, 40.5, 0.7, np.pi, 0.0]), E)
+    prob = Problem(state, np.array([70.0, 10.0]), peer[None], np.zeros((32, 32)), 300.0,
+                   Balance(1.0, 0.2, 0.2), nominal=nominal)
+    cands = candidate_inputs(state, E)
+    costs, parts = evaluate(cands, prob, E, planner.w, with_parts=True)
+    assert parts["coll"].max() > 1.0                 # the barrier is in play
+    for b in (int(np.argmin(costs)), int(np.argmax(parts["coll"]))):
+        par = planner._local_params(prob, parts["px"][b], parts["py"][b])
+        assert float(planner.local_objective(cands[b].ravel(), par)) == pytest.approx(
+            float(parts["coll"][b] + parts["mv"][b] + parts["momega"][b] + parts["mt"][b] + parts["mf"][b]
+                  + parts["expl"][b]), abs=1e-6)
+
+
+def _head_on(config: str, gap: float, lateral: float, ticks: int = 12) -> float:
+    """Two AgentCores flying at each other, each planning against the other's last path as the
+    nodes do (uav_agent.node); the closest distance they reach (m)."""
+    p = MissionParams(config=config, n_vehicles=2)
+    st = np.array([[35.0, 40.0, 0.7, 0.0, 0.0], [35.0 + gap, 40.0 + lateral, 0.7, np.pi, 0.0]])
+    exits = np.array([[70.0, 10.0], [8.0, 70.0]])
+    cores = [AgentCore(p, i) for i in range(2)]
+    for c in cores:
+        c.set_fleet_start(st[:, :2], exits)
+    paths: dict[int, np.ndarray] = {}
+    closest = np.inf
+    for k in range(ticks):
+        sols = []
+        for i, core in enumerate(cores):
+            j = 1 - i
+            other = predict_from_path(k - 1, paths[j], k, p.hp_steps) if j in paths else predict_from_state(st[j], p)
+            core.observe(st[i])
+            sols.append(core.plan(k, st[i], other[None], exits[i]))
+        paths = {i: s.states[:, :2] for i, s in enumerate(sols)}
+        st = np.array([step(st[i], sols[i].u[0], p) for i in range(2)])
+        closest = min(closest, float(np.hypot(*(st[0, :2] - st[1, :2]))))
+    return closest
+
+
+@pytest.mark.parametrize("gap, lateral", [(8.3, 0.0), (8.3, 0.5), (9.0, 0.0), (8.5, -1.0)])
+def test_two_vehicles_meeting_head_on_stay_out_of_danger_in_e(gap, lateral):
+    # the pair must brake and turn together: measured 4.15-4.68 m; C and D come within 0.6-2.5 m
+    assert _head_on("E", gap, lateral) > E.d_danger
+
+
+def test_the_paper_model_does_not_resolve_a_close_head_on_start():
+    """Why E exists: against a neighbour predicted to hold its course, each vehicle's best lone
+    manoeuvre is to speed up and turn, and two vehicles doing so meet (measured 2.05 m)."""
+    assert _head_on("D", 8.3, 0.0) < MissionParams().d_danger
