@@ -42,6 +42,7 @@
     slot_settle_s: 20.0    # vehicles sharing an exit plan to reach their ring this long before the end [s]
     e_cruise_speed: 1.0    # E: reference speed of phi_mv while exploring (blended back to v_opt as C_expl falls) [m/s]
     e_comfortable_only: true    # E: reallocation moves a vehicle only to exits it can reach within T_safe (exit_allocator.assignment.reallocate)
+    e_timed_homing: true    # E: homing blends phi_mv's reference speed back to the speed that reaches the exit at the end, not v_opt (uav_agent.costs.speed_reference)
     e_turn_aware: true    # E: Algorithm 1 counts the time to turn towards the exit (uav_agent.weighting.homing_distance)
     e_reciprocity: 0.5    # E: share of this vehicle's deviation from its published plan that it expects each neighbour to make in the opposite direction (uav_agent.costs.effective_path)
     e_barrier_m: 5.0    # E: predicted distance to a neighbour under which the quadratic barrier of uav_agent.costs.barrier_penalty acts [m]

@@ -147,6 +147,8 @@ class MissionParams:
                                "back to v_opt as C_expl falls)", 0.0, 100.0)
     e_comfortable_only: bool = _p(True, "", "E: reallocation moves a vehicle only to exits it can reach "
                                   "within T_safe (exit_allocator.assignment.reallocate)")
+    e_timed_homing: bool = _p(True, "", "E: homing blends phi_mv's reference speed back to the speed that "
+                              "reaches the exit at the end, not v_opt (uav_agent.costs.speed_reference)")
     e_turn_aware: bool = _p(True, "", "E: Algorithm 1 counts the time to turn towards the exit "
                             "(uav_agent.weighting.homing_distance)")
     e_reciprocity: float = _p(0.5, "", "E: share of this vehicle's deviation from its published plan that "

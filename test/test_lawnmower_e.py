@@ -91,3 +91,21 @@ def test_a_lawnmower_mission_flies_its_strips_then_goes_home(ros_domain):
     # every vehicle flew its strip for a while, then went home with the MPC
     assert all(0 < k < 120 for k in seen["pattern_ticks"]) and all(seen["homing"])
     assert max(s["d_exit_m"]) < 1.5
+
+
+def test_e_homes_at_the_speed_that_arrives_at_the_end():
+    from uav_agent.costs import Problem, home_speed
+    from uav_agent.weighting import Balance
+    p = MissionParams(config="E")
+    # blended from the cruise speed to the given homing speed instead of v_opt
+    assert speed_reference(0.0, p, 0.4) == pytest.approx(0.4)
+    assert speed_reference(0.5, p, 0.4) == pytest.approx(0.4 + 0.6 * 0.5)
+    state = np.array([10.0, 10.0, 0.7, 0.0, 0.0])
+    prob = Problem(state, np.array([22.0, 10.0]), np.zeros((0, 21, 2)), np.zeros((32, 32)), 30.0,
+                   Balance(0.0, 1.0, 1.0))
+    assert home_speed(prob, p) == pytest.approx(12.0 / 30.0)            # d / T
+    near = Problem(state, np.array([10.5, 10.0]), np.zeros((0, 21, 2)), np.zeros((32, 32)), 30.0,
+                   Balance(0.0, 1.0, 1.0))
+    assert home_speed(near, p) == pytest.approx(p.v_min)               # at the exit: loiter slowly
+    assert home_speed(prob, MissionParams(config="E", e_timed_homing=False)) is None
+    assert home_speed(prob, MissionParams(config="D")) is None

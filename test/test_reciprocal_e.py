@@ -1,4 +1,4 @@
-"""Configuration E's collision model: reciprocity (costs.effective_path) and the barrier."""
+"""Configuration E's collision model: a barrier under reciprocity (costs.effective_path)."""
 import numpy as np
 import pytest
 
@@ -37,12 +37,13 @@ def test_reciprocity_scales_the_deviation_from_the_published_plan():
     assert effective_path(px, py, None, None, E)[1] is py
 
 
-def test_e_reaches_as_far_as_its_effective_position_can_and_no_farther():
+def test_e_reaches_as_far_as_its_barrier_can_see_and_no_farther():
     state = np.array([10.0, 10.0, 0.7, 0.0, 0.0])
     steps = np.arange(1, 22)
-    # (1 + 2 r) v_max t dt + d_safe = 2 t + 8 m in E; t + 8 m in D
-    edge = np.stack([10.0 + 2 * steps + 8.0, np.full(21, 10.0)], axis=1)
-    far = np.stack([10.0 + 2 * steps + 8.01, np.full(21, 10.0)], axis=1)
+    # eq. 5 sees t + 8 m (v_max t dt + d_safe); E's barrier also (1 + 2 r) v_max t dt + e_barrier_m = 2 t + 5 m
+    reach_e = np.maximum(steps + 8.0, 2 * steps + 5.0)
+    edge = np.stack([10.0 + np.maximum(steps + 8.5, 2 * steps + 5.0), np.full(21, 10.0)], axis=1)
+    far = np.stack([10.0 + reach_e + 0.01, np.full(21, 10.0)], axis=1)
     others = np.stack([edge, far])
     assert neighbours_in_reach(state, others, E).shape[0] == 1
     assert neighbours_in_reach(state, others, MissionParams(config="D")).shape[0] == 0
@@ -107,3 +108,23 @@ def test_the_paper_model_does_not_resolve_a_close_head_on_start():
     """Why E exists: against a neighbour predicted to hold its course, each vehicle's best lone
     manoeuvre is to speed up and turn, and two vehicles doing so meet (measured 2.05 m)."""
     assert _head_on("D", 8.3, 0.0) < MissionParams().d_danger
+
+
+def test_outside_the_barrier_e_scores_collisions_as_the_paper_does():
+    """Reciprocity only shapes the barrier: eq. 5 itself is taken against the published plans.
+    (Applied to eq. 5 too, it rewarded changing plans: on seed 50 two vehicles 5-6 m apart
+    alternated between two manoeuvres every tick and never went home, ending 14 and 19 m off.)"""
+    state = np.array([35.0, 40.0, 0.7, 0.0, 0.0])
+    peer = predict_from_state(np.array([40.0, 47.0, 0.7, 0.0, 0.0]), E)       # alongside, 8.6 m off
+    nominal = predict_from_state(state, E)
+    u = candidate_inputs(state, E)
+    grid = np.zeros((32, 32))
+    prob = Problem(state, np.array([70.0, 10.0]), peer[None], grid, 300.0, Balance(1.0, 0.2, 0.2), nominal=nominal)
+    _, e_parts = evaluate(u, prob, E, Weights.from_params(E), with_parts=True)
+    d = MissionParams(config="D")
+    _, d_parts = evaluate(u, prob, d, Weights.from_params(d), with_parts=True)
+    ex, ey = effective_path(e_parts["px"], e_parts["py"], nominal[:, 0], nominal[:, 1], E)
+    clear = np.hypot(ex - peer[:, 0], ey - peer[:, 1]).min(axis=1) > E.e_barrier_m
+    assert clear.sum() > 100 and (~clear).sum() > 0          # both kinds among the candidates
+    np.testing.assert_allclose(e_parts["coll"][clear], d_parts["coll"][clear], rtol=0, atol=1e-12)
+    assert np.all(e_parts["coll"][~clear] > d_parts["coll"][~clear])

@@ -92,7 +92,7 @@ def mean_distance(positions: np.ndarray, exits: np.ndarray) -> float:
     return float(d.mean())
 
 
-def speed_reference(c_expl, p: MissionParams):
+def speed_reference(c_expl, p: MissionParams, v_home: float | None = None):
     """Reference speed of phi_mv (eq. 8): v_opt; in configuration E, ``e_cruise_speed`` while
     exploring, blended back to v_opt as Algorithm 1's C_expl falls.
 
@@ -104,10 +104,17 @@ def speed_reference(c_expl, p: MissionParams):
     0.7 m.  Also tried for E and dropped, no gain beyond the seed-to-seed spread on seeds 1-7:
     counting cells under peers' predicted paths as explored, a pull of the horizon's end toward
     the nearest unexplored cell, Hp = 30, T_margin = 5 s (which also cost 2.7-5.1 m misses).
+
+    ``v_home`` (E with ``e_timed_homing``): the speed homing blends back to instead of v_opt,
+    the speed of phi_mt's reference trajectory (:func:`reference_speed`).  Homing at v_opt, a
+    vehicle that turned home with time to spare arrived early at 0.7 m/s, could not hold the
+    1 m ball with Hc = 2 and circled out of it (seed 60: at its exit 9 s early, 2.3 m off at
+    the end).
     """
     if p.config != "E":
         return p.v_opt
-    return p.v_opt + (p.e_cruise_speed - p.v_opt) * c_expl
+    home = p.v_opt if v_home is None else v_home
+    return home + (p.e_cruise_speed - home) * c_expl
 
 
 def collision_penalty(d, p: MissionParams, ops=NUMPY):
@@ -126,7 +133,8 @@ def barrier_penalty(d, p: MissionParams, ops=NUMPY):
     Eq. 5 saturates inside d_danger (0.997 of its maximum at 4 m, 0.99995 at 2.7 m), so once
     every candidate enters the danger zone it no longer tells a near miss from a collision and
     the other terms choose.  The barrier keeps a slope there: the candidate that stays farthest
-    away wins.  0 outside E (``MissionParams.barrier_weight``).
+    away wins.  It is taken at the reciprocal distance (:func:`effective_path`), eq. 5 at the
+    plain one.  0 outside E (``MissionParams.barrier_weight``).
     """
     if p.barrier_weight <= 0.0:
         return 0.0 * d
@@ -146,7 +154,12 @@ def effective_path(px, py, nominal_x, nominal_y, p: MissionParams):
     best single manoeuvre is to speed up and turn (3.0 m apart), and two vehicles each doing
     that came within 2.4 m.  With the reciprocal model (and the barrier) both brake and turn
     and pass 4.7 m apart.  r = 0 (every configuration but E) is the paper's model: the
-    neighbour flies its published plan.  ``nominal_x, nominal_y`` broadcast against ``px, py``
+    neighbour flies its published plan.
+
+    Only the barrier uses it.  Applied to eq. 5 as well, it made plans flip-flop: ``nominal``
+    is this vehicle's own last plan, so whichever manoeuvre it did not publish last looked 1.5
+    times as effective; on seed 50 two vehicles 5-6 m apart alternated between two manoeuvres
+    every tick for 40 s and ended 14 and 19 m from their exits.  ``nominal_x, nominal_y`` broadcast against ``px, py``
     (numpy arrays, or CasADi rows in the local solve); None before any plan was published.
     """
     r = p.reciprocity
@@ -189,6 +202,14 @@ def reference_path(pos: np.ndarray, exit_xy: np.ndarray, p: MissionParams,
     speed = reference_speed(dist, remaining, p)
     s = np.minimum(speed * p.dt_s * np.arange(1, p.hp_steps + 1), dist)
     return pos[None, :2] + s[:, None] * unit[None, :]
+
+
+def home_speed(prob: "Problem", p: MissionParams) -> float | None:
+    """E's homing speed (:func:`speed_reference`): phi_mt's reference speed; None elsewhere."""
+    if p.config != "E" or not p.e_timed_homing:
+        return None
+    dist = float(np.hypot(*(np.asarray(prob.exit_xy, float) - prob.state[:2])))
+    return reference_speed(dist, prob.arrival_time, p)
 
 
 def terminal_step(remaining: float, p: MissionParams) -> int:
@@ -242,15 +263,16 @@ def neighbours_in_reach(state: np.ndarray, others: np.ndarray, p: MissionParams)
     and eq. 5 is exactly 0 beyond d_safe, so a neighbour whose predicted position at every
     step t is farther than ``v_max t dt + d_safe`` from here adds nothing to any candidate.
     Dropping those keeps the collision term's cost local: it depends on the vehicles nearby,
-    not on the size of the fleet.  Under E's reciprocity (:func:`effective_path`) the
-    effective position can be ``(1 + 2 r) v_max t dt`` away, and the barrier may reach past
-    d_safe: the reach grows accordingly.
+    not on the size of the fleet.  E's barrier sees ``e_barrier_m`` around the reciprocal
+    position (:func:`effective_path`), which can be ``(1 + 2 r) v_max t dt`` away: the reach is
+    the larger of the two.
     """
     if others.shape[0] == 0:
         return others
-    r = p.reciprocity
-    sees = max(p.d_safe, p.e_barrier_m if p.barrier_weight > 0.0 else 0.0)
-    reach = (1.0 + 2.0 * r) * p.v_max * p.dt_s * np.arange(1, others.shape[1] + 1) + sees
+    t = p.v_max * p.dt_s * np.arange(1, others.shape[1] + 1)
+    reach = t + p.d_safe
+    if p.barrier_weight > 0.0:
+        reach = np.maximum(reach, (1.0 + 2.0 * p.reciprocity) * t + p.e_barrier_m)
     dist = np.hypot(others[:, :, 0] - state[0], others[:, :, 1] - state[1])
     return others[(dist <= reach).any(axis=1)]
 
@@ -329,11 +351,13 @@ def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,
     ncand = px.shape[0]
     bal = prob.balance
     mask = step_mask(prob.remaining, p)
-    # eq. 5 (in E: against the reciprocal model, plus the barrier)
+    # eq. 5 (in E plus the barrier, at the reciprocal distance)
     if prob.others.shape[0]:
-        ex, ey = effective_path(px, py, *prob.nominal_xy, p)
-        dist = np.hypot(ex[:, None, :] - prob.others[None, :, :, 0], ey[:, None, :] - prob.others[None, :, :, 1])
-        pen = collision_penalty(dist, p) + barrier_penalty(dist, p)
+        ox, oy = prob.others[None, :, :, 0], prob.others[None, :, :, 1]
+        pen = collision_penalty(np.hypot(px[:, None, :] - ox, py[:, None, :] - oy), p)
+        if p.barrier_weight > 0.0:
+            ex, ey = effective_path(px, py, *prob.nominal_xy, p)
+            pen = pen + barrier_penalty(np.hypot(ex[:, None, :] - ox, ey[:, None, :] - oy), p)
         j_coll = w.coll * (pen.sum(axis=1) * mask).sum(axis=1)
     else:
         j_coll = np.zeros(ncand)
@@ -344,7 +368,7 @@ def evaluate(u: np.ndarray, prob: Problem, p: MissionParams, w: Weights,
     else:
         j_expl = np.zeros(ncand)
     # eq. 8-9
-    j_mv = w.mv * (((v - speed_reference(bal.c_expl, p)) ** 2) * mask).sum(axis=1)
+    j_mv = w.mv * (((v - speed_reference(bal.c_expl, p, home_speed(prob, p))) ** 2) * mask).sum(axis=1)
     j_mom = w.momega * ((om**2) * mask).sum(axis=1)
     ref = reference_path(prob.state, prob.exit_xy, p, prob.arrival_time)
     steps = np.arange(1, p.hp_steps + 1)

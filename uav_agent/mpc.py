@@ -35,7 +35,7 @@ from fleet_core.grid import f_expl
 from fleet_core.params import MissionParams
 
 from .costs import Problem, Weights, ball_distance, barrier_penalty, collision_penalty, \
-    effective_path, evaluate, reference_path, smooth_norm, speed_reference, step_mask, terminal_step
+    effective_path, evaluate, home_speed, reference_path, smooth_norm, speed_reference, step_mask, terminal_step
 
 
 @contextlib.contextmanager
@@ -163,7 +163,7 @@ class MpcPlanner:
         p, w = self.p, self.w
         hp, hc = p.hp_steps, p.hc_steps
         z = ca.SX.sym("u", 2 * hc)
-        n_par = 5 + 3 + 2 * hp + 3 + 2 * hp + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
+        n_par = 5 + 3 + 2 * hp + 3 + 1 + 2 * hp + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
         par = ca.SX.sym("p", n_par)
         i = 0
 
@@ -178,6 +178,7 @@ class MpcPlanner:
         radius = take(1)
         ref = ca.reshape(take(2 * hp), hp, 2)
         c_expl, c_mt, c_mf = ca.vertsplit(take(3))           # c_mf already carries Problem.pull
+        v_home = take(1)                    # costs.home_speed (E), else v_opt
         term = take(hp)                     # one-hot selector of the Phi_mf step
         mask = take(hp).T                   # 1 for the steps up to T_end
         nom = ca.reshape(take(2 * hp), hp, 2)   # what the neighbours predict for us (E)
@@ -189,12 +190,14 @@ class MpcPlanner:
         PY = ca.horzcat(*py)
         V = ca.horzcat(*v)
         OM = ca.horzcat(*om)
-        # eq. 5 (in E: against the reciprocal model, plus the barrier)
-        EX, EY = effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)
-        dxo = ca.repmat(EX, MAX_NEIGHBOURS, 1) - oth[:, :hp]
-        dyo = ca.repmat(EY, MAX_NEIGHBOURS, 1) - oth[:, hp:]
-        do = ca.sqrt(dxo**2 + dyo**2)
-        pen = collision_penalty(do, p, CASADI) + barrier_penalty(do, p, CASADI)
+        # eq. 5 (in E plus the barrier, at the reciprocal distance: costs.effective_path)
+        def dist_to_others(X, Y):
+            return ca.sqrt((ca.repmat(X, MAX_NEIGHBOURS, 1) - oth[:, :hp]) ** 2
+                           + (ca.repmat(Y, MAX_NEIGHBOURS, 1) - oth[:, hp:]) ** 2)
+        pen = collision_penalty(dist_to_others(PX, PY), p, CASADI)
+        if p.barrier_weight > 0.0:
+            pen = pen + barrier_penalty(dist_to_others(*effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)),
+                                        p, CASADI)
         j_coll = w.coll * ca.sum2(ca.sum1(pen) * mask)
         # eq. 7 on slots: CELL_SLOTS cells per step t, each one whose nearest seed point is at
         # step t; since f_expl decreases with distance, max_t f(d_t) is f at the nearest
@@ -209,7 +212,7 @@ class MpcPlanner:
         j_expl = -w.expl * c_expl * ca.sum1(best - cells[:, 2])
         # eq. 8-9
         steps = ca.DM(np.arange(1, hp + 1)).T
-        j_mv = w.mv * ca.sum2((V - speed_reference(c_expl, p)) ** 2 * mask)
+        j_mv = w.mv * ca.sum2((V - speed_reference(c_expl, p, v_home)) ** 2 * mask)
         j_mom = w.momega * ca.sum2(OM**2 * mask)
         j_mt = w.mt * c_mt * ca.sum2(smooth_norm(PX - ref[:, 0].T, PY - ref[:, 1].T, CASADI) * mask / steps)
         pxf = ca.dot(PX.T, term)
@@ -240,8 +243,10 @@ class MpcPlanner:
         oth = np.full((MAX_NEIGHBOURS, 2 * hp), _FAR)
         nominal = np.zeros((hp, 2)) if prob.nominal is None else np.asarray(prob.nominal, float)
         if prob.others.shape[0]:
-            ex, ey = effective_path(seed_px, seed_py, *prob.nominal_xy, p)
-            dmin = np.hypot(prob.others[:, :, 0] - ex, prob.others[:, :, 1] - ey).min(axis=1)
+            dmin = np.hypot(prob.others[:, :, 0] - seed_px, prob.others[:, :, 1] - seed_py).min(axis=1)
+            if p.barrier_weight > 0.0:
+                ex, ey = effective_path(seed_px, seed_py, *prob.nominal_xy, p)
+                dmin = np.minimum(dmin, np.hypot(prob.others[:, :, 0] - ex, prob.others[:, :, 1] - ey).min(axis=1))
             near = np.argsort(dmin)[:MAX_NEIGHBOURS]
             near = near[dmin[near] < p.d_safe + 2 * p.v_max * p.hc_steps * p.dt_s * hp]
             oth[:near.size, :hp] = prob.others[near, :, 0]
@@ -283,8 +288,9 @@ class MpcPlanner:
                 cells[rows, 2] = gv[sel]
         b = prob.balance
         ball = p.exit_ball_radius_m if prob.ball is None else prob.ball
+        v_home = home_speed(prob, p)
         return np.concatenate([prob.state, prob.exit_xy, [ball], ref.T.ravel(), [b.c_expl, b.c_mt, prob.pull * b.c_mf],
-                               term, mask, nominal.T.ravel(), oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major
+                               [p.v_opt if v_home is None else v_home], term, mask, nominal.T.ravel(), oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major
 
     def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py) -> np.ndarray | None:
         p = self.p
