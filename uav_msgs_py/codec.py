@@ -183,24 +183,40 @@ def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.nda
     return msg
 
 
+def _whole_in(x: float, upper: int) -> bool:
+    return 0.0 <= x < upper and x == math.floor(x)
+
+
 def decode_coop_update(msg: Float64MultiArray, n_vehicles: int, steps: int, n_cells: int):
-    """(vehicle, tick, plan_xy (steps, 2), idx, levels) of a cooperation update."""
+    """(vehicle, tick, plan_xy (steps, 2), idx, levels) of a cooperation update.
+
+    Every agent decodes every peer's update each tick (n - 1 of them), so the checks are one
+    pass over the numbers (finite, then the indices and levels in one vectorised test each)
+    rather than one call per field: 0.1 ms per message was the largest share of the fleet-size
+    dependent cost in a profile of a 32-vehicle in-process mission.
+    """
     data = np.asarray(msg.data, dtype=float)
     head = 3 + 2 * steps
     if data.size < head or (data.size - head) % 2 or data.size > head + 2 * n_cells:
         raise MessageError(f"cooperation update of {data.size} numbers is malformed "
                            f"(expected 3 + 2 x {steps} plan numbers and index/level pairs)")
-    vehicle = int(_ids(data[:1], "cooperation update vehicle", n_vehicles)[0])
-    tick = int(_ids(data[1:2], "cooperation update tick", 2**31)[0])
+    if not np.isfinite(data).all():
+        raise MessageError("cooperation update holds a non-finite number")
+    v, t = float(data[0]), float(data[1])
+    if not _whole_in(v, n_vehicles):
+        raise MessageError(f"cooperation update vehicle must be a whole number in [0, {n_vehicles})")
+    if not _whole_in(t, 2**31):
+        raise MessageError("cooperation update tick must be a whole number in [0, 2147483648)")
     if data[2] != steps:
         raise MessageError(f"cooperation update plan has {data[2]:g} steps, expected {steps}")
-    xy = _finite(data[3:head], "cooperation update plan").reshape(2, steps).T
+    xy = data[3:head].reshape(2, steps).T
     cells = data[head:]
-    idx = _ids(cells[0::2], "cooperation update cell index", n_cells)
-    levels = _finite(cells[1::2], "cooperation update level")
-    if np.any(levels < 0.0) or np.any(levels > 1.0):
+    idx, levels = cells[0::2], cells[1::2]
+    if ((idx < 0.0) | (idx >= n_cells) | (idx != np.floor(idx))).any():
+        raise MessageError(f"cooperation update cell index must be whole numbers in [0, {n_cells})")
+    if ((levels < 0.0) | (levels > 1.0)).any():
         raise MessageError("cooperation update level outside [0, 1]")
-    return vehicle, tick, xy, idx, levels
+    return int(v), int(t), xy, idx.astype(np.int64), levels
 
 
 def encode_cost_row(vehicle: int, round_tick: int, row: np.ndarray) -> Float64MultiArray:
