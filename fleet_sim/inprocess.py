@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.context import Context
-from uav_msgs_py.node_main import make_executor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from exit_allocator.node import ExitAllocator
@@ -33,7 +33,10 @@ class Fleet:
 
     def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = ""):
         self.p, self.ctx = p, ctx
-        self.executor = make_executor(ctx)
+        # not the EventsExecutor of the node processes: fault tests remove and destroy a node
+        # mid-mission, and the EventsExecutor then still ran a callback it had queued for it
+        # ("cannot use Destroyable because destruction was requested")
+        self.executor = SingleThreadedExecutor(context=ctx)
         self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
             p, {"out_dir": out_dir, "wait_for_nodes": wait_for_nodes}))
         self.allocator: ExitAllocator | None = None

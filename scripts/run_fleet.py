@@ -340,6 +340,23 @@ def print_summary(s: dict, out: Path) -> None:
     print(f"output   {out}")
 
 
+# Fast DDS maps domain d to UDP ports 7400 + 250 d + ...: above 232 they leave the port range
+MAX_DOMAIN_ID = 232
+
+
+def check_domain(text: str | None) -> None:
+    """ValueError unless ``$ROS_DOMAIN_ID`` is unset, empty or a whole number in 0..232 (else every
+    node fails to create its participant and the mission only reports a missing summary)."""
+    if text is None or not text.strip():
+        return
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r}: expected a whole number in 0..{MAX_DOMAIN_ID} (Fast DDS's limit)")
+
+
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     if a.list_params:
@@ -352,6 +369,9 @@ def main(argv=None) -> int:
         from fleet_sim.scenario import make_scenario
         make_scenario(p)               # an impossible scenario fails here, before any node starts
         sim_here, alloc_here, agent_ids = parse_only(a.only, p.n_vehicles)
+        check_domain(os.environ.get("ROS_DOMAIN_ID"))
+        from uav_msgs_py.node_main import executor_choice
+        executor_choice()              # the same check every node makes, once, before any starts
         if (a.record or a.rviz) and not sim_here:
             raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
     except ValueError as exc:

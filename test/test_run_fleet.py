@@ -125,3 +125,18 @@ def test_a_single_vehicle_mission_has_no_separation_and_still_reports(tmp_path, 
     assert s["min_separation_m"] is None and not s["danger"] and s["ticks"] == 5
     assert "min sep  n/a m" in r.stdout and (tmp_path / "one" / "mission.png").stat().st_size > 1000
 
+
+
+@pytest.mark.parametrize("env, words", [
+    ({"ROS_DOMAIN_ID": "233"}, "ROS_DOMAIN_ID='233': expected a whole number in 0..232"),
+    ({"ROS_DOMAIN_ID": "seven"}, "ROS_DOMAIN_ID='seven'"),
+    ({"FLEET_EXECUTOR": "multi"}, "FLEET_EXECUTOR='multi': expected events or single"),
+])
+def test_a_bad_environment_exits_2_with_one_line(env, words, tmp_path, ros_domain):
+    full = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain), **env}
+    r = subprocess.run([sys.executable, str(SCRIPT), "--n", "2", "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=60, env=full, cwd=str(tmp_path))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr
+    assert not (tmp_path / "out").exists()

@@ -61,6 +61,14 @@ def run_node(factory, args=None) -> int:
 EXECUTOR_ENV = "FLEET_EXECUTOR"
 
 
+def executor_choice() -> str:
+    """``$FLEET_EXECUTOR`` checked: ``events`` (the default) or ``single``; ValueError otherwise."""
+    choice = os.environ.get(EXECUTOR_ENV, "events").strip().lower()
+    if choice not in ("events", "single"):
+        raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected events or single")
+    return choice
+
+
 def make_executor(context=None):
     """The executor a node process spins: rclpy's EventsExecutor unless ``$FLEET_EXECUTOR`` is
     ``single`` (SingleThreadedExecutor).
@@ -72,11 +80,8 @@ def make_executor(context=None):
     dispatches each message without that: 9.1 ms (measured in the same conditions, 40 s missions
     through run_fleet.py).  Lockstep makes the trajectories identical with either.
     """
-    choice = os.environ.get(EXECUTOR_ENV, "events").strip().lower()
-    if choice == "single":
+    if executor_choice() == "single":
         return SingleThreadedExecutor(context=context)
-    if choice != "events":
-        raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected events or single")
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
 
