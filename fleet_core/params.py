@@ -259,6 +259,11 @@ class MissionParams:
         return self.config == "E" and self.e_turn_aware
 
     @property
+    def timed_homing(self) -> bool:
+        """Whether homing slows to phi_mt's reference speed instead of v_opt (E only)."""
+        return self.config == "E" and self.e_timed_homing
+
+    @property
     def barrier_weight(self) -> float:
         """Weight of the collision barrier below e_barrier_m (configuration E only)."""
         return self.e_barrier_weight if self.config == "E" else 0.0

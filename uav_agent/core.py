@@ -136,7 +136,8 @@ class AgentCore:
                           plan_t, self.p)
         prob = Problem(state, np.asarray(target_xy, float), neighbours_in_reach(state, others, self.p), self.grid.G,
                        remaining, bal, plan_t, self.p.slot_ball_m if loiter else None,
-                       self.p.slot_pull if loiter else 1.0, self.nominal(tick, state))
+                       self.p.slot_pull if loiter else 1.0,
+                       self.nominal(tick, state) if self.p.barrier_weight > 0.0 else None)
         sol = self.planner.solve(prob)
         self.last_plan = (tick, sol.states[:, :2].copy())
         self.solve_ms.append(sol.solve_ms)

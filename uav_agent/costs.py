@@ -136,8 +136,6 @@ def barrier_penalty(d, p: MissionParams, ops=NUMPY):
     away wins.  It is taken at the reciprocal distance (:func:`effective_path`), eq. 5 at the
     plain one.  0 outside E (``MissionParams.barrier_weight``).
     """
-    if p.barrier_weight <= 0.0:
-        return 0.0 * d
     return p.barrier_weight * ops.fmax(p.e_barrier_m - d, 0.0) ** 2
 
 
@@ -206,7 +204,7 @@ def reference_path(pos: np.ndarray, exit_xy: np.ndarray, p: MissionParams,
 
 def home_speed(prob: "Problem", p: MissionParams) -> float | None:
     """E's homing speed (:func:`speed_reference`): phi_mt's reference speed; None elsewhere."""
-    if p.config != "E" or not p.e_timed_homing:
+    if not p.timed_homing:
         return None
     dist = float(np.hypot(*(np.asarray(prob.exit_xy, float) - prob.state[:2])))
     return reference_speed(dist, prob.arrival_time, p)

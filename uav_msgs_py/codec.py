@@ -160,11 +160,15 @@ def _layout(msg, dims: list[tuple[str, int]], offset: int) -> None:
     msg.layout.data_offset = offset
 
 
-def _ids(values, what: str, upper: int) -> np.ndarray:
-    arr = _finite(values, what)
-    if np.any(arr != np.round(arr)) or np.any(arr < 0) or np.any(arr >= upper):
+def _whole(arr: np.ndarray, what: str, upper: int) -> np.ndarray:
+    """Finite ``arr`` as int64, or MessageError unless every value is a whole number in [0, upper)."""
+    if ((arr < 0) | (arr >= upper) | (arr != np.floor(arr))).any():
         raise MessageError(f"{what} must be whole numbers in [0, {upper})")
     return arr.astype(np.int64)
+
+
+def _ids(values, what: str, upper: int) -> np.ndarray:
+    return _whole(_finite(values, what), what, upper)
 
 
 def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray,
@@ -211,12 +215,11 @@ def decode_coop_update(msg: Float64MultiArray, n_vehicles: int, steps: int, n_ce
         raise MessageError(f"cooperation update plan has {data[2]:g} steps, expected {steps}")
     xy = data[3:head].reshape(2, steps).T
     cells = data[head:]
-    idx, levels = cells[0::2], cells[1::2]
-    if ((idx < 0.0) | (idx >= n_cells) | (idx != np.floor(idx))).any():
-        raise MessageError(f"cooperation update cell index must be whole numbers in [0, {n_cells})")
+    idx = _whole(cells[0::2], "cooperation update cell index", n_cells)
+    levels = cells[1::2]
     if ((levels < 0.0) | (levels > 1.0)).any():
         raise MessageError("cooperation update level outside [0, 1]")
-    return int(v), int(t), xy, idx.astype(np.int64), levels
+    return int(v), int(t), xy, idx, levels
 
 
 def encode_cost_row(vehicle: int, round_tick: int, row: np.ndarray) -> Float64MultiArray:
