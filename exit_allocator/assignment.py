@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from fleet_core.capacity import within_capacity
+from fleet_core.homing import time_bounds
+
 
 def assign(costs: np.ndarray, capacities: np.ndarray | None = None) -> np.ndarray:
     """Optimal assignment: ``exit_of[i]`` for each row (vehicle) of ``costs`` (n_v, n_t).
@@ -31,18 +34,6 @@ def assign(costs: np.ndarray, capacities: np.ndarray | None = None) -> np.ndarra
     exit_of = np.full(n_v, -1, dtype=np.int64)
     exit_of[rows] = cols[slot]
     return exit_of
-
-
-def occupancy(exit_of: np.ndarray, n_exits: int) -> np.ndarray:
-    """Vehicles assigned to each exit (vehicles with -1, lost ones, are not counted)."""
-    e = np.asarray(exit_of)
-    return np.bincount(e[e >= 0], minlength=n_exits)
-
-
-def within_capacity(exit_of: np.ndarray, capacities: np.ndarray) -> bool:
-    """Whether no exit holds more vehicles than its capacity."""
-    caps = np.asarray(capacities)
-    return bool(np.all(occupancy(exit_of, len(caps)) <= caps))
 
 
 def total_cost(costs: np.ndarray, exit_of: np.ndarray) -> float:
@@ -97,8 +88,7 @@ def reachability_penalty(distances: np.ndarray, remaining: float, v_opt: float, 
 
     T_danger = d_ij / v_opt, T_safe = f_safe T_danger + T_margin, T the remaining time (s).
     """
-    t_danger = np.asarray(distances, dtype=float) / v_opt
-    t_safe = f_safe * t_danger + t_margin
+    t_danger, t_safe = time_bounds(np.asarray(distances, dtype=float), v_opt, f_safe, t_margin)
     s = ((t_safe - remaining) / np.maximum(t_safe - t_danger, 1e-9)) ** 2
     return np.where(remaining >= t_safe, 0.0, s)
 
@@ -135,7 +125,7 @@ def reallocate(rows: np.ndarray, distances: np.ndarray, remaining: float, curren
     cost = r + reachability_penalty(d, remaining, v_opt, f_safe, t_margin)
     out_of_reach = d > v_max * max(remaining, 0.0)
     if comfortable_only:
-        out_of_reach |= remaining < f_safe * d / v_opt + t_margin
+        out_of_reach |= remaining < time_bounds(d, v_opt, f_safe, t_margin)[1]
     if current is not None:
         out_of_reach[np.arange(len(current)), current] = False
     cost = np.where(out_of_reach, cost + UNREACHABLE, cost)

@@ -18,12 +18,14 @@ from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from fleet_core.capacity import within_capacity
+from fleet_core.metrics import distance_matrix
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
-from .assignment import reallocate, within_capacity
+from .assignment import reallocate
 
 
 class ExitAllocator(FleetNode):
@@ -40,7 +42,6 @@ class ExitAllocator(FleetNode):
         self.positions: dict[int, dict[int, np.ndarray]] = {}   # round -> vehicle -> (x, y)
         self.current: np.ndarray | None = None
         self.last_round = -1
-        self.published: list[tuple[int, list[int]]] = []        # every broadcast, for tests and logs
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
@@ -110,7 +111,6 @@ class ExitAllocator(FleetNode):
             self.current = self.current.copy()
             self.current[freed] = -1
             self.pub.publish(codec.encode_assignment(self.last_round, self.current))
-            self.published.append((self.last_round, self.current.tolist()))
             self.get_logger().info(f"exits of lost {['uav_%d' % i for i in freed]} freed: {self.current.tolist()}")
 
     # -- rounds --------------------------------------------------------------------------
@@ -134,7 +134,7 @@ class ExitAllocator(FleetNode):
             remaining = p.duration_s - rnd * p.dt_s
             if rnd > 0:
                 pos = np.array([self.positions[rnd][i] for i in ids])
-                dist = np.hypot(pos[:, None, 0] - self.exits[None, :, 0], pos[:, None, 1] - self.exits[None, :, 1])
+                dist = distance_matrix(pos, self.exits)
             else:
                 dist = np.zeros_like(rows)               # no reachability question at the start
             current = None if self.current is None else self.current[ids]
@@ -158,7 +158,6 @@ class ExitAllocator(FleetNode):
         self.current = exit_of
         self.last_round = rnd
         self.pub.publish(codec.encode_assignment(rnd, exit_of))
-        self.published.append((rnd, exit_of.tolist()))
         self.rows = {r: v for r, v in self.rows.items() if r > rnd}
         self.positions = {r: v for r, v in self.positions.items() if r > rnd}
 

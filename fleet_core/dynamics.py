@@ -8,6 +8,8 @@ Arrays are batched: states ``(..., 5)``, inputs ``(..., 2)``.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .params import MissionParams
@@ -81,6 +83,12 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``yaw`` (rad) about +z: the heading psi as ROS
+    orientations carry it (REP-103, ENU: 0 = east, counter-clockwise)."""
+    return (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+
+
 # Three Gauss-Legendre nodes per step are enough for the MPC's prediction (error ~1e-7 m per
 # step at the Table 2 limits) and keep the symbolic graph small.
 GL3_X, GL3_W = np.polynomial.legendre.leggauss(3)
@@ -149,3 +157,11 @@ def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin
         tail = (xs, ys, np.broadcast_to(v0, xs.shape), psi_k + w0 * dt, np.broadcast_to(w0, xs.shape))
         cols = [np.concatenate([c, t], axis=-1) for c, t in zip(cols, tail)]
     return tuple(cols)
+
+
+def feasible_interval(rate: np.ndarray, lo: float, hi: float, limit: float, dt: float):
+    """Input interval keeping ``rate + u dt`` in [lo, hi] with |u| <= limit (eq. 3): where the MPC's
+    lattice and the lawnmower pilot may choose an input (per element of ``rate``)."""
+    a = np.maximum(-limit, (lo - rate) / dt)
+    b = np.minimum(limit, (hi - rate) / dt)
+    return np.minimum(a, b), b

@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
+from .homing import time_bounds
+
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -267,6 +269,26 @@ class MissionParams:
     def barrier_weight(self) -> float:
         """Weight of the collision barrier below e_barrier_m (configuration E only)."""
         return self.e_barrier_weight if self.config == "E" else 0.0
+
+    def time_bounds(self, distance):
+        """Algorithm 1's (T_danger, T_safe) for ``distance`` m (:func:`fleet_core.homing.time_bounds`)."""
+        return time_bounds(distance, self.v_opt, self.f_safe, self.t_margin_s)
+
+    @property
+    def weighting(self) -> str:
+        """How the balancing coefficients are set (§6.2): ``none`` (A: no exploration term, the
+        exit terms at full weight), ``constant`` (B: every coefficient 1) or ``algorithm1``."""
+        return {"A": "none", "B": "constant"}.get(self.config, "algorithm1")
+
+    @property
+    def cruises(self) -> bool:
+        """Whether exploring flies at e_cruise_speed instead of v_opt (configuration E only)."""
+        return self.config == "E"
+
+    @property
+    def flies_pattern(self) -> bool:
+        """Whether vehicles fly a lawnmower strip until Algorithm 1 sends them home (L only)."""
+        return self.config == "L"
 
     @property
     def round_ticks(self) -> int:

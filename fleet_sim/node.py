@@ -23,13 +23,13 @@ from nav_msgs.msg import OccupancyGrid, Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from exit_allocator.assignment import within_capacity
+from fleet_core.capacity import within_capacity
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
-from .report import TrajectoryWriter, mission_summary, write_json
+from .records import TrajectoryWriter, mission_summary, write_json
 from .scenario import make_scenario
 from .world import FleetWorld
 

@@ -13,13 +13,10 @@ import numpy as np
 from fleet_core.dynamics import step
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
-from exit_allocator.assignment import occupancy
+from fleet_core.capacity import occupancy
+from fleet_core.metrics import exit_distances, min_separation
 
-from .metrics import exit_distances, min_separation
 from .scenario import Scenario
-
-CSV_HEADER = "tick,t,vehicle,x,y,v,psi,omega,u_v,u_omega,exit"
-
 
 @dataclass
 class FleetWorld:

@@ -13,6 +13,26 @@ if str(ROOT) not in sys.path:
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 _counter = itertools.count()
+TIERS = ("unit", "ros", "system")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test names exactly one tier, so ``-m unit`` / ``-m ros`` / ``-m system`` partition
+    the suite (README, "Tests")."""
+    wrong = [f"{it.nodeid}: {', '.join(m) or 'none'}" for it in items
+             if len(m := [t for t in TIERS if it.get_closest_marker(t) is not None]) != 1]
+    if wrong:
+        raise pytest.UsageError("tests need exactly one tier marker (unit, ros or system): " + "; ".join(wrong))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The unit tier promises no rclpy import: a session that ran only unit tests and ended up
+    with rclpy imported fails, naming the promise."""
+    items = getattr(session, "items", [])
+    if items and all(it.get_closest_marker("unit") for it in items) and "rclpy" in sys.modules:
+        session.config.pluginmanager.get_plugin("terminalreporter").write_line(
+            "unit tests imported rclpy: a unit test (or what it imports) needs the ros tier", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 @pytest.fixture
@@ -25,3 +45,55 @@ def ros_domain() -> int:
 def params():
     from fleet_core.params import MissionParams
     return MissionParams()
+
+
+class AssignmentLog:
+    """Every ``/fleet/assignment`` broadcast as a listener on the domain hears it: pass
+    ``log.nodes`` as run_inprocess's ``extra_nodes``; ``log.rounds`` is [(round, exit_of)]."""
+
+    def __init__(self, n_vehicles: int, n_exits: int):
+        self.n_vehicles, self.n_exits = n_vehicles, n_exits
+        self.rounds: list[tuple[int, list[int]]] = []
+
+    def nodes(self, ctx):
+        from rclpy.node import Node
+        from std_msgs.msg import Int32MultiArray
+
+        from uav_msgs_py import codec, qos, topics
+        node = Node("assignment_log", context=ctx)
+
+        def heard(msg):
+            rnd, exit_of = codec.decode_assignment(msg, self.n_vehicles, self.n_exits)
+            self.rounds.append((rnd, exit_of.tolist()))
+        node.create_subscription(Int32MultiArray, topics.ASSIGNMENT, heard, qos.LATCHED_READER)
+        return [node]
+
+
+@pytest.fixture
+def assignment_log():
+    return AssignmentLog
+
+
+@pytest.fixture
+def cli(capsys):
+    """Call a command's ``main(argv)`` in this process: (exit status, stdout, stderr).
+
+    What a subprocess per argument case used to check, without paying one: argparse's own
+    errors end in SystemExit, which is taken as the status the command would exit with."""
+    def run(main, argv):
+        capsys.readouterr()
+        try:
+            code = main(list(argv))
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        out, err = capsys.readouterr()
+        return code, out, err
+    return run
+
+
+@pytest.fixture
+def run_inprocess():
+    """``fleet_launch.inprocess.run_inprocess``, imported when a test asks for it: so that
+    collecting the suite (``-m unit`` included) never imports rclpy."""
+    from fleet_launch.inprocess import run_inprocess as run
+    return run

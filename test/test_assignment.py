@@ -36,7 +36,14 @@ def test_errors():
 
 
 # --- capacities (n_t < n_v) and reallocation (§5.2-5.3) ----------------------------------
-from exit_allocator.assignment import UNREACHABLE, reachability_penalty, reallocate, wishlist_assign  # noqa: E402
+from exit_allocator.assignment import (  # noqa: E402
+    UNREACHABLE,
+    reachability_penalty,
+    reallocate,
+    wishlist_assign,
+)
+
+pytestmark = pytest.mark.unit
 
 
 def _brute_capacitated(r, caps):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet_sim import campaign
+from fleet_results import campaign
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -24,6 +24,7 @@ def _rec(config, seed, expl, danger, d_exit, min_sep, worst=None):
             "d_exit_max_m": worst, "min_separation_m": min_sep}
 
 
+@pytest.mark.unit
 def test_mean_and_sample_std_by_hand():
     # the textbook example: population std 2, sample std sqrt(32 / 7)
     m, s = campaign.mean_std([2, 4, 4, 4, 5, 5, 7, 9])
@@ -33,6 +34,7 @@ def test_mean_and_sample_std_by_hand():
     assert campaign.mean_std([None, None]) == (None, None)
 
 
+@pytest.mark.unit
 def test_aggregation_and_markdown_rows_by_hand():
     records = [
         _rec("A", 1, 10.0, True, 1.0, 3.5, 1.25),
@@ -57,6 +59,7 @@ def test_aggregation_and_markdown_rows_by_hand():
     assert table[0] == campaign.TABLE_HEADER and table[1].count("---") == 10 and len(table) == 5
 
 
+@pytest.mark.unit
 def test_the_paper_figures_are_table_3():
     assert campaign.PAPER_TABLE3["C"] == {"expl": (58.3, 3.2), "danger_pct": 11.4, "d_exit": (6.2, 1.7)}
     assert set(campaign.PAPER_TABLE3) == {"A", "B", "C", "D"}
@@ -65,6 +68,7 @@ def test_the_paper_figures_are_table_3():
         assert math.floor(1000 * n / 70) / 10 == campaign.PAPER_TABLE3[c]["danger_pct"]
 
 
+@pytest.mark.unit
 def test_mission_record_seeds_progress_and_atomic_files(tmp_path):
     summary = {"config": "C", "seed": 4, "expl_pct": 57.5, "danger": False, "min_separation_m": float("inf"),
                "min_separation_tick": -1, "d_exit_m": [0.5, float("nan"), 1.5], "d_exit_mean_m": 1.0,
@@ -87,11 +91,32 @@ def test_mission_record_seeds_progress_and_atomic_files(tmp_path):
     assert campaign.param_differences({}, {"new": 2.0}, {"new": 2.0}) == []
     assert campaign.param_differences({}, {"new": 3.0}, {"new": 2.0}) == ["new 2.0 on disk, 3.0 now"]
     assert campaign.mission_seeds(5, 3) == [5, 6, 7]
-    # 2 missions done here in 30 s: 15 s each, 7 left -> 105 s
-    line = campaign.progress_line(3, 10, 30.0, 2, width=10)
-    assert line == "[###.......] 3/10  elapsed 30s  ETA 1m45s"
-    assert campaign.progress_line(0, 4, 5.0, 0, width=4).endswith("ETA ?")
-    assert campaign.fmt_duration(3725) == "1h02m"
+
+
+@pytest.mark.unit
+def test_progress_in_a_log_is_one_line_per_mission():
+    """Off a terminal (a log, CI) the campaign's bar is a plain line per finished mission: this
+    run's count over the whole campaign's, failures beside it, notes on lines of their own."""
+    import io
+
+    from fleet_launch.progress import Progress
+    log = io.StringIO()
+    bar = Progress(10, initial=3, unit="mission", desc="table3", file=log)
+    bar.step()
+    bar.note("failed: C seed 5: worker 0 died")
+    bar.step(done=False)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 3 and "\r" not in log.getvalue()
+    assert lines[0].startswith("table3:") and "4/10" in lines[0]
+    assert lines[1] == "failed: C seed 5: worker 0 died"
+    assert "4/10" in lines[2] and "1 failed" in lines[2]          # a failure is not done
+    # a mission's bar off a terminal is silent: run_fleet.py asks for no lines
+    quiet = io.StringIO()
+    tick_bar = Progress(300, unit="tick", file=quiet, lines_when_not_a_tty=False)
+    tick_bar.advance_to(120)
+    tick_bar.close()
+    assert quiet.getvalue() == ""
 
 
 def _run(script, *args, timeout=120):
@@ -100,6 +125,7 @@ def _run(script, *args, timeout=120):
                           text=True, timeout=timeout, cwd=str(ROOT), env=env)
 
 
+@pytest.mark.system
 def test_campaign_end_to_end_and_resume(tmp_path, ros_domain):
     out = tmp_path / "t3"
     args = ["--configs", "C", "--missions", "2", "--seed", "1", "--set", "duration_s=20", "--workers", "2",
@@ -144,12 +170,16 @@ def test_campaign_end_to_end_and_resume(tmp_path, ros_domain):
 
 @pytest.mark.parametrize("bad", [["--configs", "C,Q"], ["--set", "seed=4"], ["--missions", "0"],
                                  ["--set", "duration_s=-3"], ["--workers", "two"]])
-def test_campaign_bad_arguments_exit_2_with_one_line(tmp_path, bad):
-    r = _run("benchmark_table3.py", "--out", str(tmp_path / "x"), *bad, timeout=30)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+@pytest.mark.unit
+def test_campaign_bad_arguments_exit_2_with_one_line(tmp_path, bad, cli):
+    from fleet_launch import table3
+    code, out, err = cli(table3.main, ["--out", str(tmp_path / "x"), *bad])
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("benchmark_table3.py: error: ")
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.system
 def test_bench_perf_tiny(tmp_path, ros_domain):
     out = tmp_path / "perf.json"
     r = _run("bench_perf.py", "--n", "2", "--duration", "10", "--sizes", "2,4", "--scaling-duration", "5",
@@ -191,7 +221,10 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     assert "| n | field m | ticks |" in r.stdout and "uav_agent_1" in r.stdout
 
 
-def test_bench_perf_bad_arguments_exit_2_with_one_line():
+@pytest.mark.unit
+def test_bench_perf_bad_arguments_exit_2_with_one_line(cli):
+    from fleet_launch import bench
     for bad in (["--sizes", "4,0"], ["--sizes", "a"], ["--domain-id", "400"], ["--config", "Q"]):
-        r = _run("bench_perf.py", "--skip-fleet", *bad, timeout=30)
-        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (bad, r.stderr)
+        code, out, err = cli(bench.main, ["--skip-fleet", *bad])
+        assert code == 2 and len(err.strip().splitlines()) == 1, (bad, err)
+        assert err.startswith("bench_perf.py: error: ")

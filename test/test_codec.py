@@ -7,6 +7,8 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from uav_msgs_py import codec
 
+pytestmark = pytest.mark.unit
+
 
 def test_stamps():
     assert codec.stamp_to_tick(codec.tick_to_stamp(123, 0.1), 0.1) == 123

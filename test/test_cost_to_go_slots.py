@@ -8,6 +8,8 @@ from fleet_core.slots import group_aims, slot_radius
 from uav_agent.cost_to_go import DoubleIntegratorRows
 from uav_agent.costs import ball_distance
 
+pytestmark = pytest.mark.unit
+
 
 def test_double_integrator_rows_match_a_dense_search(params):
     di = DoubleIntegratorRows(params, kd=1.0 / (21 * 40.0**2))

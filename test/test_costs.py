@@ -3,14 +3,29 @@ import math
 import numpy as np
 import pytest
 
+from fleet_core.dynamics import rollout
 from fleet_core.grid import ExplorationGrid
-from uav_agent.costs import (Problem, Weights, allocation_row, ball_distance, collision_penalty, evaluate,
-                             exploration_gain, footprint_offsets, k_d, mean_distance, neighbours_in_reach, reference_path,
-                             reference_speed,
-                             step_mask, terminal_step)
+from uav_agent.costs import (
+    Problem,
+    Weights,
+    allocation_row,
+    ball_distance,
+    collision_penalty,
+    evaluate,
+    exploration_gain,
+    footprint_offsets,
+    k_d,
+    mean_distance,
+    neighbours_in_reach,
+    reference_path,
+    reference_speed,
+    step_mask,
+    terminal_step,
+)
 from uav_agent.mpc import candidate_inputs
 from uav_agent.weighting import Balance
-from fleet_core.dynamics import rollout
+
+pytestmark = pytest.mark.unit
 
 
 def test_collision_penalty_reading_notes_items_1_2(params):

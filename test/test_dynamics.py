@@ -5,6 +5,8 @@ import pytest
 
 from fleet_core.dynamics import clip_inputs, rollout, step
 
+pytestmark = pytest.mark.unit
+
 
 def test_straight_line_constant_speed(params):
     s = step(np.array([1.0, 2.0, 0.5, 0.0, 0.0]), np.zeros(2), params)

@@ -11,21 +11,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import AccelStamped
-from nav_msgs.msg import OccupancyGrid, Odometry, Path as PathMsg
+from nav_msgs.msg import OccupancyGrid, Odometry
+from nav_msgs.msg import Path as PathMsg
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_core.params import MissionParams
-from fleet_sim.inprocess import run_inprocess
-from fleet_sim.report import summary_from_trajectories
-from uav_msgs_py import codec, qos, topics
+from fleet_sim.records import summary_from_trajectories
+from uav_msgs_py import codec, topics
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_fleet.py"
 FAST = dict(agent_timeout_s=1.0, peer_timeout_s=0.5, sim_timeout_s=3.0)
 
 
-def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path):
+@pytest.mark.ros
+def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path, run_inprocess):
     seen = {}
 
     def kill_at_10(fleet):
@@ -48,8 +49,10 @@ def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path):
     assert int(mine[-1][0]) == 10 and float(mine[-1][8]) == 0.0 and float(mine[-1][9]) == 0.0
 
 
-def test_the_allocator_dies_and_a_new_one_resumes(ros_domain):
+@pytest.mark.ros
+def test_the_allocator_dies_and_a_new_one_resumes(ros_domain, assignment_log, run_inprocess):
     seen = {}
+    log = assignment_log(4, 4)
 
     def fault(fleet):
         if fleet.tick == 15 and fleet.allocator is not None and len(fleet.allocators) == 1:
@@ -58,13 +61,14 @@ def test_the_allocator_dies_and_a_new_one_resumes(ros_domain):
             fleet.start_allocator()
 
     def grab(sim, alloc, agents):
-        seen["rounds_new"] = [r for r, _ in alloc.published]
         seen["recorded"] = sorted(sim.assignments)
 
     p = MissionParams(config="D", duration_s=60.0, seed=3, realloc_period_s=10.0, **FAST)
-    s = run_inprocess(p, domain_id=ros_domain, during=fault, inspect=grab)
+    s = run_inprocess(p, domain_id=ros_domain, during=fault, inspect=grab, extra_nodes=log.nodes)
     assert s["ticks"] == 60 and not s["interrupted"] and not s["danger"]
-    assert {40, 50} <= set(seen["rounds_new"])             # the restarted allocator took over
+    rounds = [r for r, _ in log.rounds]
+    assert 0 in rounds and {40, 50} <= set(rounds)         # the restarted allocator took over
+    assert not {20, 30} & set(rounds)                      # nobody decided the rounds without one
     assert {0, 10, 40, 50} <= set(seen["recorded"]) and not {20, 30} & set(seen["recorded"])
     assert max(s["d_exit_m"]) < 1.5
 
@@ -74,6 +78,8 @@ class Stranger:
 
     def __init__(self, ctx, n):
         from rclpy.node import Node
+
+        from uav_msgs_py import qos
         self.node = Node("stranger", context=ctx)
         self.n = n
         nd = self.node
@@ -143,7 +149,8 @@ class Stranger:
         self.map.publish(OccupancyGrid())
 
 
-def test_malformed_traffic_changes_nothing(ros_domain, tmp_path):
+@pytest.mark.ros
+def test_malformed_traffic_changes_nothing(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="D", n_vehicles=3, duration_s=25.0, seed=4, realloc_period_s=10.0)
     clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
     noisy = run_inprocess(p, out_dir=str(tmp_path / "noisy"), domain_id=ros_domain,
@@ -153,7 +160,8 @@ def test_malformed_traffic_changes_nothing(ros_domain, tmp_path):
         (tmp_path / "clean" / "trajectories.csv").read_text()
 
 
-def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path):
+@pytest.mark.ros
+def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="D", n_vehicles=4, duration_s=30.0, seed=6, realloc_period_s=10.0)
     s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)
     r = summary_from_trajectories(p, tmp_path / "trajectories.csv")
@@ -200,6 +208,7 @@ def _wait_for_ticks(out: Path, ticks: int, timeout: float = 60.0) -> None:
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.system
 def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain, sig, code):
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
@@ -220,6 +229,7 @@ def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain,
     assert len((out / "trajectories.csv").read_text().splitlines()) == 1 + 3 * s["ticks"]
 
 
+@pytest.mark.system
 def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--out", str(out), "--set", "sim_timeout_s=6"], tmp_path, ros_domain)
@@ -241,6 +251,7 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     assert _alive(children) == []
 
 
+@pytest.mark.system
 def test_same_seed_same_csv_across_processes(tmp_path, ros_domain):
     outs = []
     for k in range(2):

@@ -5,6 +5,8 @@ import pytest
 
 from fleet_core.grid import ExplorationGrid, cells_per_side, f_expl, footprint_reach
 
+pytestmark = pytest.mark.unit
+
 
 def test_geometry_of_the_paper_field():
     g = ExplorationGrid(78.0, 2.5, 5.0)

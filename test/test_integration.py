@@ -1,13 +1,15 @@
 """Missions flown by the real nodes in one process (fresh ROS context and domain per test)."""
 import numpy as np
+import pytest
 
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
-from fleet_sim.inprocess import run_inprocess
-from fleet_sim.report import read_trajectories
+from fleet_sim.records import read_trajectories
+
+pytestmark = pytest.mark.ros
 
 
-def test_fig4_crossing_flies_safely_to_the_exits(ros_domain, tmp_path):
+def test_fig4_crossing_flies_safely_to_the_exits(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(scenario="crossing", config="A", duration_s=100.0, seed=3)
     s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)
     assert s["ticks"] == 100 and not s["interrupted"]
@@ -19,7 +21,7 @@ def test_fig4_crossing_flies_safely_to_the_exits(ros_domain, tmp_path):
     assert max(s["d_exit_m"]) < 1.5
 
 
-def test_exploration_beats_configuration_a_and_the_maps_agree(ros_domain, tmp_path):
+def test_exploration_beats_configuration_a_and_the_maps_agree(ros_domain, tmp_path, run_inprocess):
     seen = {}
 
     def grab(sim, alloc, agents):
@@ -48,7 +50,7 @@ def test_exploration_beats_configuration_a_and_the_maps_agree(ros_domain, tmp_pa
         np.testing.assert_allclose(G, expect.G, atol=1e-3)
 
 
-def test_same_seed_same_trajectories(ros_domain, tmp_path):
+def test_same_seed_same_trajectories(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="C", duration_s=25.0, seed=9, n_vehicles=3)
     run_inprocess(p, out_dir=str(tmp_path / "a"), domain_id=ros_domain)
     run_inprocess(p, out_dir=str(tmp_path / "b"), domain_id=ros_domain)
@@ -57,16 +59,12 @@ def test_same_seed_same_trajectories(ros_domain, tmp_path):
     assert len(a.splitlines()) == 1 + 3 * 26
 
 
-def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain, tmp_path):
-    seen = {}
-
-    def grab(sim, alloc, agents):
-        seen["published"] = list(alloc.published)
-        seen["recorded"] = dict(sim.assignments)
-
+def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain, tmp_path, assignment_log, run_inprocess):
     p = MissionParams(config="D", n_vehicles=6, n_exits=3, exit_capacity=2, duration_s=120.0, seed=5,
                       realloc_period_s=10.0)
-    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain, inspect=grab)
+    log = assignment_log(6, 3)
+    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain, extra_nodes=log.nodes)
+    seen = {"published": log.rounds}
     rounds = [r for r, _ in seen["published"]]
     assert rounds == list(range(0, 120, 10))              # one broadcast per round, in order
     for _, exit_of in seen["published"]:

@@ -12,6 +12,7 @@ from uav_agent.costs import speed_reference
 from uav_agent.lawnmower import PurePursuit, assign_patterns, boustrophedon, strip_lanes
 
 
+@pytest.mark.unit
 def test_lanes_spread_evenly_across_each_strip(params):
     # 78 m / 4 strips = 19.5 m, round(19.5 / 5) = 4 lanes 4.875 m apart, the first half a spacing in
     lanes = strip_lanes(1, 4, params)
@@ -19,6 +20,7 @@ def test_lanes_spread_evenly_across_each_strip(params):
     assert strip_lanes(0, 1, params).size == round(78 / 5)
 
 
+@pytest.mark.unit
 def test_boustrophedon_alternates_and_stays_half_a_footprint_inside(params):
     wp = boustrophedon(np.array([10.0, 15.0, 20.0]), True, params)
     lo, hi = 2.5, 78.0 - 2.5
@@ -26,6 +28,7 @@ def test_boustrophedon_alternates_and_stays_half_a_footprint_inside(params):
     assert boustrophedon(np.array([10.0]), False, params).tolist() == [[10, hi], [10, lo]]
 
 
+@pytest.mark.unit
 def test_strips_go_to_the_nearest_vehicles():
     p = MissionParams(n_vehicles=2)
     # vehicle 0 starts at the east edge, vehicle 1 at the west one: strip 1 (x > 39) is vehicle 0's
@@ -37,6 +40,7 @@ def test_strips_go_to_the_nearest_vehicles():
     assert pats[1][0].tolist() == [pytest.approx(39.0 * 0.5 / 8), 2.5]
 
 
+@pytest.mark.unit
 def test_the_pattern_flies_within_the_limits_and_covers_the_field():
     p = MissionParams(config="L", seed=1)
     x = np.array(make_scenario(p).states, float)
@@ -55,6 +59,7 @@ def test_the_pattern_flies_within_the_limits_and_covers_the_field():
     assert all(pl.seg >= 4 for pl in pilots)           # every vehicle is well into its pattern
 
 
+@pytest.mark.unit
 def test_the_prediction_is_what_the_pilot_then_flies():
     p = MissionParams(config="L")
     pilot = PurePursuit(boustrophedon(np.array([10.0, 15.0]), True, p), p)
@@ -67,6 +72,7 @@ def test_the_prediction_is_what_the_pilot_then_flies():
     np.testing.assert_allclose(np.array(flown), states, atol=1e-12)
 
 
+@pytest.mark.unit
 def test_configuration_e_cruises_while_exploring_and_slows_for_home():
     p = MissionParams(config="E", e_cruise_speed=1.0)
     assert speed_reference(1.0, p) == pytest.approx(1.0)
@@ -77,8 +83,9 @@ def test_configuration_e_cruises_while_exploring_and_slows_for_home():
     assert p.reallocates and MissionParams(config="D").reallocates and not MissionParams(config="L").reallocates
 
 
+@pytest.mark.ros
 def test_a_lawnmower_mission_flies_its_strips_then_goes_home(ros_domain):
-    from fleet_sim.inprocess import run_inprocess
+    from fleet_launch.inprocess import run_inprocess
     seen = {}
 
     def grab(sim, alloc, agents):
@@ -93,6 +100,7 @@ def test_a_lawnmower_mission_flies_its_strips_then_goes_home(ros_domain):
     assert max(s["d_exit_m"]) < 1.5
 
 
+@pytest.mark.unit
 def test_e_homes_at_the_speed_that_arrives_at_the_end():
     from uav_agent.costs import Problem, home_speed
     from uav_agent.weighting import Balance

@@ -5,6 +5,8 @@ from uav_agent.costs import Problem, evaluate
 from uav_agent.mpc import MpcPlanner, candidate_inputs, project_feasible
 from uav_agent.weighting import Balance, balance
 
+pytestmark = pytest.mark.unit
+
 
 def _random_problem(rng, p, remaining=None):
     grid = np.clip(rng.uniform(-0.8, 1.4, (32, 32)), 0.0, 1.0)
@@ -19,7 +21,7 @@ def _random_problem(rng, p, remaining=None):
     exit_xy = rng.uniform(5, 73, 2)
     remaining = rng.uniform(5, 300) if remaining is None else remaining
     dist = float(np.hypot(*(exit_xy - state[:2])))
-    return Problem(state, exit_xy, others, grid, remaining, balance("C", dist, remaining, p))
+    return Problem(state, exit_xy, others, grid, remaining, balance(dist, remaining, p))
 
 
 def test_candidates_keep_speed_and_turn_rate_in_bounds(params):

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_fleet.py"
 MISSION = ["--n", "3", "--duration", "40", "--seed", "5", "--config", "D", "--quiet"]

@@ -5,6 +5,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 STUCK = """
@@ -29,6 +31,7 @@ sys.exit(nm.run_node(Stuck))
 """
 
 
+@pytest.mark.system
 def test_a_node_stuck_in_teardown_leaves_after_the_grace_with_its_exit_code(ros_domain):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
     t0 = time.monotonic()
@@ -40,28 +43,30 @@ def test_a_node_stuck_in_teardown_leaves_after_the_grace_with_its_exit_code(ros_
     assert took < 15.0                            # not the 60 s the teardown would have taken
 
 
+@pytest.mark.ros
 def test_the_executor_is_the_events_executor_unless_asked_otherwise(monkeypatch):
     import pytest
-    from rclpy.executors import SingleThreadedExecutor
-
     import rclpy
     from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
 
     import uav_msgs_py.node_main as nm
-    monkeypatch.delenv(nm.EXECUTOR_ENV, raising=False)
+    from fleet_cli.ros_env import EXECUTOR_ENV
+    monkeypatch.delenv(EXECUTOR_ENV, raising=False)
     ctx = Context()
     rclpy.init(context=ctx)
     try:
         assert type(nm.make_executor(ctx)).__name__ == "EventsExecutor"
-        monkeypatch.setenv(nm.EXECUTOR_ENV, "single")
+        monkeypatch.setenv(EXECUTOR_ENV, "single")
         assert isinstance(nm.make_executor(ctx), SingleThreadedExecutor)
-        monkeypatch.setenv(nm.EXECUTOR_ENV, "multi")
+        monkeypatch.setenv(EXECUTOR_ENV, "multi")
         with pytest.raises(ValueError, match="expected events or single"):
             nm.make_executor(ctx)
     finally:
         rclpy.shutdown(context=ctx)
 
 
+@pytest.mark.system
 def test_a_bad_executor_choice_is_one_line_and_status_2(ros_domain):
     code = ("import sys; sys.path.insert(0, {root!r}); import uav_msgs_py.node_main as nm; "
             "from uav_msgs_py.fleet_node import FleetNode; sys.exit(nm.run_node(lambda: FleetNode('n')))")

@@ -2,6 +2,8 @@ import pytest
 
 from fleet_core.params import MissionParams, parse_overrides, spec
 
+pytestmark = pytest.mark.unit
+
 
 def test_defaults_are_table_2(params):
     p = params

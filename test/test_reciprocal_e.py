@@ -5,10 +5,19 @@ import pytest
 from fleet_core.dynamics import step
 from fleet_core.params import MissionParams
 from uav_agent.core import AgentCore, predict_from_path, predict_from_state
-from uav_agent.costs import (Problem, Weights, barrier_penalty, collision_penalty, effective_path, evaluate,
-                             neighbours_in_reach)
+from uav_agent.costs import (
+    Problem,
+    Weights,
+    barrier_penalty,
+    collision_penalty,
+    effective_path,
+    evaluate,
+    neighbours_in_reach,
+)
 from uav_agent.mpc import MpcPlanner, candidate_inputs
 from uav_agent.weighting import Balance
+
+pytestmark = pytest.mark.unit
 
 E = MissionParams(config="E")
 

@@ -5,27 +5,27 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rosgraph_msgs.msg import Clock
-from visualization_msgs.msg import MarkerArray
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from visualization_msgs.msg import MarkerArray
 
 from fleet_core.params import MissionParams
-from fleet_sim.inprocess import run_inprocess
-from fleet_sim.recorder import NODE_NAME, FleetRecorder
-from fleet_sim.recording import (MissionBag, bag_qos, cdr_stamp_ns, is_fleet_topic, opens_with_stamp,
-                                 reader_kind)
-from fleet_sim.report import read_trajectories
-from uav_msgs_py import qos, topics
+from fleet_record.bag import (
+    MissionBag,
+    bag_qos,
+    cdr_stamp_ns,
+    is_fleet_topic,
+    opens_with_stamp,
+    reader_kind,
+)
+from fleet_sim.records import read_trajectories
+from uav_msgs_py import topics
+from uav_msgs_py.topics import RECORDER_NODE as NODE_NAME
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 INF_NS = 2**63 - 1
@@ -62,6 +62,7 @@ def _floats(values) -> bytes:
 
 
 # -- the pure parts ------------------------------------------------------------------------
+@pytest.mark.unit
 def test_stamps_are_read_from_the_serialised_bytes_in_either_byte_order():
     assert cdr_stamp_ns(_odom(12, 5, 1.0)) == 12_000_000_005
     assert cdr_stamp_ns(_odom(12, 5, 1.0, little_endian=False)) == 12_000_000_005
@@ -74,6 +75,7 @@ def test_stamps_are_read_from_the_serialised_bytes_in_either_byte_order():
     assert not opens_with_stamp(TS, "visualization_msgs/msg/MarkerArray")      # a sequence comes first
 
 
+@pytest.mark.unit
 def test_fleet_topic_names_and_qos_metadata():
     assert all(is_fleet_topic(name, 3) for name in [topics.CLOCK, topics.STATUS, topics.MAP, "/fleet/markers",
                                                     topics.odom(2), topics.exit_costs(0), "/uav_1/some_new_topic"])
@@ -90,6 +92,7 @@ def test_fleet_topic_names_and_qos_metadata():
     assert reader_kind([best_effort]) is None and reader_kind([]) is None
 
 
+@pytest.mark.unit
 def test_a_bag_stores_messages_at_mission_time(tmp_path):
     path = tmp_path / "bag"
     (tmp_path / "bag").mkdir()
@@ -127,7 +130,16 @@ def _spin_until(ex, cond, timeout_s=10.0):
         ex.spin_once(timeout_sec=0.02)
 
 
+@pytest.mark.ros
 def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(ros_domain, tmp_path):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from fleet_record.node import FleetRecorder
+    from uav_msgs_py import qos
     ctx = Context()
     rclpy.init(context=ctx, domain_id=ros_domain)
     other = None
@@ -166,7 +178,11 @@ def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(
 
 
 # -- a recorded mission --------------------------------------------------------------------
-def test_a_recorded_mission_reads_back_as_flown(ros_domain, tmp_path):
+@pytest.mark.ros
+def test_a_recorded_mission_reads_back_as_flown(ros_domain, tmp_path, run_inprocess):
+    from rclpy.parameter import Parameter
+
+    from fleet_record.node import FleetRecorder
     p = MissionParams(config="C", n_vehicles=2, duration_s=20.0, seed=2)
     overrides = [Parameter(k, value=v) for k, v in {**p.to_dict(), "out_dir": str(tmp_path)}.items()]
     made = []

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import OccupancyGrid, Odometry, Path as PathMsg
+from nav_msgs.msg import OccupancyGrid, Odometry
+from nav_msgs.msg import Path as PathMsg
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from uav_msgs_py import inspect_fmt as fmt
+from fleet_inspect import fmt as fmt
 from uav_msgs_py import topics
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,6 +31,7 @@ def _cov_lines(diag: dict[int, str]) -> str:
     return "".join(f"  - {diag.get(k, '0.0')}\n" for k in range(36))
 
 
+@pytest.mark.unit
 def test_odometry_prints_exactly_as_ros2_topic_echo():
     m = Odometry()
     m.header.stamp.sec, m.header.stamp.nanosec = 12, 500_000_000
@@ -79,6 +81,7 @@ def test_odometry_prints_exactly_as_ros2_topic_echo():
     assert len(expected.splitlines()) == 29 + 2 * 36 + 1
 
 
+@pytest.mark.unit
 def test_multi_array_layout_and_special_floats():
     m = Float64MultiArray()
     m.layout.dim = [MultiArrayDimension(label="rows", size=2, stride=6)]
@@ -100,6 +103,7 @@ def test_multi_array_layout_and_special_floats():
     assert fmt.message_to_yaml(Float64MultiArray()) == "layout:\n  dim: []\n  data_offset: 0\ndata: []\n"
 
 
+@pytest.mark.unit
 def test_path_of_two_poses_nests_mappings_inside_the_list():
     p = PathMsg()
     p.header.frame_id = "map"
@@ -134,6 +138,7 @@ def test_path_of_two_poses_nests_mappings_inside_the_list():
         "{header: {stamp: {sec: 3, nanosec: 0}, frame_id: map}, poses: [{header: {stamp: {sec: 3,")
 
 
+@pytest.mark.unit
 def test_truncation_and_abbreviations_follow_ros2cli():
     g = OccupancyGrid()
     g.data = [k % 100 for k in range(130)]
@@ -151,6 +156,7 @@ def test_truncation_and_abbreviations_follow_ros2cli():
         "data: '<sequence type: double, length: 5>'\n")
 
 
+@pytest.mark.unit
 def test_any_object_with_fields_works_without_ros():
     class Fake:
         def __init__(self):
@@ -165,6 +171,7 @@ def test_any_object_with_fields_works_without_ros():
     assert fmt.echo_text(Fake()) == "n: 7\nv:\n- 0.5\n- 2.0\nname: '12'\nraw: ab\n---\n"
 
 
+@pytest.mark.unit
 def test_field_selection():
     o = Odometry()
     o.pose.pose.position.x = 4.0
@@ -177,6 +184,7 @@ def test_field_selection():
 
 # -- hz statistics ---------------------------------------------------------------------------
 
+@pytest.mark.unit
 def test_rate_statistics_by_hand():
     w = fmt.RateWindow()
     assert w.stats() is None and w.report() is None
@@ -192,6 +200,7 @@ def test_rate_statistics_by_hand():
     assert w.report().window == 4
 
 
+@pytest.mark.unit
 def test_rate_window_keeps_the_last_intervals_and_resets_on_a_time_jump():
     w = fmt.RateWindow(window=2)
     for t in (0.0, 0.1, 0.2, 0.4):                     # keeps 0.1, 0.2
@@ -221,11 +230,13 @@ def test_rate_window_keeps_the_last_intervals_and_resets_on_a_time_jump():
     (SimpleNamespace(type=7, integer_array_value=np.array([2, 1, 3])), "Integer values are: [2, 1, 3]"),
     (SimpleNamespace(type=9, string_array_value=["a", "b"]), "String values are: ['a', 'b']"),
 ])
+@pytest.mark.unit
 def test_parameter_values_as_ros2_param_get_says_them(pv, text):
     assert fmt.format_param_value(pv) == text
     assert fmt.format_param_value(pv, hide_type=True) == text.split(": ", 1)[1]
 
 
+@pytest.mark.unit
 def test_parameter_not_set_and_qos_choice_and_hidden_names():
     assert fmt.format_param_value(SimpleNamespace(type=0)) is None
     assert fmt.choose_qos([("RELIABLE", "TRANSIENT_LOCAL")]) == ("RELIABLE", "TRANSIENT_LOCAL")
@@ -259,11 +270,13 @@ def ros2(args, env, timeout=60):
     (["bag", "play"], "invalid choice: 'bag'"),
     ([], "required: COMMAND"),
 ])
-def test_bad_command_lines_exit_2_with_one_line(args, words, ros_domain):
-    r = ros2(args, ros2_env(ros_domain), timeout=30)
-    assert r.returncode == 2 and r.stdout == ""
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], r.stderr
+@pytest.mark.unit
+def test_bad_command_lines_exit_2_with_one_line(args, words, cli):
+    from fleet_inspect import cli as ros2_cli
+    code, out, err = cli(ros2_cli.main, args)
+    assert code == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], err
 
 
 def _doc(text: str) -> dict:
@@ -272,6 +285,7 @@ def _doc(text: str) -> dict:
     return yaml.safe_load(text.split("\n---\n")[0])
 
 
+@pytest.mark.system
 def test_every_verb_against_a_running_fleet(tmp_path, ros_domain):
     """A 2-UAV mission paced at 1 tick/s (so /clock has a known rate and the mission outlives
     the checks); every command is run as a user would, in its own process."""
@@ -367,6 +381,7 @@ def test_every_verb_against_a_running_fleet(tmp_path, ros_domain):
         log.close()
 
 
+@pytest.mark.system
 def test_ctrl_c_stops_hz_with_status_130(ros_domain):
     """Nothing to listen to: hz waits for discovery, and Ctrl-C ends it at once, cleanly."""
     p = subprocess.Popen([str(ROS2), "topic", "hz", "/clock", "--spin-time", "30"], stdout=subprocess.PIPE,

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from fleet_launch import run_fleet
+
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_fleet.py"
 
@@ -30,14 +32,16 @@ def run(args, tmp_path, domain, timeout=240):
     (["--set", "exit_capacity=1", "--set", "n_exits=2"], "cannot shelter 4 vehicles"),
     (["--bogus"], "unrecognized arguments"),
 ])
-def test_bad_arguments_exit_2_with_one_line(args, words, tmp_path, ros_domain):
-    r = run(args + ["--out", str(tmp_path / "out")], tmp_path, ros_domain, timeout=60)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], r.stderr
+@pytest.mark.unit
+def test_bad_arguments_exit_2_with_one_line(args, words, tmp_path, cli):
+    code, out, err = cli(run_fleet.main, args + ["--out", str(tmp_path / "out")])
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and lines[0].startswith("run_fleet.py: error: "), err
     assert not (tmp_path / "out").exists()           # nothing started, nothing written
 
 
+@pytest.mark.system
 def test_a_short_mission_across_processes(tmp_path, ros_domain):
     out = tmp_path / "mission"
     r = run(["--n", "2", "--duration", "20", "--seed", "3", "--out", str(out)], tmp_path, ros_domain)
@@ -59,6 +63,7 @@ def test_a_short_mission_across_processes(tmp_path, ros_domain):
     assert (out / "logs" / "fleet_sim.log").exists()
 
 
+@pytest.mark.unit
 def test_shipped_parameter_file_is_the_parameter_table():
     from fleet_core.params import ros_params_yaml
     assert (ROOT / "config" / "paper_table2.yaml").read_text() == ros_params_yaml()
@@ -71,16 +76,18 @@ def test_shipped_parameter_file_is_the_parameter_table():
     ("/**: [\n", "is not YAML"),
     ("just text\n", "expected '/**: ros__parameters:"),
 ])
-def test_bad_parameter_files_exit_2_with_one_line(text, words, tmp_path, ros_domain):
+@pytest.mark.unit
+def test_bad_parameter_files_exit_2_with_one_line(text, words, tmp_path, cli):
     f = tmp_path / "p.yaml"
     f.write_text(text)
-    r = run(["--params-file", str(f), "--out", str(tmp_path / "out")], tmp_path, ros_domain, timeout=60)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], r.stderr
+    code, out, err = cli(run_fleet.main, ["--params-file", str(f), "--out", str(tmp_path / "out")])
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], err
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.system
 def test_a_parameter_file_reaches_every_node(tmp_path, ros_domain):
     f = tmp_path / "p.yaml"
     f.write_text("/**:\n  ros__parameters:\n    n_vehicles: 2\n    duration_s: 12.0\n    seed: 5\n")
@@ -97,6 +104,7 @@ def test_a_parameter_file_reaches_every_node(tmp_path, ros_domain):
     ("uav_agent.node", ["-p", "vehicle_id:=9"], "vehicle_id=9: allowed range is [0, 3]"),
     ("fleet_sim.node", ["-p", "v_min:=0.9"], "need v_min < v_opt <= v_max"),
 ])
+@pytest.mark.system
 def test_a_node_started_by_hand_refuses_bad_parameters_in_one_line(module, args, words, tmp_path, ros_domain):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONPATH=str(ROOT))
     r = subprocess.run([sys.executable, "-m", module, "--ros-args", *args], capture_output=True, text=True,
@@ -106,6 +114,7 @@ def test_a_node_started_by_hand_refuses_bad_parameters_in_one_line(module, args,
     assert len(lines) == 1 and words in lines[0], r.stderr
 
 
+@pytest.mark.system
 def test_plot_mission_redraws_and_refuses_a_bad_directory(tmp_path, ros_domain):
     out = tmp_path / "m"
     assert run(["--n", "2", "--duration", "10", "--out", str(out)], tmp_path, ros_domain).returncode == 0
@@ -118,6 +127,7 @@ def test_plot_mission_redraws_and_refuses_a_bad_directory(tmp_path, ros_domain):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "has no summary.json" in r.stderr
 
 
+@pytest.mark.system
 def test_a_single_vehicle_mission_has_no_separation_and_still_reports(tmp_path, ros_domain):
     r = run(["--n", "1", "--duration", "5", "--quiet", "--out", str(tmp_path / "one")], tmp_path, ros_domain)
     assert r.returncode == 0, r.stderr
@@ -132,11 +142,12 @@ def test_a_single_vehicle_mission_has_no_separation_and_still_reports(tmp_path, 
     ({"ROS_DOMAIN_ID": "seven"}, "ROS_DOMAIN_ID='seven'"),
     ({"FLEET_EXECUTOR": "multi"}, "FLEET_EXECUTOR='multi': expected events or single"),
 ])
-def test_a_bad_environment_exits_2_with_one_line(env, words, tmp_path, ros_domain):
-    full = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain), **env}
-    r = subprocess.run([sys.executable, str(SCRIPT), "--n", "2", "--out", str(tmp_path / "out")],
-                       capture_output=True, text=True, timeout=60, env=full, cwd=str(tmp_path))
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], r.stderr
+@pytest.mark.unit
+def test_a_bad_environment_exits_2_with_one_line(env, words, tmp_path, cli, monkeypatch):
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    code, out, err = cli(run_fleet.main, ["--n", "2", "--out", str(tmp_path / "out")])
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], err
     assert not (tmp_path / "out").exists()

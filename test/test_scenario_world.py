@@ -1,10 +1,12 @@
 import numpy as np
 import pytest
 
+from fleet_core.metrics import exit_distances, min_separation, pair_distances
 from fleet_core.params import MissionParams
-from fleet_sim.metrics import exit_distances, min_separation, pair_distances
 from fleet_sim.scenario import make_scenario, min_exit_separation
 from fleet_sim.world import FleetWorld
+
+pytestmark = pytest.mark.unit
 
 
 @pytest.mark.parametrize("seed", range(20))

@@ -1,4 +1,4 @@
-"""RViz markers: fleet_sim.markers against hand-computed values, and fleet_viz in a mission."""
+"""RViz markers: fleet_viz.markers against hand-computed values, and fleet_viz in a mission."""
 import math
 import time
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from fleet_core.params import MissionParams
-from fleet_sim import markers as mk
-from fleet_sim.markers import FleetFrame, FrameAssembler, fleet_markers
+from fleet_viz import markers as mk
+from fleet_viz.markers import FleetFrame, FrameAssembler, fleet_markers
 
 
 def _frame(positions, exit_of, live=None, exits=((10.0, 10.0), (60.0, 10.0), (30.0, 60.0)), caps=(1, 1, 2),
@@ -24,6 +24,7 @@ def _by(specs, ns):
     return {s.id: s for s in specs if s.ns == ns}
 
 
+@pytest.mark.unit
 def test_palette_is_the_figures_tab10():
     import matplotlib
     tab10 = matplotlib.colormaps["tab10"].colors
@@ -33,6 +34,7 @@ def test_palette_is_the_figures_tab10():
     assert mk.NEUTRAL not in mk.EXIT_PALETTE
 
 
+@pytest.mark.unit
 def test_a_pair_3_m_apart_with_d_danger_4_has_red_circles_of_radius_2():
     specs = fleet_markers(_frame([(20.0, 20.0), (23.0, 20.0)], [0, 1]), d_danger=4.0, exit_ball_radius=1.0)
     danger = _by(specs, mk.NS_DANGER)
@@ -48,6 +50,7 @@ def test_a_pair_3_m_apart_with_d_danger_4_has_red_circles_of_radius_2():
     assert all(s.rgba[:3] == mk.NEUTRAL for s in _by(specs, mk.NS_DANGER).values())
 
 
+@pytest.mark.unit
 def test_danger_is_per_vehicle_and_strict():
     # 0-1 are 3 m apart, 2 is 10 m away from both; exactly d_danger apart is not danger
     np.testing.assert_array_equal(mk.in_danger(np.array([[0, 0], [3, 0], [0, 10]]), 4.0), [True, True, False])
@@ -55,6 +58,7 @@ def test_danger_is_per_vehicle_and_strict():
     np.testing.assert_array_equal(mk.in_danger(np.array([[1, 1]]), 4.0), [False])
 
 
+@pytest.mark.unit
 def test_colours_follow_the_assignment_and_exits_show_occupancy():
     specs = fleet_markers(_frame([(5.0, 5.0), (40.0, 40.0)], [2, 0], headings=[0.0, math.pi / 2]),
                           d_danger=4.0, exit_ball_radius=1.0)
@@ -73,6 +77,7 @@ def test_colours_follow_the_assignment_and_exits_show_occupancy():
     assert labels[1].kind == mk.TEXT and labels[1].position[:2] == (60.0, 10.0)
 
 
+@pytest.mark.unit
 def test_a_lost_vehicle_gets_delete_and_frees_its_exit():
     # vehicle 1 is not live any more (its exit still says 1 until the allocator frees it)
     specs = fleet_markers(_frame([(5.0, 5.0), (40.0, 40.0), (70.0, 70.0)], [0, 1, 2], live=[0, 2]),
@@ -87,6 +92,7 @@ def test_a_lost_vehicle_gets_delete_and_frees_its_exit():
     assert len({(s.ns, s.id) for s in specs}) == len(specs) == 15
 
 
+@pytest.mark.unit
 def test_paths_are_line_strips_in_the_vehicle_colour():
     xy = np.array([[5.0, 5.0], [5.7, 5.0], [6.4, 5.1]])
     specs = fleet_markers(_frame([(5.0, 5.0), (40.0, 40.0)], [1, 0], paths={0: xy}), 4.0, 1.0)
@@ -96,6 +102,7 @@ def test_paths_are_line_strips_in_the_vehicle_colour():
     assert paths[1].action == mk.DELETE                    # no plan known for vehicle 1
 
 
+@pytest.mark.unit
 class TestAssembler:
     P = MissionParams(n_vehicles=2, config="D", realloc_period_s=10.0, duration_s=30.0, hp_steps=4)
 
@@ -191,20 +198,22 @@ class Probe:
     def __init__(self, ctx):
         from rclpy.node import Node
         from visualization_msgs.msg import MarkerArray
+
         from uav_msgs_py import qos, topics
         self.node = Node("marker_probe", context=ctx)
         self.arrays = []
         self.node.create_subscription(MarkerArray, topics.MARKERS, self.arrays.append, qos.RELIABLE)
 
 
+@pytest.mark.ros
 def test_fleet_viz_draws_the_recorded_mission(ros_domain, tmp_path):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from visualization_msgs.msg import Marker
 
-    from fleet_sim.inprocess import run_inprocess
-    from fleet_sim.report import read_trajectories
-    from fleet_sim.viz_node import FleetViz
+    from fleet_launch.inprocess import run_inprocess
+    from fleet_sim.records import read_trajectories
+    from fleet_viz.node import FleetViz
 
     p = MissionParams(n_vehicles=2, duration_s=20.0, seed=3)
     seen = {}

@@ -2,13 +2,21 @@ import math
 
 import pytest
 
-from uav_agent.weighting import algorithm1, balance, time_bounds
+from fleet_core.homing import time_bounds
+from uav_agent.weighting import algorithm1, balance
+
+pytestmark = pytest.mark.unit
 
 
 def test_time_bounds(params):
-    t_danger, t_safe = time_bounds(35.0, params)
+    t_danger, t_safe = params.time_bounds(35.0)
     assert t_danger == pytest.approx(50.0)
     assert t_safe == pytest.approx(1.1 * 50 + 15)
+    # the allocator's form: arrays of distances, the same numbers
+    import numpy as np
+    td, ts = time_bounds(np.array([35.0, 7.0]), 0.7, 1.1, 15.0)
+    np.testing.assert_allclose(td, [50.0, 10.0])
+    np.testing.assert_allclose(ts, [70.0, 26.0])
 
 
 @pytest.mark.parametrize("remaining, c_expl, c_m", [
@@ -33,13 +41,16 @@ def test_algorithm1_is_continuous_at_both_ends(params):
 
 
 def test_configurations(params):
-    assert balance("A", 35.0, 300.0, params) == balance("A", 0.0, 1.0, params)
-    assert balance("A", 35.0, 300.0, params).c_expl == 0.0
-    b = balance("B", 35.0, 300.0, params)
+    a, b_, c = (params.replace(config=x) for x in "ABC")
+    assert [q.weighting for q in (a, b_, c, params.replace(config="E"))] == ["none", "constant", "algorithm1",
+                                                                              "algorithm1"]
+    assert balance(35.0, 300.0, a) == balance(0.0, 1.0, a)
+    assert balance(35.0, 300.0, a).c_expl == 0.0
+    b = balance(35.0, 300.0, b_)
     assert (b.c_expl, b.c_mt, b.c_mf) == (1.0, 1.0, 1.0)
-    assert balance("C", 35.0, 300.0, params) == algorithm1(35.0, 300.0, params)
+    assert balance(35.0, 300.0, c) == algorithm1(35.0, 300.0, c)
     with pytest.raises(ValueError):
-        balance("C", float("nan"), 1.0, params)
+        balance(float("nan"), 1.0, c)
 
 
 def test_turn_time_is_bang_bang_on_the_turn_rate(params):

@@ -15,7 +15,7 @@ from .cost_to_go import DoubleIntegratorRows
 from .costs import Problem, allocation_row, k_d, mean_distance, neighbours_in_reach
 from .lawnmower import PurePursuit, assign_patterns
 from .mpc import MpcPlanner, Solution, candidate_inputs
-from .weighting import Balance, balance, homing_distance, time_bounds
+from .weighting import Balance, balance, homing_distance
 
 
 def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np.ndarray:
@@ -63,7 +63,7 @@ class AgentCore:
         take this vehicle's lawnmower strip (``own``: its row in ``positions``, default its id)."""
         self.kd = k_d(mean_distance(positions, exits), self.p)
         self.di_rows = DoubleIntegratorRows(self.p, self.kd)
-        if self.p.config == "L":
+        if self.p.flies_pattern:
             row = self.vehicle if own is None else own
             self.pilot = PurePursuit(assign_patterns(positions, self.p)[row], self.p)
 
@@ -107,7 +107,7 @@ class AgentCore:
             pos = np.array(positions, dtype=float)
             remaining = self.p.duration_s - tick * self.p.dt_s - self.p.slot_settle_s
             dists = np.hypot(*(pos - exit_xy).T)
-            if remaining > max(time_bounds(float(d), self.p)[1] for d in dists):
+            if remaining > max(self.p.time_bounds(float(d))[1] for d in dists):
                 # still exploring: the group's points are not fixed yet, all lie around the exit
                 return exit_xy, True, False
             self._aims = group_aims(exit_xy, pos, self.p.slot_spacing_m)
@@ -123,8 +123,8 @@ class AgentCore:
         # has settled before the end (fleet_core.slots); the end itself stays where it is
         plan_t = max(remaining - self.p.slot_settle_s, self.p.dt_s) if shared else remaining
         state = np.asarray(state, float)
-        if self.p.config == "L" and not self.homing:
-            self.homing = self.pilot is None or remaining <= time_bounds(dist, self.p)[1]
+        if self.p.flies_pattern and not self.homing:
+            self.homing = self.pilot is None or remaining <= self.p.time_bounds(dist)[1]
             if not self.homing:
                 return self._fly_pattern(tick, state)
         # the lawnmower goes home as configuration A does: exit terms at full weight
@@ -132,7 +132,7 @@ class AgentCore:
             bal = Balance(0.0, 1.0, 1.0)
         else:
             bearing = math.atan2(target_xy[1] - state[1], target_xy[0] - state[0])
-            bal = balance(self.p.config, homing_distance(dist, wrap_angle(bearing - state[3]), self.p),
+            bal = balance(homing_distance(dist, wrap_angle(bearing - state[3]), self.p),
                           plan_t, self.p)
         prob = Problem(state, np.asarray(target_xy, float), neighbours_in_reach(state, others, self.p), self.grid.G,
                        remaining, bal, plan_t, self.p.slot_ball_m if loiter else None,

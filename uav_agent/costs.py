@@ -111,7 +111,7 @@ def speed_reference(c_expl, p: MissionParams, v_home: float | None = None):
     1 m ball with Hc = 2 and circled out of it (seed 60: at its exit 9 s early, 2.3 m off at
     the end).
     """
-    if p.config != "E":
+    if not p.cruises:
         return p.v_opt
     home = p.v_opt if v_home is None else v_home
     return home + (p.e_cruise_speed - home) * c_expl

@@ -21,10 +21,8 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fleet_core.dynamics import step, wrap_angle
+from fleet_core.dynamics import feasible_interval, step, wrap_angle
 from fleet_core.params import MissionParams
-
-from .mpc import feasible_interval
 
 STEER_MARGIN = 0.7          # of the time-optimal turn rate: one-second steps overshoot at 1
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from fleet_core.dynamics import rollout
-from fleet_core.grid import f_expl
+from fleet_core.dynamics import feasible_interval, rollout
+from fleet_core.grid import cells_per_side, f_expl
 from fleet_core.params import MissionParams
 
 from .costs import Problem, Weights, ball_distance, barrier_penalty, collision_penalty, \
@@ -78,11 +78,33 @@ MAX_SQP_ITER = 3
 _FAR = 1e4
 
 
-def feasible_interval(rate: np.ndarray, lo: float, hi: float, limit: float, dt: float):
-    """Input interval keeping ``rate + u dt`` in [lo, hi] with |u| <= limit (eq. 3)."""
-    a = np.maximum(-limit, (lo - rate) / dt)
-    b = np.minimum(limit, (hi - rate) / dt)
-    return np.minimum(a, b), b
+def param_layout(hp: int) -> tuple[tuple[str, int], ...]:
+    """The local solve's parameter vector, slot by slot: (name, length).
+
+    The one definition that the symbolic graph (:meth:`MpcPlanner._build_solver` takes its
+    slices in this order) and the numbers fed to it (:meth:`MpcPlanner._local_params`, packed
+    by :func:`pack_params`) both follow.  Matrices are stored column-major, as CasADi
+    reshapes them.
+    """
+    return (("state", 5), ("exit", 2), ("ball", 1), ("ref", 2 * hp),
+            ("balance", 3),             # c_expl, c_mt, c_mf (c_mf already carries Problem.pull)
+            ("v_home", 1),              # costs.home_speed (E), else v_opt
+            ("term", hp),               # one-hot selector of the Phi_mf step
+            ("mask", hp),               # 1 for the steps up to T_end
+            ("nominal", 2 * hp),        # what the neighbours predict for us (E)
+            ("others", 2 * MAX_NEIGHBOURS * hp), ("cells", 3 * CELL_SLOTS * hp))
+
+
+def pack_params(layout, values: dict) -> np.ndarray:
+    """The parameter vector of ``layout`` from one array per slot (raveled); ValueError when
+    a slot has the wrong length."""
+    out = []
+    for name, size in layout:
+        v = np.asarray(values[name], dtype=float).ravel()
+        if v.size != size:
+            raise ValueError(f"parameter slot {name!r}: {v.size} values for {size}")
+        out.append(v)
+    return np.concatenate(out)
 
 
 def candidate_inputs(state: np.ndarray, p: MissionParams) -> np.ndarray:
@@ -152,7 +174,7 @@ class MpcPlanner:
         from .weighting import Balance
         p = self.p
         state = np.array([0.5 * p.field_size_m, 0.5 * p.field_size_m, p.v_opt, 0.0, 0.0])
-        n = int(np.ceil(p.field_size_m / p.d_grid - 1e-9))
+        n = cells_per_side(p.field_size_m, p.d_grid)
         prob = Problem(state, state[:2] + 10.0, np.zeros((0, p.hp_steps, 2)), np.zeros((n, n)),
                        p.duration_s, Balance(1.0, 1.0, 1.0))
         self.solve(prob)
@@ -163,27 +185,22 @@ class MpcPlanner:
         p, w = self.p, self.w
         hp, hc = p.hp_steps, p.hc_steps
         z = ca.SX.sym("u", 2 * hc)
-        n_par = 5 + 3 + 2 * hp + 3 + 1 + 2 * hp + 2 * hp + 2 * MAX_NEIGHBOURS * hp + 3 * CELL_SLOTS * hp
-        par = ca.SX.sym("p", n_par)
-        i = 0
-
-        def take(k):
-            nonlocal i
-            out = par[i:i + k]
-            i += k
-            return out
-
-        st = take(5)
-        ex = take(2)
-        radius = take(1)
-        ref = ca.reshape(take(2 * hp), hp, 2)
-        c_expl, c_mt, c_mf = ca.vertsplit(take(3))           # c_mf already carries Problem.pull
-        v_home = take(1)                    # costs.home_speed (E), else v_opt
-        term = take(hp)                     # one-hot selector of the Phi_mf step
-        mask = take(hp).T                   # 1 for the steps up to T_end
-        nom = ca.reshape(take(2 * hp), hp, 2)   # what the neighbours predict for us (E)
-        oth = ca.reshape(take(2 * MAX_NEIGHBOURS * hp), MAX_NEIGHBOURS, 2 * hp)
-        cells = ca.reshape(take(3 * CELL_SLOTS * hp), CELL_SLOTS * hp, 3)
+        self.layout = param_layout(hp)
+        par = ca.SX.sym("p", sum(size for _, size in self.layout))
+        slot, i = {}, 0
+        for name, size in self.layout:
+            slot[name], i = par[i:i + size], i + size
+        st = slot["state"]
+        ex = slot["exit"]
+        radius = slot["ball"]
+        ref = ca.reshape(slot["ref"], hp, 2)
+        c_expl, c_mt, c_mf = ca.vertsplit(slot["balance"])
+        v_home = slot["v_home"]
+        term = slot["term"]
+        mask = slot["mask"].T
+        nom = ca.reshape(slot["nominal"], hp, 2)
+        oth = ca.reshape(slot["others"], MAX_NEIGHBOURS, 2 * hp)
+        cells = ca.reshape(slot["cells"], CELL_SLOTS * hp, 3)
         u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
         px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
         PX = ca.horzcat(*px)
@@ -289,8 +306,10 @@ class MpcPlanner:
         b = prob.balance
         ball = p.exit_ball_radius_m if prob.ball is None else prob.ball
         v_home = home_speed(prob, p)
-        return np.concatenate([prob.state, prob.exit_xy, [ball], ref.T.ravel(), [b.c_expl, b.c_mt, prob.pull * b.c_mf],
-                               [p.v_opt if v_home is None else v_home], term, mask, nominal.T.ravel(), oth.T.ravel(), cells.T.ravel()])  # CasADi reshapes column-major
+        return pack_params(self.layout, {          # matrices column-major (.T), as CasADi reshapes
+            "state": prob.state, "exit": prob.exit_xy, "ball": ball, "ref": ref.T,
+            "balance": [b.c_expl, b.c_mt, prob.pull * b.c_mf], "v_home": p.v_opt if v_home is None else v_home,
+            "term": term, "mask": mask, "nominal": nominal.T, "others": oth.T, "cells": cells.T})
 
     def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py) -> np.ndarray | None:
         p = self.p

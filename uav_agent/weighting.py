@@ -14,12 +14,6 @@ class Balance:
     c_mf: float
 
 
-def time_bounds(distance: float, p: MissionParams) -> tuple[float, float]:
-    """Algorithm 1 step 2 (and eq. 11): T_danger = d / v_opt, T_safe = f_safe T_danger + T_margin."""
-    t_danger = distance / p.v_opt
-    return t_danger, p.f_safe * t_danger + p.t_margin_s
-
-
 def turn_time(heading_error: float, p: MissionParams) -> float:
     """Shortest time (s) to turn by ``heading_error`` (rad) from and back to omega = 0.
 
@@ -58,7 +52,7 @@ def algorithm1(distance: float, remaining: float, p: MissionParams) -> Balance:
     ``distance`` is the vehicle's distance to its exit (m), ``remaining`` the remaining
     mission time T (s).
     """
-    t_danger, t_safe = time_bounds(distance, p)
+    t_danger, t_safe = p.time_bounds(distance)
     if remaining <= t_danger:
         c_expl, c_m = 0.0, 1.0
     elif remaining <= t_safe:
@@ -70,8 +64,8 @@ def algorithm1(distance: float, remaining: float, p: MissionParams) -> Balance:
     return Balance(c_expl, c_m, c_m)
 
 
-def balance(config: str, distance: float, remaining: float, p: MissionParams) -> Balance:
-    """Coefficients for a configuration of Table 3.
+def balance(distance: float, remaining: float, p: MissionParams) -> Balance:
+    """Coefficients for a configuration of Table 3 (``p.weighting``).
 
     A: no exploration term, the exit terms at full weight (join the exit at once).
     B: constant weights: every coefficient 1, i.e. the plain Table 2 weights (our reading of
@@ -80,8 +74,8 @@ def balance(config: str, distance: float, remaining: float, p: MissionParams) ->
     """
     if not (math.isfinite(distance) and math.isfinite(remaining)):
         raise ValueError("distance and remaining time must be finite")
-    if config == "A":
+    if p.weighting == "none":
         return Balance(0.0, 1.0, 1.0)
-    if config == "B":
+    if p.weighting == "constant":
         return Balance(1.0, 1.0, 1.0)
     return algorithm1(distance, remaining, p)

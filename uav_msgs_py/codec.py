@@ -36,6 +36,8 @@ from geometry_msgs.msg import AccelStamped, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, MultiArrayDimension
 
+from fleet_core.dynamics import yaw_quaternion
+
 from . import topics
 
 RUNNING, ENDED, ABORTED = 0, 1, 2
@@ -72,9 +74,7 @@ def yaw_of(q) -> float:
 
 
 def _set_yaw(q, yaw: float) -> None:
-    q.x = q.y = 0.0
-    q.z = math.sin(0.5 * yaw)
-    q.w = math.cos(0.5 * yaw)
+    q.x, q.y, q.z, q.w = yaw_quaternion(yaw)
 
 
 # --- state and command --------------------------------------------------------------------

@@ -20,7 +20,8 @@ class FleetNode(Node):
         self.done = False
         self.exit_code = 0
         self._warned: dict[str, float] = {}
-        self.last_tick = -1               # the latest legal status tick (follow_status)
+        self.last_tick = -1               # the latest simulator tick heard (heard_tick)
+        self._heard_at: float | None = None    # when (monotonic s)
 
     def warn(self, key: str, text: str, every_s: float = WARN_EVERY_S) -> None:
         """Log a warning at most once per ``every_s`` for each ``key`` (per topic, per peer)."""
@@ -70,7 +71,6 @@ class FleetNode(Node):
         if not ((phase == codec.RUNNING and 0 <= tick < n_ticks) if last < 0 else last <= tick <= last + 1):
             self.warn("statustick", f"dropped status for tick {tick} (phase {phase}) after tick {last}")
             return None
-        self.last_tick = tick
         self.heard_tick(tick)
         return got
 
@@ -93,25 +93,25 @@ class FleetNode(Node):
         self._sim_timeout = sim_timeout_s
         self._startup_timeout = startup_timeout_s
         self._born = time.monotonic()
-        self._last_tick_wall: float | None = None
-        self._last_tick = -1
         self.create_timer(0.25, self._check_simulator, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def heard_tick(self, tick: int) -> None:
-        self._last_tick_wall = time.monotonic()
-        self._last_tick = tick
+        """The simulator's tick ``tick`` was heard (a legal status): the watchdog's evidence that
+        the simulator lives, and the tick later messages are judged against."""
+        self._heard_at = time.monotonic()
+        self.last_tick = tick
 
     def _check_simulator(self) -> None:
         if self.done:
             return
         now = time.monotonic()
-        if self._last_tick_wall is None:
+        if self._heard_at is None:
             if now - self._born > self._startup_timeout:
                 self.get_logger().error(f"no tick from the simulator within {self._startup_timeout:.0f} s: leaving")
                 self.exit_code, self.done = 4, True
-        elif now - self._last_tick_wall > self._sim_timeout:
+        elif now - self._heard_at > self._sim_timeout:
             self.get_logger().error(f"the simulator's clock stopped: no tick for {self._sim_timeout:.0f} s "
-                                    f"after tick {self._last_tick}; leaving")
+                                    f"after tick {self.last_tick}; leaving")
             self.exit_code, self.done = 4, True
 
     def on_shutdown(self, code: int) -> None:

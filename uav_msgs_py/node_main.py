@@ -19,6 +19,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from fleet_cli.ros_env import executor_choice
+
 
 SHUTDOWN_GRACE_S = 5.0
 
@@ -56,17 +58,6 @@ def run_node(factory, args=None) -> int:
                 node.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-EXECUTOR_ENV = "FLEET_EXECUTOR"
-
-
-def executor_choice() -> str:
-    """``$FLEET_EXECUTOR`` checked: ``events`` (the default) or ``single``; ValueError otherwise."""
-    choice = os.environ.get(EXECUTOR_ENV, "events").strip().lower()
-    if choice not in ("events", "single"):
-        raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected events or single")
-    return choice
 
 
 def make_executor(context=None):

@@ -36,10 +36,12 @@ INITIAL_STATES = "/fleet/initial_states"
 COOP = "/fleet/coop_update"
 MAP = "/fleet/map"
 ASSIGNMENT = "/fleet/assignment"
-MARKERS = "/fleet/markers"          # RViz view of the fleet (fleet_sim.viz_node), one array per tick
+MARKERS = "/fleet/markers"          # RViz view of the fleet (fleet_viz.node), one array per tick
 
 SIM_NODE = "fleet_sim"
 ALLOCATOR_NODE = "exit_allocator"
+RECORDER_NODE = "fleet_recorder"
+VIZ_NODE = "fleet_viz"
 
 
 def vehicle_ns(i: int) -> str:

@@ -1,4 +1,4 @@
-"""Mission metrics of Table 3 as READING_NOTES defines them."""
+"""Mission metrics of Table 3 as READING_NOTES defines them, and the distances they use."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -6,11 +6,18 @@ from typing import Sequence
 import numpy as np
 
 
+def distance_matrix(a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    """Distances (k, m) between the (k, 2) points ``a`` and the (m, 2) points ``b``
+    (``b = a`` when omitted: the symmetric pair matrix with a zero diagonal)."""
+    a = np.asarray(a, dtype=float)
+    b = a if b is None else np.asarray(b, dtype=float)
+    return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+
+
 def pair_distances(positions: np.ndarray) -> np.ndarray:
     """Distances of all pairs i < j of (k, 2) positions, flattened (k (k-1) / 2,)."""
-    pos = np.asarray(positions, dtype=float)
-    i, j = np.triu_indices(pos.shape[0], k=1)
-    return np.hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1])
+    d = distance_matrix(positions)
+    return d[np.triu_indices(d.shape[0], k=1)]
 
 
 def min_separation(positions: np.ndarray) -> float:

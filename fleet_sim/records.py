@@ -1,8 +1,9 @@
-"""Mission outputs: ``trajectories.csv``, ``summary.json`` and the Fig. 5-style PNG.
+"""The simulator's records: ``trajectories.csv`` (its schema), ``summary.json``, and the
+replay of a mission from them.
 
-Everything here reads or writes files only; the figure is rebuilt from the CSV and the
-summary (the final map is replayed from the recorded positions, which gives the ground
-truth exactly because the map update is a deterministic max).
+Everything here reads or writes files only.  The map is replayed from the recorded
+positions, which gives the ground truth exactly because the map update is a deterministic
+max; a summary can be rebuilt from the CSV alone (after a simulator death).
 """
 from __future__ import annotations
 
@@ -15,9 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from fleet_core.grid import ExplorationGrid
+from fleet_core.metrics import min_separation
 
-from .markers import exit_colour
-from .world import CSV_HEADER
+from .scenario import make_scenario
+from .world import FleetWorld
+
+CSV_HEADER = "tick,t,vehicle,x,y,v,psi,omega,u_v,u_omega,exit"
 
 
 class TrajectoryWriter:
@@ -42,6 +46,25 @@ def write_trajectories(rows, path: str | os.PathLike) -> None:
     w = TrajectoryWriter(path)
     w.append(rows)
     w.close()
+
+
+def last_recorded_tick(path: str | os.PathLike) -> int | None:
+    """The tick of the last complete row of a ``trajectories.csv`` being streamed (None while it
+    has none, or does not exist yet): cheap enough to poll, it reads only the file's tail."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 4096))
+            tail = fh.read()
+    except OSError:
+        return None
+    lines = tail.split(b"\n")[:-1]           # the part after the last newline may be half written
+    for line in reversed(lines):
+        head = line.split(b",", 1)[0]
+        if head.isdigit():
+            return int(head)
+    return None
 
 
 def read_trajectories(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -95,10 +118,6 @@ def summary_from_trajectories(p, path: str | os.PathLike) -> dict:
     rows (the map is replayed, the scenario is the seed's), and the result says
     ``interrupted``.
     """
-    from .scenario import make_scenario
-    from .world import FleetWorld
-    from .metrics import min_separation
-
     scenario = make_scenario(p)
     world = FleetWorld(p, scenario)
     rows = []
@@ -154,96 +173,3 @@ def replay_map(cols: dict[str, np.ndarray], summary: dict) -> ExplorationGrid:
     for _, grid in replay_map_by_tick(cols, summary):
         pass
     return grid
-
-
-def draw_exits(ax, exits: np.ndarray, ball_radius: float, colours) -> list:
-    """Each exit as a hollow square with its reference ball (a circle of ``ball_radius``).
-
-    Returns the (square, ball) artists of each exit, so that an animation can recolour them
-    (:func:`set_exit_colour`)."""
-    from matplotlib.patches import Circle
-    artists = []
-    for (x, y), c in zip(exits, colours):
-        square, = ax.plot(x, y, "s", ms=11, mfc="none", mec=c, mew=2)
-        ball = ax.add_patch(Circle((x, y), ball_radius, fill=False, color=c, lw=0.8))
-        artists.append((square, ball))
-    return artists
-
-
-def set_exit_colour(artist: tuple, colour) -> None:
-    square, ball = artist
-    square.set_markeredgecolor(colour)
-    ball.set_edgecolor(colour)
-
-
-def agent_solve_times(out_dir: str | os.PathLike) -> tuple[list[float], list[float]]:
-    """Every vehicle-step's solve time (wall ms, CPU ms) from the agent_<i>.json files of a
-    mission's directory; a file an interrupted agent left unreadable is skipped."""
-    wall: list[float] = []
-    cpu: list[float] = []
-    for f in sorted(Path(out_dir).glob("agent_*.json")):
-        try:
-            stats = json.loads(f.read_text())
-            wall += stats["solve_ms"]
-            cpu += stats["solve_cpu_ms"]
-        except (ValueError, KeyError):
-            pass
-    return wall, cpu
-
-
-def _or_none(value, digits: int) -> str:
-    """A figure for a title or a line; 'n/a' where there is none (one vehicle has no separation)."""
-    return "n/a" if value is None else f"{value:.{digits}f}"
-
-
-def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> Path:
-    """Final exploration map, trajectories coloured by assigned exit, starts and exits."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir = Path(out_dir)
-    summary = json.loads((out_dir / "summary.json").read_text())
-    cols = read_trajectories(out_dir / "trajectories.csv")
-    grid = replay_map(cols, summary)
-    L = summary["field_size_m"][0]
-    exits = np.array([[e["x"], e["y"]] for e in summary["exits"]])
-    fig, ax = plt.subplots(figsize=(8, 7))
-    im = ax.imshow(grid.G, origin="lower", extent=[0, grid.n * grid.d_grid, 0, grid.n * grid.d_grid],
-                   cmap="Greys", vmin=0.0, vmax=1.8)   # G = 1 is mid-grey: every path colour stays visible
-    fig.colorbar(im, ax=ax, shrink=0.7, label="exploration level G", ticks=[0, 0.25, 0.5, 0.75, 1.0])
-    for v in np.unique(cols["vehicle"]).astype(int):
-        sel = cols["vehicle"] == v
-        x, y, ex = cols["x"][sel], cols["y"][sel], cols["exit"][sel].astype(int)
-        # colour by the exit assigned at each tick; a segment joins ticks k and k+1
-        for e in np.unique(ex):
-            seg = ex == e
-            seg = seg | np.concatenate([[False], seg[:-1]])
-            ax.plot(np.where(seg, x, np.nan), np.where(seg, y, np.nan), "-", lw=1.4,
-                    color=exit_colour(e, "k"))
-        switch = np.flatnonzero(np.diff(ex) != 0) + 1
-        ax.plot(x[switch], y[switch], "x", color="k", ms=8, mew=2)
-        ax.plot(x[0], y[0], "o", color="k", ms=5)
-        ax.plot(x[-1], y[-1], "^", color=exit_colour(ex[-1], "k"), ms=7, mec="k")
-        ax.annotate(str(v), (x[0], y[0]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    draw_exits(ax, exits, summary.get("exit_ball_radius_m", 1.0), [exit_colour(j) for j in range(len(exits))])
-    ax.set_xlim(0, L)
-    ax.set_ylim(0, L)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m] (east)")
-    ax.set_ylabel("y [m] (north)")
-    dex = summary.get("d_exit_mean_m")
-    ax.plot([], [], "ko", ms=5, label="start")
-    ax.plot([], [], "k^", ms=7, mfc="none", label="end")
-    ax.plot([], [], "ks", ms=9, mfc="none", label="exit (colour = assigned vehicles' paths)")
-    if cols["exit"].size and np.any(np.diff(cols["exit"][np.argsort(cols["vehicle"], kind="stable")]) != 0):
-        ax.plot([], [], "kx", ms=8, mew=2, label="reassignment")
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
-    ax.set_title(f"config {summary['config']}, seed {summary['seed']}: Expl {summary['expl_pct']:.1f} %, "
-                 f"min sep {_or_none(summary['min_separation_m'], 1)} m, mean d_exit "
-                 f"{_or_none(dex, 2)} m", fontsize=9)
-    path = out_dir / filename
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

@@ -3,10 +3,10 @@
 Listens to what the fleet already publishes (every vehicle's odometry and predicted path, the
 exits, the assignment, the status) and publishes one ``visualization_msgs/MarkerArray`` per
 tick, in frame ``map``, every marker stamped with the tick's sim time (the odometry's stamp).
-What is drawn, where and in which colour is decided by :mod:`fleet_sim.markers`; this node only
+What is drawn, where and in which colour is decided by :mod:`fleet_viz.markers`; this node only
 decodes messages into it and copies its records into messages.
 
-    python -m fleet_sim.viz_node --ros-args -p n_vehicles:=4 ...   (every mission parameter)
+    python -m fleet_viz.node --ros-args -p n_vehicles:=4 ...   (every mission parameter)
 
 It never holds the mission up: nobody waits for it, and the fleet's start-up checks look for
 their own nodes by name, so its subscriptions cannot stand in for theirs.  Started after
@@ -32,13 +32,13 @@ from uav_msgs_py.ros_params import declare_mission_params
 
 from . import markers as mk
 
-VIZ_NODE = "fleet_viz"
+VIZ_NODE = topics.VIZ_NODE
 _TYPES = {mk.ARROW: Marker.ARROW, mk.LINE_STRIP: Marker.LINE_STRIP, mk.CYLINDER: Marker.CYLINDER,
           mk.TEXT: Marker.TEXT_VIEW_FACING}
 
 
 def to_marker(spec: mk.MarkerSpec, stamp) -> Marker:
-    """A Marker message from a :class:`fleet_sim.markers.MarkerSpec`."""
+    """A Marker message from a :class:`fleet_viz.markers.MarkerSpec`."""
     m = Marker()
     m.header.frame_id = topics.MAP_FRAME
     m.header.stamp = stamp

@@ -1,9 +1,11 @@
 """Run a whole mission in one process: the real node classes on one executor.
 
-Used by the integration tests and benchmark campaigns.  It differs from ``run_fleet.py``
-only in deployment: the same nodes and topics, but one process, one ROS context and one
-single-threaded executor, so the agents' solves are serialised instead of running on
-separate processes (and cores), and messages still go through the middleware.
+Used by the integration tests and the Table 3 campaign.  It differs from ``run_fleet.py``
+only in deployment: the same nodes, parameters and topics (messages still go through the
+middleware), the executor the node processes spin (``uav_msgs_py.node_main.make_executor``:
+rclpy's EventsExecutor unless ``$FLEET_EXECUTOR=single``), and the same way out (each node's
+``on_shutdown``, as ``run_node`` calls it); but one process and one ROS context, so the
+agents' solves are serialised instead of running on separate processes (and cores).
 """
 from __future__ import annotations
 
@@ -12,14 +14,16 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from exit_allocator.node import ExitAllocator
 from fleet_core.params import MissionParams
+from fleet_sim.node import FleetSim
 from uav_agent.node import UavAgent
+from uav_msgs_py.node_main import make_executor
 
-from .node import FleetSim
+# after the simulator is done: how long the others get to read the final status (wall s)
+FINAL_STATUS_S = 2.0
 
 
 def _overrides(p: MissionParams, extra: dict[str, Any]) -> list[Parameter]:
@@ -29,21 +33,27 @@ def _overrides(p: MissionParams, extra: dict[str, Any]) -> list[Parameter]:
 
 
 class Fleet:
-    """The nodes of one in-process mission, with what fault tests need to break them."""
+    """The nodes of one in-process mission, with what fault tests need to break them.
+
+    A node "killed" here falls silent at once, as a dead process does: every callback of
+    its subscriptions and timers becomes a no-op and it leaves the executor.  It is destroyed
+    only with the others at the end: the EventsExecutor may still hold events it queued for
+    the node's entities, and running one for a destroyed entity raises ("cannot use
+    Destroyable because destruction was requested", rclpy #1644); with no-op callbacks those
+    events do nothing.  Unlike a dead process, its entities stay on the ROS graph until the
+    end of the mission; nothing in the fleet reads the graph after start-up.
+    """
 
     def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = ""):
         self.p, self.ctx = p, ctx
-        # not the EventsExecutor of the node processes: fault tests remove and destroy a node
-        # mid-mission, and the EventsExecutor then still ran a callback it had queued for it
-        # ("cannot use Destroyable because destruction was requested")
-        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor = make_executor(context=ctx)
         self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
             p, {"out_dir": out_dir, "wait_for_nodes": wait_for_nodes}))
         self.allocator: ExitAllocator | None = None
         self.allocators: list[ExitAllocator] = []
         self.start_allocator()
-        self.agents = [UavAgent(i, context=ctx, parameter_overrides=_overrides(p, {"vehicle_id": i}))
-                       for i in range(p.n_vehicles)]
+        self.agents = [UavAgent(i, context=ctx, parameter_overrides=_overrides(
+            p, {"vehicle_id": i, "out_dir": out_dir})) for i in range(p.n_vehicles)]
         self.dead: list = []
         for n in [self.sim, *self.agents]:
             self.executor.add_node(n)
@@ -59,8 +69,9 @@ class Fleet:
         return self.allocator
 
     def _kill(self, node) -> None:
+        for entity in [*node.subscriptions, *node.timers]:
+            entity.callback = _ignore
         self.executor.remove_node(node)
-        node.destroy_node()
         self.dead.append(node)
 
     def kill_agent(self, i: int) -> None:
@@ -74,6 +85,13 @@ class Fleet:
     def live_nodes(self) -> list:
         return [n for n in [self.sim, *self.allocators, *self.agents] if n not in self.dead]
 
+    def spin_once(self, timeout_s: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+
+
+def _ignore(*_args) -> None:
+    """A killed node's callbacks: nothing happens."""
+
 
 def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = None,
                   wall_timeout_s: float = 600.0, inspect: Callable | None = None,
@@ -81,10 +99,14 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
                   wait_for_nodes: str = "") -> dict:
     """Fly mission ``p``; returns the simulator's summary plus ``wall_s`` and solve times.
 
+    With ``out_dir`` the nodes write what they write under run_fleet.py: the simulator
+    ``trajectories.csv`` and ``summary.json``, each agent its ``agent_<i>.json``.
     ``during(fleet)`` is called after every executor spin (fault injection);
-    ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain);
-    ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
+    ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain, a
+    listener); ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
     ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder).
+    Past ``wall_timeout_s`` the mission is stopped the way a signal stops a node process
+    (``on_shutdown``, which writes the partial results marked interrupted).
     """
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
@@ -95,22 +117,27 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
         extras = list(extra_nodes(ctx)) if extra_nodes else []
         for n in extras:
             fleet.executor.add_node(n)
-        sim, ex = fleet.sim, fleet.executor
+        sim = fleet.sim
         t0 = time.monotonic()
+        timed_out = False
         while not sim.done:
-            ex.spin_once(timeout_sec=0.05)
+            fleet.spin_once(0.05)
             if during is not None:
                 during(fleet)
             if time.monotonic() - t0 > wall_timeout_s:
-                sim._finish(interrupted=True)
+                timed_out = True
                 break
         wall = time.monotonic() - t0
-        # let the agents and the allocator see the final status
-        t1 = time.monotonic()
-        alive = [a for a in fleet.agents if a not in fleet.dead]
-        while not all(a.done for a in alive) and time.monotonic() - t1 < 2.0:
-            ex.spin_once(timeout_sec=0.02)
-        summary = sim.summary(interrupted=not sim.world.finished)
+        if not timed_out:
+            # let the agents and the allocator see the final status
+            t1 = time.monotonic()
+            alive = [a for a in fleet.agents if a not in fleet.dead]
+            while not all(a.done for a in alive) and time.monotonic() - t1 < FINAL_STATUS_S:
+                fleet.spin_once(0.02)
+        code = 124 if timed_out else 0            # timeout(1)'s status for a run cut short
+        for n in fleet.live_nodes():
+            n.on_shutdown(code if n is sim else n.exit_code)
+        summary = sim.summary(interrupted=timed_out or not sim.world.finished)
         summary["wall_s"] = wall
         summary["solve_ms"] = [t for a in fleet.agents for t in a.core.solve_ms]
         summary["solve_cpu_ms"] = [t for a in fleet.agents for t in a.core.solve_cpu_ms]
@@ -120,6 +147,7 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
         return summary
     finally:
         if fleet is not None:
-            for n in fleet.live_nodes() + extras:
+            fleet.executor.shutdown(timeout_sec=1.0)
+            for n in fleet.live_nodes() + fleet.dead + extras:
                 n.destroy_node()
         rclpy.try_shutdown(context=ctx)

@@ -2,7 +2,7 @@
 
 :func:`fleet_markers` turns one tick's view of the fleet (:class:`FleetFrame`) into
 :class:`MarkerSpec` records; :class:`FrameAssembler` collects a tick's messages and says when
-that view is complete.  No rclpy here: ``fleet_sim.viz_node`` only copies these records into
+that view is complete.  No rclpy here: ``fleet_viz.node`` only copies these records into
 ``visualization_msgs/Marker`` messages, and the tests check them directly.
 
 Every marker has a stable (namespace, id): vehicle i is id i in ``vehicles``, ``paths`` and
@@ -16,24 +16,21 @@ than d_danger, which is exactly when circles of radius d_danger / 2 around each 
 the picture says "touching circles = danger" without any arithmetic.  A circle turns red when
 some other live vehicle is closer than d_danger.
 
-The exit palette is the one the mission figure (``fleet_sim.report.plot_mission``) and the
-animation use: matplotlib's ``tab10``, written out here so that the ROS node does not import
-matplotlib (a test keeps the two equal).
+The exit palette is the one the mission figure and the animation use
+(:mod:`fleet_core.palette`).
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-# matplotlib's "tab10" qualitative palette; exit j has colour j mod 10
-EXIT_PALETTE_HEX = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
-                    "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
-EXIT_PALETTE = tuple(tuple(int(h[k:k + 2], 16) / 255.0 for k in (1, 3, 5)) for h in EXIT_PALETTE_HEX)
-# an exit nobody is assigned to, a vehicle without an exit: lighter than tab10's own grey
-NEUTRAL = (0.8, 0.8, 0.8)
+from fleet_core.capacity import occupancy
+from fleet_core.dynamics import yaw_quaternion
+from fleet_core.metrics import distance_matrix
+from fleet_core.palette import EXIT_PALETTE, NEUTRAL, exit_colour  # noqa: F401  (the viewer's palette)
+
 DANGER = (1.0, 0.0, 0.0)
 
 NS_VEHICLES, NS_PATHS, NS_DANGER, NS_EXITS, NS_LABELS = "vehicles", "paths", "danger", "exits", "labels"
@@ -49,17 +46,6 @@ EXIT_MIN_RADIUS_M = 0.25       # an exit with a 0 m reference ball must still sh
 LABEL_HEIGHT_M, LABEL_Z_M = 1.5, 2.5
 Z_DANGER, Z_PATH, Z_VEHICLE = 0.0, 0.1, 0.3
 DANGER_ALPHA, SAFE_ALPHA = 0.45, 0.15
-
-
-def exit_colour(e: int, default=NEUTRAL):
-    """RGB of exit ``e`` (``default`` for -1, no exit)."""
-    e = int(e)
-    return EXIT_PALETTE[e % len(EXIT_PALETTE)] if e >= 0 else default
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by ``yaw`` about +z (ENU: 0 = east, counter-clockwise)."""
-    return (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
 
 
 @dataclass(frozen=True)
@@ -102,8 +88,7 @@ class FleetFrame:
 def in_danger(positions: np.ndarray, d_danger: float) -> np.ndarray:
     """For each of ``positions`` (k, 2): whether some other one is closer than ``d_danger``
     (strictly, as the mission's danger metric counts it)."""
-    pos = np.asarray(positions, dtype=float).reshape(-1, 2)
-    d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
+    d = distance_matrix(np.asarray(positions, dtype=float).reshape(-1, 2))
     np.fill_diagonal(d, np.inf)
     return np.any(d < d_danger, axis=1)
 
@@ -112,8 +97,7 @@ def occupancy_of(frame: FleetFrame) -> np.ndarray:
     """Live vehicles assigned to each exit (a lost vehicle shelters nowhere)."""
     m = len(frame.exits)
     ex = np.asarray([frame.exit_of[i] for i in frame.live], dtype=np.int64)
-    ex = ex[(ex >= 0) & (ex < m)]
-    return np.bincount(ex, minlength=m)
+    return occupancy(ex[ex < m], m)
 
 
 def fleet_markers(frame: FleetFrame, d_danger: float, exit_ball_radius: float) -> list[MarkerSpec]:

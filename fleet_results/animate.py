@@ -1,7 +1,7 @@
 """A finished mission as an animated GIF, the way the paper's Figs. 4-6 show it.
 
 The exploration map fills up (replayed from ``trajectories.csv`` with the simulator's own grid,
-:func:`fleet_sim.report.replay_map_by_tick`), the vehicles fly (triangles) leaving trails
+:func:`fleet_sim.records.replay_map_by_tick`), the vehicles fly (triangles) leaving trails
 coloured by the exit assigned at each tick, each with the path it has just planned (dashed, from
 ``agent_<i>.json``'s ``plans``), and the exits with their reference balls take the colour of
 their exit when some vehicle is assigned to them (grey when none is).
@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .markers import exit_colour
-from .report import draw_exits, read_trajectories, replay_map_by_tick, set_exit_colour
+from fleet_core.palette import exit_colour
+from fleet_sim.records import read_trajectories, replay_map_by_tick
+
+from .figure import draw_exits, map_colours, set_exit_colour
 
 # at most this many frames by default: a 300-tick mission, every 2nd tick, renders in about
 # 12 s of CPU into a 2.7 MB GIF (measured, 4 vehicles, 448 x 392 px)
@@ -154,7 +156,7 @@ def write_gif(mission: Mission, path: str | os.PathLike, fps: float = 10.0) -> P
     first = mission.frames[0]
     fig, ax = plt.subplots(figsize=(FRAME_PX[0] / DPI, FRAME_PX[1] / DPI))
     side = first.G.shape[0] * float(s["grid_spacing_m"])
-    im = ax.imshow(first.G, origin="lower", extent=[0, side, 0, side], cmap="Greys", vmin=0.0, vmax=1.8,
+    im = ax.imshow(first.G, origin="lower", extent=[0, side, 0, side], cmap=map_colours(), vmin=0.0, vmax=1.0,
                    interpolation="nearest")     # as mission.png: G = 1 is mid-grey
     fig.colorbar(im, ax=ax, shrink=0.7, label="exploration level G", ticks=[0, 0.25, 0.5, 0.75, 1.0])
     exit_art = draw_exits(ax, mission.exits, s.get("exit_ball_radius_m", 1.0),

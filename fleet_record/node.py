@@ -1,9 +1,9 @@
 """``fleet_recorder`` node: records a mission as a rosbag2 directory ``<out_dir>/bag`` (MCAP).
 
-    python -m fleet_sim.recorder --ros-args -p n_vehicles:=4 -p out_dir:=runs/demo ...
+    python -m fleet_record.node --ros-args -p n_vehicles:=4 -p out_dir:=runs/demo ...
 
 It records every topic the ROS graph shows under the fleet's names, with the type the graph
-gives (:mod:`fleet_sim.recording`), looking for new ones every 0.05 s until the mission runs
+gives (:mod:`fleet_record.bag`), looking for new ones every 0.05 s until the mission runs
 and every 0.5 s after.  Subscriptions are raw (the callback hands the CDR bytes to the
 writer, no deserialisation) with QoS that matches the publishers: transient local where
 every publisher is (the latched topics, so a recorder started late still gets the exits,
@@ -21,7 +21,6 @@ whatever already arrived, so an interrupted mission leaves a readable bag too.
 """
 from __future__ import annotations
 
-import importlib
 import json
 import time
 from pathlib import Path
@@ -36,19 +35,14 @@ from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
+from uav_msgs_py.types import message_class
 
-from .recording import MissionBag, bag_qos, is_fleet_topic, reader_kind
+from .bag import MissionBag, bag_qos, is_fleet_topic, reader_kind
 
-NODE_NAME = "fleet_recorder"
+NODE_NAME = topics.RECORDER_NODE
 DISCOVER_EVERY_S = (0.05, 0.5)      # before the first /clock, after it
 DRAIN_IDLE_S = 0.2
 DRAIN_MAX_S = 2.0
-
-
-def message_class(msgtype: str):
-    """The Python class of ``pkg/msg/Name`` (the graph gives types as strings)."""
-    pkg, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 def offered_profile(profile) -> Qos:
@@ -104,7 +98,7 @@ class FleetRecorder(FleetNode):
             else:
                 try:
                     cls = message_class(msgtype)
-                except (ImportError, AttributeError, ValueError):
+                except (LookupError, ValueError):
                     why = f"no Python module for {msgtype}"
             if why is not None:
                 self._skipped.add(name)

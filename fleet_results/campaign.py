@@ -31,7 +31,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .metrics import percentiles
+from fleet_core.metrics import percentiles
 
 # The paper's Table 3 as printed (70 missions): Expl % mean (std), danger %, d_exit m mean (std).
 # The danger column is a count out of 70: 1/70 = 1.4, 4/70 = 5.7, 8/70 = 11.4; D's 8.5 reads as
@@ -265,33 +265,3 @@ def plot_campaign(records: Sequence[Mapping[str, Any]], configs: Sequence[str], 
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def fmt_duration(seconds: float | None) -> str:
-    """``1h02m``, ``3m07s`` or ``42s``; ``?`` when unknown."""
-    if seconds is None or not math.isfinite(seconds):
-        return "?"
-    s = int(round(seconds))
-    if s >= 3600:
-        return f"{s // 3600}h{(s % 3600) // 60:02d}m"
-    if s >= 60:
-        return f"{s // 60}m{s % 60:02d}s"
-    return f"{s}s"
-
-
-def progress_line(done: int, total: int, elapsed_s: float, done_here: int, width: int = 24,
-                  failed: int = 0) -> str:
-    """One progress-bar line: bar, done/total, elapsed and ETA.
-
-    ``done`` counts every finished mission (including ones found on disk), ``done_here``
-    those finished in this session: the ETA extrapolates this session's pace only.
-    """
-    frac = done / total if total else 1.0
-    fill = int(round(width * frac))
-    remaining = total - done
-    eta = elapsed_s / done_here * remaining if done_here > 0 else None
-    if remaining == 0:
-        eta = 0.0
-    fail = f"  {failed} failed" if failed else ""
-    return (f"[{'#' * fill}{'.' * (width - fill)}] {done}/{total}  elapsed {fmt_duration(elapsed_s)}  "
-            f"ETA {fmt_duration(eta)}{fail}")

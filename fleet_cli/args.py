@@ -1,0 +1,56 @@
+"""Argument parsing for every fleet command: one readable line and exit status 2 on bad input."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with a one-line error (argparse prints the usage too) and status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def prog_name(script: str, entry_point: str) -> str:
+    """The name a command reports itself by: how it was started (``run_fleet.py`` as a script,
+    ``fleet-run`` as an entry point), else ``script`` (called as a function, from a test)."""
+    started = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return started if started in (script, entry_point) else script
+
+
+def fail(prog: str, text: str, code: int = 2) -> int:
+    """Print ``prog: error: text`` on one line (whitespace folded) and return ``code``."""
+    print(f"{prog}: error: {' '.join(str(text).split())}", file=sys.stderr)
+    return code
+
+
+def _number(kind, text: str, ok, what: str):
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: must be {what}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: must be {what}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    return _number(int, text, lambda v: v > 0, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    return _number(int, text, lambda v: v >= 0, "a non-negative integer")
+
+
+def positive_seconds(text: str) -> float:
+    return _number(float, text, lambda v: v > 0 and v != float("inf"), "a positive number of seconds")
+
+
+def split_list(text: str, what: str) -> list[str]:
+    """``a,b,c`` -> ['a', 'b', 'c']; ValueError on an empty item."""
+    items = [x.strip() for x in text.split(",")]
+    if not all(items):
+        raise ValueError(f"{what} {text!r}: expected names separated by commas")
+    return items

@@ -1,0 +1,56 @@
+"""The ROS environment a fleet command inherits, checked before any node starts."""
+from __future__ import annotations
+
+import os
+
+# Fast DDS maps domain d to UDP ports 7400 + 250 d + ...: above 232 they leave the port range
+MAX_DOMAIN_ID = 232
+DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+EXECUTOR_ENV = "FLEET_EXECUTOR"
+
+
+def check_domain(text: str | None) -> int | None:
+    """``$ROS_DOMAIN_ID`` as a number (None when unset or empty); ValueError unless it is a whole
+    number in 0..232 (else every node fails to create its participant and a mission only
+    reports a missing summary)."""
+    if text is None or not text.strip():
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r}: expected a whole number in 0..{MAX_DOMAIN_ID} (Fast DDS's limit)")
+    return value
+
+
+def check_domain_range(base: int, count: int) -> None:
+    """ValueError unless domains base .. base + count - 1 are all valid (one per worker)."""
+    if base < 0 or base + count - 1 > MAX_DOMAIN_ID:
+        raise ValueError(f"ROS domains {base}..{base + count - 1}: must lie within 0..{MAX_DOMAIN_ID}")
+
+
+def keep_dds_local(env: dict | None = None) -> dict:
+    """DDS stays on this machine unless the user said otherwise (``$ROS_AUTOMATIC_DISCOVERY_RANGE``)."""
+    env = os.environ if env is None else env
+    env.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    return env
+
+
+def single_threaded_blas(env: dict | None = None) -> dict:
+    """One BLAS thread per process: the fleet's processes (or a campaign's workers) already
+    fill the cores, and BLAS thread pools would oversubscribe them."""
+    env = os.environ if env is None else env
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
+
+
+def executor_choice() -> str:
+    """``$FLEET_EXECUTOR`` checked: ``events`` (the default: rclpy's EventsExecutor) or
+    ``single`` (SingleThreadedExecutor); ValueError otherwise.  Every node process and the
+    in-process fleet spin what it says (``uav_msgs_py.node_main.make_executor``)."""
+    choice = os.environ.get(EXECUTOR_ENV, "events").strip().lower()
+    if choice not in ("events", "single"):
+        raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected events or single")
+    return choice

@@ -1,0 +1,476 @@
+"""Performance figures: MPC solve times, a mission's wall time and memory, a scaling sweep.
+
+    python scripts/bench_perf.py --out runs/perf.json          # everything (minutes; n = 64 dominates)
+    python scripts/bench_perf.py --skip-fleet --sizes 4,8 --scaling-duration 30   # a quick look
+    fleet-bench --skip-scaling                                 # the same tool, as an entry point
+
+It prints, and writes as JSON with ``--out``:
+
+1. **fleet** (``--skip-fleet`` leaves it out): one ``--duration`` s (300), ``--n`` (4) vehicle
+   mission through ``scripts/run_fleet.py --quiet`` (each node its own process, over DDS), run as
+   a subprocess and timed from outside (interpreter start-up, node start-up and discovery, the
+   mission, stopping, the figure).  Also reported: the summary's ``wall_s`` (from the first
+   node's launch to the simulator's exit, so it includes node start-up and discovery) and the
+   mission loop alone (tick 0 to the last tick, from the simulator's log lines).  While it runs
+   ``/proc/<pid>/status`` of every child of run_fleet is polled every 0.1 s: ``VmHWM`` (peak
+   resident memory) and CPU time, the last values before each exits, per node (named from its
+   command line: fleet_sim, exit_allocator, uav_agent_<i>).  The per-vehicle-step MPC solve
+   times (median, p95, p99; wall and CPU time of the solving thread) come from the agents'
+   ``agent_<i>.json``.  The same mission is then flown in-process
+   (``fleet_launch.inprocess.run_inprocess``: the same nodes on one executor, so solves are
+   serialised), in a fresh process whose peak memory is the whole fleet's.
+2. **micro**: ``uav_agent.core.AgentCore`` planning alone on one core (the process pinned to one
+   CPU): every vehicle of a recorded mission re-plans every tick from the recorded states, its
+   peers' recorded predicted paths of the tick before (rounded to the millimetre in
+   agent_<i>.json) and the map replayed from the recorded positions, exactly the inputs its
+   node had.  The recorded mission is the fleet mission above, or with ``--skip-fleet`` the
+   first mission of the scaling sweep.  Solve times there are free of the other nodes'
+   contention (but not of other users of the machine: the CPU time is the robust figure).
+3. **scaling** (``--skip-scaling``; ``--scaling-mode`` picks one or both kinds).  Through
+   ``run_fleet.py`` (one process per node, as on a real fleet): each agent process's CPU time per
+   tick once running (all its threads: rclpy, DDS and the solve, from ``agent_<i>.json``), what
+   one vehicle's computer pays per step, and the real-time factor; the n agents share this
+   machine's cores, so the real-time factor falls with n while the per-vehicle cost should not.
+   In-process (one executor for the whole fleet): missions of n = ``--sizes`` vehicles (4, 8, 16,
+   32, 64) with n exits on a field of side 78 sqrt(n / 4) m (the paper's density, 4 vehicles on
+   78 m), ``--scaling-duration`` s each (60: long enough for every per-tick cost to settle,
+   short enough for the whole sweep to take minutes, not hours, at n = 64).  For each:
+   per-vehicle-step cost = mission-loop wall seconds / (n ticks), the agents' median solve
+   time, the real-time factor = mission seconds / loop wall seconds, and the process's peak
+   memory.  The loop excludes start-up (discovery grows with n); the wall time with start-up is
+   listed too.
+
+Every in-process mission runs in a fresh ``spawn`` process (rclpy and fork do not mix) on ROS
+domain ``--domain-id`` (default $ROS_DOMAIN_ID, else 212: clear of the 1-200 the test suite draws from); the run_fleet mission too, one after
+the other.  BLAS thread pools are held to one thread, as run_fleet.py does for its nodes.
+A bad argument exits 2 with one line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import re
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fleet_cli.ros_env import keep_dds_local, single_threaded_blas
+
+single_threaded_blas()         # before numpy loads; inherited by every child
+keep_dds_local()
+
+from fleet_cli.args import OneLineParser, fail, prog_name  # noqa: E402
+from fleet_cli.ros_env import check_domain, check_domain_range  # noqa: E402
+from fleet_core.metrics import percentiles  # noqa: E402
+from fleet_results.solve_times import agent_solve_times  # noqa: E402
+
+from .procfs import run_fleet_measured  # noqa: E402
+
+PROG, ENTRY_POINT = "bench_perf.py", "fleet-bench"
+
+
+def parse_sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected whole numbers separated by commas") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: every size must be at least 1")
+    return sizes
+
+
+def parse_args(argv):
+    ap = OneLineParser(prog=prog_name(PROG, ENTRY_POINT), description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=4, help="vehicles of the fleet mission (default 4)")
+    ap.add_argument("--duration", type=float, default=300.0, help="fleet mission time in s (default 300)")
+    ap.add_argument("--seed", type=int, default=1, help="scenario seed of every mission (default 1)")
+    ap.add_argument("--config", default="C", help="configuration of every mission (default C)")
+    ap.add_argument("--sizes", type=parse_sizes, default=[4, 8, 16, 32, 64],
+                    help="fleet sizes of the scaling sweep (default 4,8,16,32,64)")
+    ap.add_argument("--scaling-duration", type=float, default=60.0,
+                    help="mission time of each scaling mission in s (default 60)")
+    ap.add_argument("--scaling-mode", choices=("both", "processes", "inprocess"), default="both",
+                    help="scaling missions through run_fleet.py (one process per node: what each vehicle "
+                         "pays), in-process (one executor for the whole fleet), or both (default)")
+    ap.add_argument("--skip-fleet", action="store_true", help="no run_fleet / in-process fleet mission")
+    ap.add_argument("--skip-scaling", action="store_true", help="no scaling sweep")
+    ap.add_argument("--skip-micro", action="store_true", help="no single-core planning microbenchmark")
+    ap.add_argument("--domain-id", type=int, default=None,
+                    help="ROS domain of every mission (default $ROS_DOMAIN_ID, else 212: clear of the 1-200 the test suite draws from)")
+    ap.add_argument("--out", default=None, metavar="FILE.json", help="also write the figures as JSON")
+    ap.add_argument("--runs-dir", default=None, metavar="DIR",
+                    help="keep the missions' files here (default: a temporary directory, removed at the end)")
+    return ap.parse_args(argv)
+
+
+def check_args(a) -> dict:
+    """Validated missions (MissionParams) of the run; ValueError names the bad value."""
+    from fleet_core.params import MissionParams
+    from fleet_sim.scenario import make_scenario
+    env_domain = check_domain(os.environ.get("ROS_DOMAIN_ID"))
+    domain = a.domain_id if a.domain_id is not None else (212 if env_domain is None else env_domain)
+    check_domain_range(domain, 1)
+    out = {"domain": domain, "fleet": None, "scaling": []}
+    if not a.skip_fleet:
+        out["fleet"] = MissionParams(n_vehicles=a.n, duration_s=a.duration, seed=a.seed, config=a.config)
+        make_scenario(out["fleet"])
+    if not a.skip_scaling:
+        for n in a.sizes:
+            p = MissionParams(n_vehicles=n, n_exits=n, field_size_m=round(78.0 * math.sqrt(n / 4.0), 6),
+                              duration_s=a.scaling_duration, seed=a.seed, config=a.config)
+            make_scenario(p)
+            out["scaling"].append(p)
+    if a.out and not Path(a.out).resolve().parent.is_dir():
+        raise ValueError(f"--out {a.out}: directory {Path(a.out).resolve().parent} does not exist")
+    return out
+
+
+_LOG_STAMP = re.compile(r"\[(\d+\.\d+)\] \[fleet_sim\]: (fleet ready: tick 0|mission complete)")
+
+
+def loop_seconds_from_log(path: Path) -> float | None:
+    """Seconds from tick 0 to the end, from the simulator's log lines (None if not found)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    stamps = {m.group(2): float(m.group(1)) for m in _LOG_STAMP.finditer(text)}
+    if "fleet ready: tick 0" in stamps and "mission complete" in stamps:
+        return stamps["mission complete"] - stamps["fleet ready: tick 0"]
+    return None
+
+
+def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
+    """Each agent process's CPU time per tick once running (all its threads: rclpy, DDS, the
+    solve), from agent_<i>.json: what one vehicle's computer pays per step."""
+    out = []
+    for f in sorted(out_dir.glob("agent_*.json")):
+        stats = json.loads(f.read_text())
+        ticks = stats.get("ticks_solved", 0) - 1
+        if stats.get("loop_cpu_s") is not None and ticks > 0:
+            out.append(1000.0 * stats["loop_cpu_s"] / ticks)
+    return out
+
+
+# -- children (spawned) ------------------------------------------------------------------------
+
+def inprocess_child(values: dict, out_dir: str, domain: int) -> dict:
+    """Fly one mission in-process (in a fresh spawned process); times, solves and peak memory.
+
+    The loop time runs from the simulator leaving start-up (tick 0 published) to the mission's
+    end, seen between executor spins; agent_<i>.json files are written as the nodes would, so
+    the mission can be replayed by :func:`micro_child`.
+    """
+    import resource
+    if out_dir:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        log = open(Path(out_dir) / "nodes.log", "w", buffering=1)
+        os.dup2(log.fileno(), 1)          # the nodes' log lines would bury the report
+        os.dup2(log.fileno(), 2)
+
+    from fleet_core.params import MissionParams
+    from .inprocess import run_inprocess
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    p = MissionParams(**values)
+    marks: dict[str, float] = {}
+
+    def during(fleet):
+        if "run" not in marks and fleet.sim.phase != "startup":
+            marks["run"] = time.monotonic()
+        if "end" not in marks and fleet.sim.done:
+            marks["end"] = time.monotonic()
+
+    def inspect(_sim, _allocator, agents):
+        if out_dir:
+            for a in agents:
+                (Path(out_dir) / f"agent_{a.i}.json").write_text(json.dumps(a.stats()))
+
+    # a generous wall limit: n = 64 on a slow machine must be measured, not cut short
+    s = run_inprocess(p, out_dir, domain_id=domain, wall_timeout_s=3600.0, during=during, inspect=inspect)
+    loop = marks["end"] - marks["run"] if "run" in marks and "end" in marks else None
+    return {"ticks": s["ticks"], "interrupted": s["interrupted"], "wall_s": s["wall_s"], "loop_s": loop,
+            "solve_ms": s["solve_ms"], "solve_cpu_ms": s["solve_cpu_ms"], "expl_pct": s["expl_pct"],
+            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "lost_vehicles": len(s["lost_vehicles"])}
+
+
+def micro_child(mission_dir: str) -> dict:
+    """Re-plan every tick of every vehicle of a recorded mission with AgentCore, on one CPU."""
+    import numpy as np
+
+    from fleet_core.params import MissionParams
+    from fleet_sim.records import read_trajectories
+    from uav_agent.core import AgentCore, predict_from_path, predict_from_state
+
+    cpu = max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    d = Path(mission_dir)
+    summary = json.loads((d / "summary.json").read_text())
+    p = MissionParams(**summary["params"])
+    exits = np.array([[e["x"], e["y"]] for e in summary["exits"]])
+    cols = read_trajectories(d / "trajectories.csv")
+    ticks = cols["tick"].astype(int)
+    veh = cols["vehicle"].astype(int)
+    state = {(int(k), int(i)): np.array([cols[c][r] for c in ("x", "y", "v", "psi", "omega")])
+             for r, (k, i) in enumerate(zip(ticks, veh))}
+    u_rec = {(int(k), int(i)): (cols["u_v"][r], cols["u_omega"][r]) for r, (k, i) in enumerate(zip(ticks, veh))}
+    exit_at = {(int(k), int(i)): int(cols["exit"][r]) for r, (k, i) in enumerate(zip(ticks, veh))}
+    live = {}
+    for k, i in zip(ticks, veh):
+        live.setdefault(int(k), []).append(int(i))
+    plans = {}
+    for f in d.glob("agent_*.json"):
+        st = json.loads(f.read_text())
+        plans[st["vehicle"]] = {int(k): np.array(xy) for k, xy in st["plans"]}
+    n_ticks = min(int(summary["ticks"]), p.n_ticks)
+    hp = p.hp_steps
+    wall, cpu_ms, matched, solved = [], [], 0, 0
+    for i in range(p.n_vehicles):
+        core = AgentCore(p, i)
+        core.set_fleet_start(np.array([state[(0, j)][:2] for j in live[0]]), exits)
+        for k in range(n_ticks):
+            if (k, i) not in state:
+                break
+            peers = [j for j in live[k] if j != i]
+            if k > 0:
+                for j in live[k - 1]:
+                    if j != i:
+                        core.merge(*core.grid.observe(state[(k - 1, j)][None, :2]))
+            core.observe(state[(k, i)])
+            others, pos_now = [], {}
+            for j in peers:
+                path = plans.get(j, {}).get(k - 1)
+                if path is not None and len(path) >= 2:
+                    others.append(predict_from_path(k - 1, path, k, hp))
+                    pos_now[j] = path[1]
+                else:
+                    others.append(predict_from_state(state[(k, j)] if k == 0 else state[(k - 1, j)], p))
+                    pos_now[j] = state[(k, j)][:2] if k == 0 else None
+            e = exit_at[(k, i)]
+            if e < 0:
+                continue
+            mates = sorted(j for j in live[k] if exit_at.get((k, j)) == e)
+            positions = [state[(k, i)][:2] if j == i else pos_now.get(j) for j in mates]
+            target, shared, loiter = core.shelter_target(k, e, exits[e], mates, positions)
+            sol = core.plan(k, state[(k, i)], np.array(others).reshape(-1, hp, 2), target, shared, loiter)
+            solved += 1
+            matched += int(np.allclose(sol.u[0], u_rec[(k, i)], atol=1e-6))
+        wall += core.solve_ms
+        cpu_ms += core.solve_cpu_ms
+    return {"cpu": cpu, "vehicle_steps": solved, "solve_ms": wall, "solve_cpu_ms": cpu_ms,
+            "commands_reproduced": matched}
+
+
+def in_child(fn, *args):
+    """Run ``fn(*args)`` in a fresh spawned process and return its result."""
+    import concurrent.futures
+    import multiprocessing as mp
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(fn, *args).result()
+
+
+# -- report ------------------------------------------------------------------------------------
+
+def _f(v, digits=2) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def print_table(headers: list[str], rows: list[list]) -> None:
+    """A markdown table of right-aligned columns, after a blank line."""
+    print("\n| " + " | ".join(headers) + " |")
+    print("|" + " ---: |" * len(headers))
+    for row in rows:
+        print("| " + " | ".join(str(c) for c in row) + " |")
+
+
+def stats_line(label: str, wall: list[float], cpu: list[float]) -> str:
+    w, c = percentiles(wall), percentiles(cpu)
+    return (f"  {label:34s} {len(wall):6d} solves  wall ms median {_f(w['median'])}  p95 {_f(w['p95'])}  "
+            f"p99 {_f(w['p99'])}  |  CPU ms median {_f(c['median'])}  p95 {_f(c['p95'])}  p99 {_f(c['p99'])}")
+
+
+def solve_block(wall: list[float], cpu: list[float]) -> dict:
+    return {"vehicle_steps": len(wall), "wall_ms": percentiles(wall), "cpu_ms": percentiles(cpu)}
+
+
+def main(argv=None) -> int:
+    prog = prog_name(PROG, ENTRY_POINT)
+    a = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        plan = check_args(a)
+    except ValueError as exc:
+        return fail(prog, str(exc))
+    domain = plan["domain"]
+    report: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                                "platform": platform.platform(), "loadavg_start": list(os.getloadavg())},
+                    "domain_id": domain}
+    if a.runs_dir:
+        tmp = Path(a.runs_dir).resolve()
+        tmp.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = Path(tempfile.mkdtemp(prefix="bench_perf_"))
+    try:
+        return run_all(a, plan, report, tmp, prog)
+    finally:
+        if not a.runs_dir:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
+    """The fleet mission through run_fleet.py, then in-process; returns its directory."""
+    fleet_dir = tmp / "fleet"
+    print(f"\nfleet mission: config {p.config}, seed {p.seed}, {p.n_vehicles} UAVs, {p.duration_s:g} s, "
+          f"{p.n_ticks} ticks", flush=True)
+    m = run_fleet_measured(p, fleet_dir, domain)
+    summary_path = fleet_dir / "summary.json"
+    if m["exit_code"] != 0 or not summary_path.exists():
+        raise RuntimeError(f"run_fleet.py exited {m['exit_code']}; see {tmp}")
+    s = json.loads(summary_path.read_text())
+    wall, cpu = agent_solve_times(fleet_dir)
+    loop = loop_seconds_from_log(fleet_dir / "logs" / "fleet_sim.log")
+    inproc = in_child(inprocess_child, {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s,
+                                        "seed": p.seed, "config": p.config}, str(tmp / "fleet_inprocess"),
+                      domain)
+    report["fleet"] = {
+        "config": p.config, "seed": p.seed, "n_vehicles": p.n_vehicles, "duration_s": p.duration_s,
+        "ticks": s["ticks"],
+        "run_fleet": {"subprocess_wall_s": m["subprocess_wall_s"], "summary_wall_s": s["wall_s"],
+                      "loop_s": loop, "realtime_factor": p.duration_s / loop if loop else None,
+                      "solve": solve_block(wall, cpu), "nodes": m["nodes"],
+                      "orchestrator_peak_rss_mib": m["orchestrator_peak_rss_mib"]},
+        "inprocess": {"wall_s": inproc["wall_s"], "loop_s": inproc["loop_s"],
+                      "realtime_factor": p.duration_s / inproc["loop_s"] if inproc["loop_s"] else None,
+                      "solve": solve_block(inproc["solve_ms"], inproc["solve_cpu_ms"]),
+                      "peak_rss_mib": inproc["peak_rss_mib"], "ticks": inproc["ticks"]},
+    }
+    r = report["fleet"]["run_fleet"]
+    print(f"  run_fleet.py (one process per node): {r['subprocess_wall_s']:.1f} s as a subprocess, "
+          f"summary wall_s {r['summary_wall_s']:.1f} s, mission loop {_f(loop, 1)} s "
+          f"(real-time factor {_f(r['realtime_factor'], 1)})")
+    print(f"  in-process (one executor):           wall_s {inproc['wall_s']:.1f} s, mission loop "
+          f"{_f(inproc['loop_s'], 1)} s (real-time factor {_f(report['fleet']['inprocess']['realtime_factor'], 1)}), "
+          f"peak memory {inproc['peak_rss_mib']:.0f} MiB")
+    print("  peak memory (VmHWM) and CPU time per node of run_fleet.py:")
+    for name, rec in m["nodes"].items():
+        print(f"    {name:16s} {_f(rec.get('peak_rss_mib'), 0):>6} MiB  {_f(rec.get('cpu_s'), 1):>6} s CPU")
+    print(f"    {'(orchestrator)':16s} {_f(m['orchestrator_peak_rss_mib'], 0):>6} MiB")
+    print("  MPC solve time per vehicle-step:")
+    print(stats_line("run_fleet.py agents", wall, cpu))
+    print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))
+    return fleet_dir
+
+
+def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict) -> None:
+    """The scaling sweep through run_fleet.py: what each vehicle's process pays per tick."""
+    print(f"\nscaling sweep through run_fleet.py (one process per node), config {a.config}, "
+          f"{a.scaling_duration:g} s missions, field 78 sqrt(n/4) m, n exits:", flush=True)
+    rows = []
+    for p in plan["scaling"]:
+        run_dir = tmp / f"procs_n{p.n_vehicles}"
+        # n processes importing rclpy, numpy and CasADi share two cores: start-up takes about
+        # 1.5 s of CPU per node, past the default startup_timeout_s at n = 64
+        m = run_fleet_measured(p, run_dir, domain, ("--set", f"startup_timeout_s={60.0 + 10.0 * p.n_vehicles}"))
+        s = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
+        per = agent_cpu_per_tick_ms(run_dir)
+        loop = loop_seconds_from_log(run_dir / "logs" / "fleet_sim.log")
+        sim = m["nodes"].get("fleet_sim", {})
+        agents_rss = [r["peak_rss_mib"] for name, r in m["nodes"].items()
+                      if name.startswith("uav_agent_") and "peak_rss_mib" in r]
+        rows.append({"n": p.n_vehicles, "field_size_m": p.field_size_m, "exit_code": m["exit_code"],
+                     "ticks": s.get("ticks"), "lost_vehicles": len(s.get("lost_vehicles", [])),
+                     "agent_cpu_ms_per_tick_median": percentiles(per)["median"],
+                     "agent_cpu_ms_per_tick_max": percentiles(per)["max"],
+                     "sim_cpu_s": sim.get("cpu_s"), "loop_s": loop,
+                     "realtime_factor": p.duration_s / loop if loop else None,
+                     "subprocess_wall_s": m["subprocess_wall_s"],
+                     "agent_peak_rss_mib_median": percentiles(agents_rss)["median"]})
+        print(f"  n = {p.n_vehicles}: exit {m['exit_code']}, loop {_f(loop, 1)} s, "
+              f"{m['subprocess_wall_s']:.1f} s in all", flush=True)
+    report["scaling_processes"] = rows
+    print_table(["n", "field m", "ticks", "agent CPU ms per tick, median (max)", "loop s", "real-time factor",
+                 "wall s with start-up", "agent peak MiB"],
+                [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"],
+                  f"{_f(r['agent_cpu_ms_per_tick_median'])} ({_f(r['agent_cpu_ms_per_tick_max'])})",
+                  _f(r["loop_s"], 1), _f(r["realtime_factor"], 1), f"{r['subprocess_wall_s']:.1f}",
+                  _f(r["agent_peak_rss_mib_median"], 0)] for r in rows])
+
+
+def bench_scaling_inprocess(a, plan: dict, tmp: Path, domain: int, report: dict) -> Path | None:
+    """The scaling sweep in-process (one executor); returns the first mission's directory."""
+    first = None
+    print(f"\nscaling sweep (in-process, config {a.config}, {a.scaling_duration:g} s missions, "
+          f"field 78 sqrt(n/4) m, n exits):", flush=True)
+    rows = []
+    for k, p in enumerate(plan["scaling"]):
+        run_dir = tmp / f"scaling_n{p.n_vehicles}"
+        r = in_child(inprocess_child, {"n_vehicles": p.n_vehicles, "n_exits": p.n_exits,
+                                       "field_size_m": p.field_size_m, "duration_s": p.duration_s,
+                                       "seed": p.seed, "config": p.config}, str(run_dir), domain)
+        if k == 0:
+            first = run_dir
+        steps = p.n_vehicles * r["ticks"]
+        loop = r["loop_s"]
+        w, c = percentiles(r["solve_ms"]), percentiles(r["solve_cpu_ms"])
+        rows.append({"n": p.n_vehicles, "field_size_m": p.field_size_m, "duration_s": p.duration_s,
+                     "ticks": r["ticks"], "vehicle_steps": len(r["solve_ms"]), "wall_s": r["wall_s"],
+                     "loop_s": loop,
+                     "per_vehicle_step_ms": 1000.0 * loop / steps if loop and steps else None,
+                     "solve_wall_ms_median": w["median"], "solve_cpu_ms_median": c["median"],
+                     "solve_wall_ms_p95": w["p95"],
+                     "realtime_factor": p.duration_s / loop if loop else None,
+                     "peak_rss_mib": r["peak_rss_mib"], "interrupted": r["interrupted"],
+                     "lost_vehicles": r["lost_vehicles"]})
+        print(f"  n = {p.n_vehicles}: {r['ticks']} ticks, loop {_f(loop, 1)} s", flush=True)
+    report["scaling"] = rows
+    print_table(["n", "field m", "ticks", "vehicle-steps", "wall s (with start-up)", "loop s", "ms per vehicle-step",
+                 "solve ms median (CPU)", "real-time factor", "peak MiB"],
+                [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"], r["vehicle_steps"], f"{r['wall_s']:.1f}",
+                  _f(r["loop_s"], 1), _f(r["per_vehicle_step_ms"]),
+                  f"{_f(r['solve_wall_ms_median'])} ({_f(r['solve_cpu_ms_median'])})",
+                  _f(r["realtime_factor"], 1), f"{r['peak_rss_mib']:.0f}"] for r in rows])
+    return first
+
+
+def bench_micro(micro_source: Path, report: dict) -> None:
+    """AgentCore alone on one pinned core, replaying a recorded mission."""
+    print(f"\nsingle-core planning (AgentCore replaying {micro_source.name}, pinned to one CPU):", flush=True)
+    mc = in_child(micro_child, str(micro_source))
+    report["micro"] = {"source": micro_source.name, "cpu": mc["cpu"],
+                       "solve": solve_block(mc["solve_ms"], mc["solve_cpu_ms"]),
+                       "commands_reproduced": mc["commands_reproduced"]}
+    print(stats_line(f"AgentCore alone on CPU {mc['cpu']}", mc["solve_ms"], mc["solve_cpu_ms"]))
+    print(f"  replayed commands equal to the recorded ones (1e-6): {mc['commands_reproduced']} of "
+          f"{mc['vehicle_steps']}")
+
+
+def run_all(a, plan: dict, report: dict, tmp: Path, prog: str) -> int:
+    domain = plan["domain"]
+    micro_source = None
+    print(f"bench_perf: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; ROS domain {domain}; "
+          f"missions in {tmp}", flush=True)
+    if plan["fleet"] is not None:
+        try:
+            micro_source = bench_fleet(plan["fleet"], tmp, domain, report)
+        except RuntimeError as exc:
+            return fail(prog, str(exc), 1)
+    if plan["scaling"] and a.scaling_mode in ("both", "processes"):
+        bench_scaling_processes(a, plan, tmp, domain, report)
+    if plan["scaling"] and a.scaling_mode in ("both", "inprocess"):
+        first = bench_scaling_inprocess(a, plan, tmp, domain, report)
+        micro_source = micro_source or first
+    if not a.skip_micro and micro_source is not None:
+        bench_micro(micro_source, report)
+    report["machine"]["loadavg_end"] = list(os.getloadavg())
+    if a.out:
+        Path(a.out).write_text(json.dumps(report, indent=1) + "\n")
+        print(f"\nfigures written to {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

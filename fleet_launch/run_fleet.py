@@ -1,0 +1,254 @@
+"""Fly one mission: the simulator, the exit allocator and n agents, each its own OS process.
+
+    python scripts/run_fleet.py --n 4 --seed 1 --config C --out runs/demo
+    fleet-run --n 4 --seed 1 --config C --out runs/demo        # the same, as an entry point
+
+Writes into --out: summary.json, trajectories.csv, mission.png, logs/<node>.log.  Any
+mission parameter can be overridden with ``--set name=value`` (``--list-params`` shows
+them with units and ranges).  A bad argument exits with status 2 and one line before any
+node starts; Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL to
+its process group) and still writes the partial results.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from fleet_cli.args import OneLineParser, fail, prog_name
+from fleet_cli.ros_env import check_domain, executor_choice
+from fleet_core.metrics import percentiles
+from fleet_core.params import MissionParams, all_specs, ros_params_yaml
+from fleet_results.figure import plot_mission
+from fleet_results.solve_times import agent_solve_times
+from fleet_sim.records import last_recorded_tick, summary_from_trajectories, write_json
+from fleet_sim.scenario import make_scenario
+from uav_msgs_py import topics
+
+from .mission_args import build_params, parse_only, ros_args
+from .progress import Progress
+from .supervise import child_env, start, stop_all, wait_for_peers
+
+PROG, ENTRY_POINT = "run_fleet.py", "fleet-run"
+# rmw_fastrtps's LOCALHOST range probes the unicast ports of 32 participant indices; with 34
+# participants on one host the last two never discovered each other (measured, n = 32 agents)
+LOCALHOST_PARTICIPANTS = 32
+
+
+def parse_args(argv):
+    ap = OneLineParser(prog=prog_name(PROG, ENTRY_POINT), description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=None, help="number of UAVs (default 4)")
+    ap.add_argument("--seed", type=int, default=None, help="scenario seed (default 1)")
+    ap.add_argument("--duration", type=float, default=None, help="mission time in s (default 300)")
+    ap.add_argument("--config", default=None, help="A, B, C, D (the paper's; D = C with reallocation), E (ours) "
+                    "or L (the lawnmower peer); default C")
+    ap.add_argument("--exits", type=int, default=None, help="number of exits (default: one per UAV)")
+    ap.add_argument("--capacity", type=int, default=None, help="vehicles each exit can shelter (default 1)")
+    ap.add_argument("--realloc-period", type=float, default=None, help="s between reallocations in D (default 10)")
+    ap.add_argument("--scenario", default=None, help="random (default) or crossing (Fig. 4)")
+    ap.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
+    ap.add_argument("--out", default=None, help="output directory (default runs/<config>_seed<seed>_n<n>)")
+    ap.add_argument("--params-file", default=None, metavar="YAML",
+                    help="ROS 2 parameter file (/**: ros__parameters: ...), passed to every node; "
+                         "--set and the flags above override it")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override any mission parameter (repeatable)")
+    ap.add_argument("--list-params", action="store_true", help="print every parameter and exit")
+    ap.add_argument("--dump-params", action="store_true",
+                    help="print the mission's parameters as a ROS 2 parameter file and exit")
+    ap.add_argument("--record", action="store_true",
+                    help="record every topic into OUT/bag (rosbag2, MCAP); the mission waits for the recorder")
+    ap.add_argument("--rviz", action="store_true", help="also start fleet_viz: RViz markers on /fleet/markers")
+    ap.add_argument("--only", default=None, metavar="NODES",
+                    help="start only these nodes on this host: sim, allocator, agents, agent=I or agent=I-J, "
+                         "comma-separated (the others run elsewhere on the same ROS domain)")
+    ap.add_argument("--discovery", choices=("localhost", "subnet"), default=None,
+                    help="ROS 2 discovery range (default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost)")
+    ap.add_argument("--peers", default=None, metavar="HOSTS",
+                    help="static discovery peers (addresses or names, comma-separated) for networks "
+                         "without multicast; sets ROS_STATIC_PEERS")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar (there is none either when stderr is not a terminal)")
+    return ap.parse_args(argv)
+
+
+def percentile_stats(values: list[float]) -> dict:
+    """The summary's median, p95 and max of solve times (fleet_core.metrics.percentiles)."""
+    return {k: v for k, v in percentiles(values).items() if k != "p99"}
+
+
+def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_code) -> dict | None:
+    path = out / "summary.json"
+    csv_path = out / "trajectories.csv"
+    if path.exists():
+        summary = json.loads(path.read_text())
+    elif csv_path.exists():
+        # the simulator died without a summary: rebuild one from the ticks it streamed
+        summary = summary_from_trajectories(p, csv_path)
+    else:
+        return None
+    solve, solve_cpu = agent_solve_times(out)
+    summary["wall_s"] = wall
+    summary["mpc_solve_ms"] = percentile_stats(solve)
+    summary["mpc_solve_cpu_ms"] = percentile_stats(solve_cpu)
+    summary["interrupted"] = bool(summary.get("interrupted") or interrupted)
+    summary["sim_exit_code"] = sim_code
+    write_json(summary, path)
+    if csv_path.stat().st_size > 100:
+        plot_mission(out)
+    return summary
+
+
+def print_summary(s: dict, out: Path, p: MissionParams) -> None:
+    m = s["mpc_solve_ms"]
+    fmt = lambda v: "n/a" if v is None else f"{v:.2f}"
+    print(f"mission  config {s['config']}  seed {s['seed']}  {s['n_vehicles']} UAVs  "
+          f"{s['duration_s']:.0f} s  {'INTERRUPTED' if s['interrupted'] else 'complete'}")
+    print(f"Expl     {s['expl_pct']:.1f} %")
+    print(f"min sep  {fmt(s['min_separation_m'])} m  (danger below {s['d_danger_m']} m: "
+          f"{'YES' if s['danger'] else 'no'})")
+    print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +
+          f"   mean {fmt(s['d_exit_mean_m'])} m")
+    if p.reallocates or max(s.get("exit_occupancy_final", [1])) > 1:
+        print("exits    " + "  ".join(f"#{j} {e['x']:.0f},{e['y']:.0f} cap {e['capacity']} holds "
+                                      f"{s['exit_occupancy_final'][j]} (max {s['exit_occupancy_max'][j]})"
+                                      for j, e in enumerate(s["exits"])))
+        print("reassign " + "  ".join(f"uav_{i} {c}" for i, c in enumerate(s["reassignments"])) +
+              f"   capacity exceeded: {'YES' if s['capacity_exceeded'] else 'never'}")
+    if s.get("lost_vehicles"):
+        print("lost     " + ", ".join(f"uav_{x['vehicle']} at tick {x['tick']}" for x in s["lost_vehicles"]))
+    c = s["mpc_solve_cpu_ms"]
+    print(f"wall     {s['wall_s']:.1f} s")
+    if m["median"] is None:
+        print("MPC      n/a here (no agent_<i>.json in the output: the agents ran on other hosts)")
+    else:
+        print(f"MPC      per vehicle-step, wall ms: median {fmt(m['median'])}  p95 {fmt(m['p95'])}  "
+              f"max {fmt(m['max'])};  CPU ms: median {fmt(c['median'])}  p95 {fmt(c['p95'])}")
+    print(f"output   {out}")
+
+
+def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, show: bool) -> None:
+    """Wait while the mission runs (the simulator's process, or this host's nodes without one),
+    with a progress bar of the ticks the simulator has streamed to ``trajectories.csv``.
+
+    The bar (on stderr; none when stderr is not a terminal or with ``--quiet``) is the only
+    thing this process writes meanwhile: every node logs into its own file, so no log line
+    can tear it."""
+    running = (lambda: sim.poll() is None) if sim is not None else (lambda: any(q.poll() is None for q in procs))
+    bar = Progress(n_ticks, unit="tick", desc="mission", enabled=show and sim is not None,
+                   lines_when_not_a_tty=False)
+    try:
+        while stop["sig"] is None and running():
+            if bar.enabled:
+                tick = last_recorded_tick(csv_path)
+                if tick is not None:
+                    bar.advance_to(tick)
+            time.sleep(0.25 if bar.enabled else 0.05)
+    finally:
+        bar.close()
+
+
+def main(argv=None) -> int:
+    prog = prog_name(PROG, ENTRY_POINT)
+    a = parse_args(sys.argv[1:] if argv is None else argv)
+    if a.list_params:
+        for s in all_specs().values():
+            rng = f"[{s.min}, {s.max}]" if s.min is not None else (",".join(s.choices) if s.choices else "")
+            print(f"{s.name:22s} {s.default!s:>8} {s.unit:8s} {rng:22s} {s.description}")
+        return 0
+    try:
+        p = MissionParams(**build_params(a))
+        make_scenario(p)               # an impossible scenario fails here, before any node starts
+        sim_here, alloc_here, agent_ids = parse_only(a.only, p.n_vehicles)
+        check_domain(os.environ.get("ROS_DOMAIN_ID"))
+        executor_choice()              # the same check every node makes, once, before any starts
+        if (a.record or a.rviz) and not sim_here:
+            raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
+    except ValueError as exc:
+        return fail(prog, str(exc))
+    if a.dump_params:
+        print(ros_params_yaml(p.to_dict()), end="")
+        return 0
+    out = Path(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}").resolve()
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    for stale in list(out.glob("agent_*.json")) + [out / "summary.json"]:
+        stale.unlink(missing_ok=True)
+    env = child_env(a.discovery, a.peers)
+    partial = a.only is not None
+    local_nodes = int(sim_here) + int(alloc_here) + len(agent_ids) + int(a.record) + int(a.rviz)
+    if env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and local_nodes > LOCALHOST_PARTICIPANTS:
+        print(f"{prog}: warning: {local_nodes} nodes on this host, but Fast DDS's localhost discovery "
+              f"reaches {LOCALHOST_PARTICIPANTS} participants: the last ones may never discover each other "
+              f"(measured with 34); split the fleet across hosts or use --discovery subnet", file=sys.stderr)
+    stop = {"sig": None}
+
+    def on_signal(signum, _frame):
+        stop["sig"] = signum
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs = []
+    t0 = time.monotonic()
+    sim_code = None
+    try:
+        pf = a.params_file
+        sim = None
+        if a.record:      # first, so that it is there when the simulator looks for it
+            procs.append(start(topics.RECORDER_NODE, "fleet_record.node", ros_args(p, pf, {"out_dir": str(out)}),
+                               logs, env))
+        if sim_here:
+            sim = start(topics.SIM_NODE, "fleet_sim.node", ros_args(p, pf, {
+                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}), logs, env)
+            procs.append(sim)
+        if alloc_here:
+            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {}), logs, env))
+        if a.rviz:
+            procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, {}), logs, env))
+        for i in agent_ids:
+            name = topics.agent_node_name(i)
+            procs.append(start(name, "uav_agent.node",
+                               ros_args(p, pf, {"vehicle_id": i, "out_dir": str(out)}) +
+                               ["-r", f"__node:={name}"], logs, env))
+        print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
+              f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
+        if partial and not wait_for_peers(p, procs, env, stop, prog):
+            return 128 + int(stop["sig"]) if stop["sig"] is not None else 3      # stopped by finally
+        watch_mission(sim, procs, stop, out / "trajectories.csv", p.n_ticks, show=not a.quiet)
+        wall = time.monotonic() - t0
+        sim_code = sim.poll() if sim is not None else 0
+        if stop["sig"] is None:
+            # the others see the final status and leave on their own; after a simulator failure
+            # they notice its silence within sim_timeout_s
+            grace = 5.0 if sim_code == 0 else p.sim_timeout_s + 3.0
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline and any(q.poll() is None for q in procs):
+                time.sleep(0.05)
+    finally:
+        stop_all(procs)
+        for s, h in old.items():
+            signal.signal(s, h)
+    if sim is None:
+        codes = {q.node_name: q.returncode for q in procs}
+        print(f"this host's nodes are done in {wall:.1f} s: " +
+              ", ".join(f"{name} exit {code}" for name, code in codes.items()) +
+              "; the simulator's host writes the mission's results")
+        if stop["sig"] is not None:
+            return 128 + int(stop["sig"])
+        return 0 if all(c == 0 for c in codes.values()) else 1
+    interrupted = stop["sig"] is not None or sim_code != 0
+    summary = finalise(out, p, wall, interrupted, sim_code)
+    if summary is None:
+        return fail(prog, f"the simulator wrote no summary (exit code {sim_code}); see {logs / 'fleet_sim.log'}", 1)
+    print_summary(summary, out, p)
+    if stop["sig"] is not None:
+        return 128 + int(stop["sig"])
+    if sim_code != 0:
+        why = f"killed by signal {-sim_code}" if sim_code is not None and sim_code < 0 else f"exit code {sim_code}"
+        return fail(prog, f"the simulator failed ({why}); results up to tick {summary.get('ticks')} written, "
+                    f"marked interrupted", 1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
