@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_core.capacity import within_capacity
@@ -32,7 +31,6 @@ class ExitAllocator(FleetNode):
     def __init__(self, **kwargs):
         super().__init__(topics.ALLOCATOR_NODE, **kwargs)
         self.p = declare_mission_params(self)
-        self.set_parameters([Parameter("use_sim_time", value=True)])
         n = self.p.n_vehicles
         self.n_exits = self.p.exits_count
         self.exits: np.ndarray | None = None
@@ -51,6 +49,8 @@ class ExitAllocator(FleetNode):
                 self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
                                          qos.RELIABLE)
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
+        self.join_departures(n, me=(codec.ALLOCATOR, 0))
+        self.start_diagnostics(topics.ALLOCATOR_NODE)
 
     # -- inputs --------------------------------------------------------------------------
     def _on_exits(self, msg: Float64MultiArray) -> None:
@@ -161,8 +161,16 @@ class ExitAllocator(FleetNode):
         self.rows = {r: v for r, v in self.rows.items() if r > rnd}
         self.positions = {r: v for r, v in self.positions.items() if r > rnd}
 
+    def on_departure(self, role: int, index: int, status: int) -> None:
+        if role == codec.SIMULATOR and not self.done:
+            self.get_logger().error(f"the simulator's process exited (status {status}): leaving")
+            self.exit_code, self.done = (0 if status == 0 else 4), True
+
+    def diagnostic_values(self) -> dict:
+        return {"last_round": self.last_round, "live": len(self.live)}
+
     def on_shutdown(self, code: int) -> None:
-        pass
+        self.announce_departure(code)
 
 
 def main(args=None) -> int:

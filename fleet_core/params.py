@@ -175,14 +175,16 @@ class MissionParams:
     mpc_levels_v: int = _p(3, "", "candidate levels per step for u_v in the coarse search", 1, 15)
     mpc_levels_omega: int = _p(5, "", "candidate levels per step for u_omega in the coarse search", 1, 15)
     # --- lockstep / infrastructure ---------------------------------------------------------
-    agent_timeout_s: float = _p(5.0, "s", "wall time the simulator waits for a command before "
-                                "declaring the vehicle lost", 0.05, 600.0)
+    partition_timeout_s: float = _p(30.0, "s", "wall time a silent node is waited for when no exit of "
+                                    "its process was reported: past it a vehicle is declared lost, a "
+                                    "peer's update or a round's assignment no longer waited for", 0.05, 3600.0)
     startup_timeout_s: float = _p(60.0, "s", "wall time the simulator waits for every node "
                                   "before tick 0", 1.0, 3600.0)
-    peer_timeout_s: float = _p(2.0, "s", "wall time an agent waits for a peer's tick data "
-                               "before solving without it", 0.01, 600.0)
-    sim_timeout_s: float = _p(10.0, "s", "wall time without a tick after which agents and allocator "
-                              "take the simulator for dead and leave", 0.5, 3600.0)
+    peer_timeout_s: float = _p(2.0, "s", "wall time an agent waits at tick 0 for the simulator and its "
+                               "peers to be matched before it publishes anyway", 0.01, 600.0)
+    sim_timeout_s: float = _p(45.0, "s", "wall time without a tick after which agents and allocator "
+                              "take the simulator for gone and leave (an exit of its process, when "
+                              "reported, is acted on at once)", 0.5, 3600.0)
     realtime: bool = _p(False, "", "pace the simulator to the wall clock")
 
     def __post_init__(self) -> None:
@@ -203,9 +205,9 @@ class MissionParams:
             if sum(caps) < self.n_vehicles:
                 problems.append(f"{self.exits_count} exits with capacities {','.join(map(str, caps))} "
                                 f"(total {sum(caps)}) cannot shelter {self.n_vehicles} vehicles")
-        if self.sim_timeout_s <= self.agent_timeout_s:
-            problems.append(f"sim_timeout_s={self.sim_timeout_s} must exceed agent_timeout_s="
-                            f"{self.agent_timeout_s} (a tick may legally wait that long for a silent agent)")
+        if self.sim_timeout_s <= self.partition_timeout_s:
+            problems.append(f"sim_timeout_s={self.sim_timeout_s} must exceed partition_timeout_s="
+                            f"{self.partition_timeout_s} (a tick may legally wait that long for a silent agent)")
         if self.reallocates and self.realloc_period_s < self.dt_s:
             problems.append(f"realloc_period_s={self.realloc_period_s} must be at least dt_s={self.dt_s}")
         if problems:

@@ -14,16 +14,20 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.context import Context
+from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import Int32MultiArray
 
 from exit_allocator.node import ExitAllocator
 from fleet_core.params import MissionParams
 from fleet_sim.node import FleetSim
 from uav_agent.node import UavAgent
+from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.node_main import make_executor
 
 # after the simulator is done: how long the others get to read the final status (wall s)
 FINAL_STATUS_S = 2.0
+KILLED_STATUS = 128 + 9          # a process ended by SIGKILL, as a shell reports it
 
 
 def _overrides(p: MissionParams, extra: dict[str, Any]) -> list[Parameter]:
@@ -41,7 +45,8 @@ class Fleet:
     the node's entities, and running one for a destroyed entity raises ("cannot use
     Destroyable because destruction was requested", rclpy #1644); with no-op callbacks those
     events do nothing.  Unlike a dead process, its entities stay on the ROS graph until the
-    end of the mission; nothing in the fleet reads the graph after start-up.
+    end of the mission; nothing in the fleet reads the graph after start-up.  Its departure is
+    announced as run_fleet.py announces a child's exit (SIGKILL's status, 137).
     """
 
     def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = ""):
@@ -55,6 +60,9 @@ class Fleet:
         self.agents = [UavAgent(i, context=ctx, parameter_overrides=_overrides(
             p, {"vehicle_id": i, "out_dir": out_dir})) for i in range(p.n_vehicles)]
         self.dead: list = []
+        # what run_fleet.py's Launcher is to a host: says which node's "process" is gone
+        self.launcher = Node("fleet_launcher", context=ctx, start_parameter_services=False)
+        self._departures = self.launcher.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
         for n in [self.sim, *self.agents]:
             self.executor.add_node(n)
 
@@ -68,18 +76,19 @@ class Fleet:
         self.executor.add_node(self.allocator)
         return self.allocator
 
-    def _kill(self, node) -> None:
+    def _kill(self, node, role: int, index: int) -> None:
         for entity in [*node.subscriptions, *node.timers]:
             entity.callback = _ignore
         self.executor.remove_node(node)
         self.dead.append(node)
+        self._departures.publish(codec.encode_departure(role, index, KILLED_STATUS))
 
     def kill_agent(self, i: int) -> None:
         """What a killed agent process looks like to the others: it vanishes."""
-        self._kill(self.agents[i])
+        self._kill(self.agents[i], codec.AGENT, i)
 
     def kill_allocator(self) -> None:
-        self._kill(self.allocator)
+        self._kill(self.allocator, codec.ALLOCATOR, 0)
         self.allocator = None
 
     def live_nodes(self) -> list:
@@ -148,6 +157,6 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     finally:
         if fleet is not None:
             fleet.executor.shutdown(timeout_sec=1.0)
-            for n in fleet.live_nodes() + fleet.dead + extras:
+            for n in fleet.live_nodes() + fleet.dead + extras + [fleet.launcher]:
                 n.destroy_node()
         rclpy.try_shutdown(context=ctx)

@@ -26,11 +26,11 @@ from fleet_results.figure import plot_mission
 from fleet_results.solve_times import agent_solve_times
 from fleet_sim.records import last_recorded_tick, summary_from_trajectories, write_json
 from fleet_sim.scenario import make_scenario
-from uav_msgs_py import topics
+from uav_msgs_py import codec, topics
 
 from .mission_args import build_params, parse_only, ros_args
 from .progress import Progress
-from .supervise import child_env, start, stop_all, wait_for_peers
+from .supervise import Launcher, child_env, exit_status, start, stop_all, wait_for_peers
 
 PROG, ENTRY_POINT = "run_fleet.py", "fleet-run"
 # rmw_fastrtps's LOCALHOST range probes the unicast ports of 32 participant indices; with 34
@@ -129,23 +129,41 @@ def print_summary(s: dict, out: Path, p: MissionParams) -> None:
     print(f"output   {out}")
 
 
-def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, show: bool) -> None:
+class StartupFailure(Exception):
+    """A node process exited before the mission was under way."""
+
+    def __init__(self, proc):
+        super().__init__(proc.node_name)
+        self.proc = proc
+
+
+def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, show: bool, launcher,
+                  started: bool) -> None:
     """Wait while the mission runs (the simulator's process, or this host's nodes without one),
     with a progress bar of the ticks the simulator has streamed to ``trajectories.csv``.
 
-    The bar (on stderr; none when stderr is not a terminal or with ``--quiet``) is the only
-    thing this process writes meanwhile: every node logs into its own file, so no log line
-    can tear it."""
+    A child that exits is announced on ``/fleet/departures`` at once (by ``launcher``), so the
+    others stop waiting for it; one that exits before the mission is under way (``started``
+    false and no tick recorded yet) raises :class:`StartupFailure`.  The bar (on stderr; none
+    when stderr is not a terminal or with ``--quiet``) is the only thing this process writes
+    meanwhile: every node logs into its own file, so no log line can tear it."""
     running = (lambda: sim.poll() is None) if sim is not None else (lambda: any(q.poll() is None for q in procs))
     bar = Progress(n_ticks, unit="tick", desc="mission", enabled=show and sim is not None,
                    lines_when_not_a_tty=False)
     try:
-        while stop["sig"] is None and running():
-            if bar.enabled:
-                tick = last_recorded_tick(csv_path)
-                if tick is not None:
-                    bar.advance_to(tick)
-            time.sleep(0.25 if bar.enabled else 0.05)
+        while stop["sig"] is None:
+            tick = last_recorded_tick(csv_path) if sim is not None else None
+            started = started or tick is not None
+            for q in procs:
+                if q.poll() is not None and not q.announced:
+                    launcher.announce(q)
+                    if not started and q.role is not None:
+                        raise StartupFailure(q)
+            if not running():
+                break
+            if tick is not None:
+                bar.advance_to(tick)
+            time.sleep(0.05)
     finally:
         bar.close()
 
@@ -178,7 +196,8 @@ def main(argv=None) -> int:
         stale.unlink(missing_ok=True)
     env = child_env(a.discovery, a.peers)
     partial = a.only is not None
-    local_nodes = int(sim_here) + int(alloc_here) + len(agent_ids) + int(a.record) + int(a.rviz)
+    # + 1: this process's own participant (Launcher)
+    local_nodes = int(sim_here) + int(alloc_here) + len(agent_ids) + int(a.record) + int(a.rviz) + 1
     if env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and local_nodes > LOCALHOST_PARTICIPANTS:
         print(f"{prog}: warning: {local_nodes} nodes on this host, but Fast DDS's localhost discovery "
               f"reaches {LOCALHOST_PARTICIPANTS} participants: the last ones may never discover each other "
@@ -191,7 +210,9 @@ def main(argv=None) -> int:
     procs = []
     t0 = time.monotonic()
     sim_code = None
+    launcher = None
     try:
+        launcher = Launcher(env)
         pf = a.params_file
         sim = None
         if a.record:      # first, so that it is there when the simulator looks for it
@@ -199,22 +220,30 @@ def main(argv=None) -> int:
                                logs, env))
         if sim_here:
             sim = start(topics.SIM_NODE, "fleet_sim.node", ros_args(p, pf, {
-                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}), logs, env)
+                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}), logs, env,
+                (codec.SIMULATOR, 0))
             procs.append(sim)
         if alloc_here:
-            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {}), logs, env))
+            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {}), logs, env,
+                               (codec.ALLOCATOR, 0)))
         if a.rviz:
             procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, {}), logs, env))
         for i in agent_ids:
             name = topics.agent_node_name(i)
             procs.append(start(name, "uav_agent.node",
                                ros_args(p, pf, {"vehicle_id": i, "out_dir": str(out)}) +
-                               ["-r", f"__node:={name}"], logs, env))
+                               ["-r", f"__node:={name}"], logs, env, (codec.AGENT, i)))
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
               f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
-        if partial and not wait_for_peers(p, procs, env, stop, prog):
-            return 128 + int(stop["sig"]) if stop["sig"] is not None else 3      # stopped by finally
-        watch_mission(sim, procs, stop, out / "trajectories.csv", p.n_ticks, show=not a.quiet)
+        seen_all = False
+        if partial:
+            seen = wait_for_peers(p, procs, launcher, stop, prog)
+            if seen in ("timeout", "signal"):
+                return 128 + int(stop["sig"]) if stop["sig"] is not None else 3      # stopped by finally
+            seen_all = seen == "all"
+        # without the simulator here, start-up ends once every fleet node was seen on the graph
+        watch_mission(sim, procs, stop, out / "trajectories.csv", p.n_ticks, not a.quiet, launcher,
+                      started=seen_all and sim is None)
         wall = time.monotonic() - t0
         sim_code = sim.poll() if sim is not None else 0
         if stop["sig"] is None:
@@ -224,8 +253,15 @@ def main(argv=None) -> int:
             deadline = time.monotonic() + grace
             while time.monotonic() < deadline and any(q.poll() is None for q in procs):
                 time.sleep(0.05)
+    except StartupFailure as failed:
+        q = failed.proc
+        stop_all(procs)
+        return fail(prog, f"{q.node_name} exited with status {exit_status(q.returncode)} during start-up "
+                    f"(see {logs / (q.node_name + '.log')}); stopped the others", 3)
     finally:
         stop_all(procs)
+        if launcher is not None:
+            launcher.close()
         for s, h in old.items():
             signal.signal(s, h)
     if sim is None:

@@ -13,6 +13,11 @@ from fleet_core.params import MissionParams
 from uav_msgs_py import topics
 
 ROOT = Path(__file__).resolve().parent.parent
+# the fleet's Fast DDS profile (fast heartbeats: a lost sample is repaired in tens of ms, not 3 s)
+FASTDDS_PROFILE = ROOT / "config" / "fastdds_fleet.xml"
+PROFILE_ENVS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")   # Fast DDS 2.x, 3.x
+# what a node process needs of this process's environment to join the same graph
+GRAPH_ENVS = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", *PROFILE_ENVS)
 
 
 def child_env(discovery: str | None = None, peers: str | None = None) -> dict:
@@ -27,19 +32,33 @@ def child_env(discovery: str | None = None, peers: str | None = None) -> dict:
         # rmw's own variable: unicast discovery of these hosts, whatever the range
         env["ROS_STATIC_PEERS"] = ";".join(x.strip() for x in peers.split(",") if x.strip())
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    if not any(env.get(k) for k in PROFILE_ENVS):      # a profile the user named wins
+        env[PROFILE_ENVS[0]] = str(FASTDDS_PROFILE)
     env["PYTHONUNBUFFERED"] = "1"
     single_threaded_blas(env)
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env
 
 
-def start(name: str, module: str, args: list[str], logs: Path, env: dict) -> subprocess.Popen:
+def exit_status(returncode: int | None) -> int:
+    """A child's exit status as a shell says it: 128 + n when signal n ended it."""
+    if returncode is None:
+        return 0
+    return 128 - returncode if returncode < 0 else returncode
+
+
+def start(name: str, module: str, args: list[str], logs: Path, env: dict,
+          role: tuple[int, int] | None = None) -> subprocess.Popen:
+    """Start one node process; ``role`` is what its departure says (codec.AGENT, i), ... or None
+    for a node the mission does not depend on (the recorder, the viewer)."""
     log = open(logs / f"{name}.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, env=env, start_new_session=True, cwd=str(ROOT),
                             preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
     proc.node_name = name
     proc.log = log
+    proc.role = role
+    proc.announced = False
     return proc
 
 
@@ -59,50 +78,83 @@ def fleet_node_names(p: MissionParams) -> set[str]:
     return {topics.SIM_NODE, topics.ALLOCATOR_NODE, *(topics.agent_node_name(i) for i in range(p.n_vehicles))}
 
 
-def wait_for_peers(p: MissionParams, procs: list, env: dict, stop: dict, prog: str) -> bool:
+class Launcher:
+    """This host's orchestrator on the ROS graph: a participant of its own that says when one of
+    its children's processes exits (``/fleet/departures``: the others then stop waiting for it
+    at once instead of after ``partition_timeout_s``), and sees which fleet nodes are on the
+    domain.  It publishes and reads the graph only, so it needs no executor."""
+
+    def __init__(self, env: dict):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.node import Node
+        from std_msgs.msg import Int32MultiArray
+
+        from uav_msgs_py import qos
+        self.rclpy = rclpy
+        os.environ.update({k: env[k] for k in GRAPH_ENVS if k in env})
+        self.domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=self.domain)
+        self.node = Node(f"fleet_launcher_{os.getpid()}", context=self.ctx, start_parameter_services=False,
+                         enable_rosout=False)
+        self.pub = self.node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+
+    def announce(self, proc: subprocess.Popen) -> None:
+        """Say, once, that ``proc`` (a fleet node with a role) exited, with its exit status."""
+        if proc.role is None or proc.announced or proc.poll() is None:
+            return
+        from uav_msgs_py import codec
+        proc.announced = True
+        self.pub.publish(codec.encode_departure(*proc.role, exit_status(proc.returncode)))
+
+    def node_names(self) -> set[str]:
+        return set(self.node.get_node_names())
+
+    def close(self) -> None:
+        from rclpy.duration import Duration
+        try:
+            self.pub.wait_for_all_acked(Duration(seconds=1.0))     # what was announced is delivered
+            self.node.destroy_node()
+        finally:
+            self.rclpy.try_shutdown(context=self.ctx)
+
+
+def wait_for_peers(p: MissionParams, procs: list, launcher: Launcher, stop: dict, prog: str) -> str:
     """A partial start (--only): wait until every fleet node is on the domain, saying who is
-    still missing, for at most startup_timeout_s.  Returns False (after one error line) on
-    timeout or a signal.
+    still missing, for at most startup_timeout_s.  Returns ``"all"`` (everyone seen), ``"exit"``
+    (one of this host's nodes exited first: the caller looks at it) or ``"timeout"`` (after one
+    error line), or ``"signal"``.
 
     The nodes would wait for each other anyway (the simulator before tick 0, the agents for
     the first tick); this is for the person at the terminal, who otherwise sees nothing
     while another host is not up yet.  A node seen once counts as there (a short mission can
     be over, and its nodes gone, before this watcher has discovered them all), and the wait
     ends as soon as one of this host's nodes is done."""
-    import rclpy
-    from rclpy.context import Context
-    domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS") if k in env})
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node("fleet_launcher_%d" % os.getpid(), context=ctx)
-    try:
-        expected = fleet_node_names(p)
-        local = {q.node_name for q in procs}
-        seen: set[str] = set()
-        t0 = time.monotonic()
-        said = None
-        while stop["sig"] is None:
-            seen |= set(node.get_node_names())
-            missing = sorted(expected - seen)
-            if any(q.poll() is not None for q in procs):
-                return True                    # the mission ran (or a node failed): main() takes over
-            if not missing:
-                print(f"all {len(expected)} fleet nodes are on ROS_DOMAIN_ID={domain} "
-                      f"({time.monotonic() - t0:.1f} s)", flush=True)
-                return True
-            if missing != said:
-                remote = [m for m in missing if m not in local]
-                print("waiting for " + ", ".join(missing) +
-                      (f" ({len(remote)} expected from other hosts)" if remote else ""), flush=True)
-                said = missing
-            if time.monotonic() - t0 > p.startup_timeout_s:
-                print(f"{prog}: error: after {p.startup_timeout_s:.0f} s still missing on ROS_DOMAIN_ID="
-                      f"{domain}: {', '.join(missing)} (same domain, seed and --discovery on every host?)",
-                      file=sys.stderr)
-                return False
-            time.sleep(0.25)
-        return False
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    domain = launcher.domain
+    expected = fleet_node_names(p)
+    local = {q.node_name for q in procs}
+    seen: set[str] = set()
+    t0 = time.monotonic()
+    said = None
+    while stop["sig"] is None:
+        seen |= launcher.node_names()
+        missing = sorted(expected - seen)
+        if any(q.poll() is not None for q in procs):
+            return "exit"
+        if not missing:
+            print(f"all {len(expected)} fleet nodes are on ROS_DOMAIN_ID={domain} "
+                  f"({time.monotonic() - t0:.1f} s)", flush=True)
+            return "all"
+        if missing != said:
+            remote = [m for m in missing if m not in local]
+            print("waiting for " + ", ".join(missing) +
+                  (f" ({len(remote)} expected from other hosts)" if remote else ""), flush=True)
+            said = missing
+        if time.monotonic() - t0 > p.startup_timeout_s:
+            print(f"{prog}: error: after {p.startup_timeout_s:.0f} s still missing on ROS_DOMAIN_ID="
+                  f"{domain}: {', '.join(missing)} (same domain, seed and --discovery on every host?)",
+                  file=sys.stderr)
+            return "timeout"
+        time.sleep(0.1)
+    return "signal"

@@ -76,6 +76,8 @@ class FleetRecorder(FleetNode):
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
         self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
+        self.join_departures(self.p.n_vehicles)
+        self.start_diagnostics(topics.RECORDER_NODE)
         self.get_logger().info(f"recording the fleet's topics into {self.bag.path}")
 
     def _discover(self) -> None:
@@ -183,6 +185,10 @@ class FleetRecorder(FleetNode):
     def destroy_node(self):
         self.close()
         return super().destroy_node()
+
+    def on_departure(self, role: int, index: int, status: int) -> None:
+        if role == codec.SIMULATOR and self._end_at is None:
+            self._end_at = time.monotonic()      # drain what is in flight, then close the bag
 
 
 def main(args=None) -> int:

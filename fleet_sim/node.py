@@ -3,11 +3,16 @@
 Tick k is published (``/clock``, every live vehicle's ``odom``, ``/fleet/status``); the
 simulator then waits for tick k's command of every live agent and only then integrates to
 k + 1, so a mission runs as fast as the slowest agent and a seed always gives the same
-result.  An agent silent for ``agent_timeout_s`` (wall time) is declared lost: it flies that
-tick with zero input and then leaves the mission (no more odometry, dropped from the live
-set so nobody waits for it again).  With ``realtime`` the ticks are also paced to the wall
-clock.  The node uses wall-clock (steady) timers itself, since it is the one producing sim
-time.
+result, whatever the link loses or delays: the virtual time simply waits.
+
+A vehicle is declared lost (it flies that tick with zero input, then leaves the mission: no
+more odometry, dropped from the live set so nobody waits for it again) when its agent's
+process is reported gone on ``/fleet/departures`` (by the orchestrator that ran it, at once),
+or when its agent stays silent for ``partition_timeout_s`` (wall time; unreachable is not
+dead, so this is long).  A mission with no live vehicle left ends at once (exit status 5).
+An allocator reported gone is not waited for at allocation rounds; a silent one is, for
+``partition_timeout_s``.  With ``realtime`` the ticks are also paced to the wall clock.  The
+node uses wall-clock (steady) timers itself, since it is the one producing sim time.
 """
 from __future__ import annotations
 
@@ -80,6 +85,8 @@ class FleetSim(FleetNode):
         self.exits_pub.publish(codec.encode_exits(self.scenario.exits, self.scenario.capacities))
         self.initial_pub.publish(codec.encode_states(self.scenario.states))
         self._publish_map()
+        self.join_departures(n)
+        self.start_diagnostics(topics.SIM_NODE)
         self.timer = self.create_timer(0.01, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
                                f"{self.p.n_ticks} ticks of {self.p.dt_s} s; waiting for the fleet")
@@ -134,6 +141,7 @@ class FleetSim(FleetNode):
         phase = codec.ENDED if w.finished else codec.RUNNING
         self.status_pub.publish(codec.encode_status(w.tick, phase, w.live_ids()))
         self._tick_wall = time.monotonic()
+        self.heard_tick(w.tick)            # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
 
     # -- callbacks -----------------------------------------------------------------------
@@ -150,6 +158,7 @@ class FleetSim(FleetNode):
                       f"tick {self.world.tick}")
             return
         self.assignments[rnd] = exit_of
+        self.back(codec.ALLOCATOR)
         self._try_advance()
 
     @property
@@ -183,9 +192,10 @@ class FleetSim(FleetNode):
         """
         if self.phase != "running" or self.assignment is None:
             return
-        if not all(i in self._cmds for i in self.world.live):
+        if not all(i in self._cmds for i in self.world.live if i not in self.world.lost):
             return
-        if self.p.round_of(self.world.tick) not in self.assignments and not late_ok:
+        if self.p.round_of(self.world.tick) not in self.assignments and not late_ok \
+                and not self.gone(codec.ALLOCATOR):
             if self._ready_at is None:
                 self._ready_at = time.monotonic()
             return
@@ -204,6 +214,11 @@ class FleetSim(FleetNode):
         if w.finished:
             self._publish_tick()
             self._finish(interrupted=False)
+            return
+        if not w.live:
+            self.get_logger().error(f"no live vehicle left at tick {w.tick}: the mission ends")
+            self.exit_code = 5
+            self._finish(interrupted=True)
             return
         if self.p.realtime:
             self._pending_publish = True
@@ -236,12 +251,13 @@ class FleetSim(FleetNode):
                 self._pending_publish = False
                 self._publish_tick()
             return
-        if self._ready_at is not None and now - self._ready_at > self.p.peer_timeout_s:
+        if self._ready_at is not None and now - self._ready_at > self.p.partition_timeout_s:
             self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
-                       f"{self.p.round_of(self.world.tick)}; recording the latest one")
+                       f"{self.p.round_of(self.world.tick)} within {self.p.partition_timeout_s} s; "
+                       f"recording the latest one")
             self._try_advance(late_ok=True)
             return
-        if self._tick_wall is not None and now - self._tick_wall > self.p.agent_timeout_s:
+        if self._tick_wall is not None and now - self._tick_wall > self.p.partition_timeout_s:
             silent = [i for i in self.world.live_ids() if i not in self._cmds]
             if self.assignment is None:
                 if now - self._t_run > self.p.startup_timeout_s:
@@ -253,10 +269,35 @@ class FleetSim(FleetNode):
                     self.warn("noassign", "no assignment yet; waiting for the allocator")
                 return
             for i in silent:
-                self.get_logger().error(f"uav_{i} silent for {self.p.agent_timeout_s} s at tick "
-                                        f"{self.world.tick}: declared lost")
+                self.get_logger().error(f"uav_{i} silent for {self.p.partition_timeout_s} s at tick "
+                                        f"{self.world.tick} (no exit of its process reported): declared lost")
                 self.world.mark_lost(i)
             self._advance()
+
+    def on_departure(self, role: int, index: int, status: int) -> None:
+        """A node's process exited (its host's orchestrator says so) or it left on its own."""
+        w = self.world
+        if role == codec.AGENT:
+            if self.phase == "startup":
+                self.get_logger().error(f"{topics.agent_node_name(index)} left during start-up "
+                                        f"(exit status {status}): aborting the mission")
+                self.exit_code = 3
+                self._finish(interrupted=True)
+            elif self.phase == "running" and index in w.live and index not in w.lost:
+                self.get_logger().error(f"uav_{index}: its agent's process exited (status {status}) at tick "
+                                        f"{w.tick}: declared lost")
+                w.mark_lost(index)
+                self._try_advance()
+        elif role == codec.ALLOCATOR and self.phase == "running":
+            self.get_logger().warning(f"the allocator left (exit status {status}): allocation rounds "
+                                      f"are not waited for until an allocator is heard again")
+            self._try_advance()
+
+    def diagnostic_values(self) -> dict:
+        w = self.world
+        return {"ticks_done": w.tick, "live": len(w.live), "lost": len(w.lost),
+                "waiting_for": ",".join(f"uav_{i}" for i in w.live_ids()
+                                        if i not in self._cmds and i not in w.lost) if self.phase == "running" else ""}
 
     # -- end of mission ------------------------------------------------------------------
     def summary(self, interrupted: bool) -> dict:

@@ -21,7 +21,6 @@ from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.parameter import Parameter
 from std_msgs.msg import ColorRGBA, Float64MultiArray, Int32MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -64,7 +63,6 @@ class FleetViz(FleetNode):
     def __init__(self, **kwargs):
         super().__init__(VIZ_NODE, **kwargs)
         self.p = declare_mission_params(self)
-        self.set_parameters([Parameter("use_sim_time", value=True)])
         p = self.p
         # a late plan or assignment is waited for as long as an agent waits for a peer's data
         self.feed = mk.FrameAssembler(p.n_vehicles, p.hp_steps, p.round_of, p.peer_timeout_s)
@@ -81,6 +79,8 @@ class FleetViz(FleetNode):
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(p.sim_timeout_s, p.startup_timeout_s)
+        self.join_departures(p.n_vehicles)
+        self.start_diagnostics(topics.VIZ_NODE)
 
     # -- inputs -----------------------------------------------------------------------------
     def _legal(self, tick: int) -> bool:
@@ -166,6 +166,10 @@ class FleetViz(FleetNode):
 
     def _on_timer(self) -> None:
         self._flush()          # what only time can release: a tick waiting for a late plan
+
+    def on_departure(self, role: int, index: int, status: int) -> None:
+        if role == codec.SIMULATOR:
+            self.done = True
 
 
 def main(args=None) -> int:

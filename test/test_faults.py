@@ -22,7 +22,7 @@ from uav_msgs_py import codec, topics
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_fleet.py"
-FAST = dict(agent_timeout_s=1.0, peer_timeout_s=0.5, sim_timeout_s=3.0)
+FAST = dict(partition_timeout_s=1.0, peer_timeout_s=0.5, sim_timeout_s=3.0)
 
 
 @pytest.mark.ros
@@ -231,14 +231,18 @@ def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain,
 
 @pytest.mark.system
 def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
+    """run_fleet.py sees its child die and says so on /fleet/departures: the agents and the
+    allocator leave at once, not after sim_timeout_s (45 s) of silence."""
     out = tmp_path / "m"
-    proc = _start(["--n", "3", "--out", str(out), "--set", "sim_timeout_s=6"], tmp_path, ros_domain)
+    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
     _wait_for_ticks(out, 3 * 5)
     children = _children(proc.pid)
     assert len(children) == 5
     sim = subprocess.run(["pgrep", "-f", f"fleet_sim.node.*out_dir:='{out}'"], capture_output=True, text=True)
     os.kill(int(sim.stdout.split()[0]), signal.SIGKILL)
+    t0 = time.monotonic()
     _, err = proc.communicate(timeout=40)
+    assert time.monotonic() - t0 < 10.0
     assert proc.returncode == 1
     assert err.strip().splitlines()[-1].startswith("run_fleet.py: error: the simulator failed (killed by signal 9)")
     s = json.loads((out / "summary.json").read_text())
@@ -247,7 +251,8 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     assert int(rows[-1].split(",")[0]) == s["ticks"] - 1      # ticks 0 .. T-1 flown and recorded
     assert len(rows) == 1 + 3 * s["ticks"]
     for name in ("uav_agent_0", "uav_agent_1", "uav_agent_2", "exit_allocator"):
-        assert "clock stopped" in (out / "logs" / f"{name}.log").read_text(), name
+        assert "the simulator's process exited (status 137): leaving" in \
+            (out / "logs" / f"{name}.log").read_text(), name
     assert _alive(children) == []
 
 

@@ -5,8 +5,11 @@ own state of tick k, and each peer's cooperation update of tick k-1 (its predict
 positions and grid delta, on the fleet-wide ``/fleet/coop_update``; at tick 0: every peer's
 initial state, latched on ``/fleet/initial_states``, and the first assignment).  Data is buffered by tick and only what
 belongs to the tick being solved is used, so the outcome does not depend on message
-arrival order.  A peer silent for ``peer_timeout_s`` is planned around with its last known
-prediction.  After solving, the agent publishes its cooperation update (its predicted
+arrival order, nor on how long the link takes to deliver it: a peer's late update is waited
+for (it exists: the simulator only lists a peer whose previous command it has), for up to
+``partition_timeout_s``, and a peer reported gone on ``/fleet/departures`` is not waited for;
+either way it is then planned around with its last known prediction.  The same holds for the
+allocator at an allocation round.  The simulator's departure ends the agent at once.  After solving, the agent publishes its cooperation update (its predicted
 positions and its own map update of tick k), its command, and its predicted path as a
 ``nav_msgs/Path`` when something (RViz, a recorder) subscribes to it.
 """
@@ -19,7 +22,6 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.parameter import Parameter
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
@@ -45,7 +47,6 @@ class UavAgent(FleetNode):
         self.out_dir = self.declare_parameter(
             "out_dir", "", ParameterDescriptor(description="directory for agent_<i>.json solve "
                                                "statistics ('' writes nothing)", read_only=True)).value
-        self.set_parameters([Parameter("use_sim_time", value=True)])
         self.i = vid
         self.core = AgentCore(self.p, vid)
         self.next_tick = 0
@@ -85,6 +86,8 @@ class UavAgent(FleetNode):
                                                  qos.fleet_reliable(n))
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
+        self.join_departures(n, me=(codec.AGENT, vid))
+        self.start_diagnostics(f"uav_{vid}")
 
     # -- inputs --------------------------------------------------------------------------
     def _on_odom(self, vehicle: int, msg: Odometry) -> None:
@@ -138,6 +141,7 @@ class UavAgent(FleetNode):
                       f"up to tick {self.next_tick}")
             return
         self.assignments[rnd] = exit_of
+        self.back(codec.ALLOCATOR)
         self._try_solve()
 
     def _on_initial_states(self, msg: Float64MultiArray) -> None:
@@ -176,7 +180,7 @@ class UavAgent(FleetNode):
         peers = [j for j in self.status[k] if j != self.i]
         if k == 0:
             return (["peers' initial states"] if not self.peer_states and peers else []), []
-        late = [j for j in peers if (k - 1) not in self.updates.get(j, {})]
+        late = [j for j in peers if (k - 1) not in self.updates.get(j, {}) and not self.gone(codec.AGENT, j)]
         return [], late
 
     def _try_solve(self, force: bool = False) -> None:
@@ -209,8 +213,8 @@ class UavAgent(FleetNode):
 
         Before its first publication the agent also waits (up to ``peer_timeout_s``) until the
         simulator and its live peers are matched, so that none of tick 0's messages is lost.
-        After tick 0, an allocator silent for ``peer_timeout_s`` is not waited for: the agent
-        keeps the assignment it has.
+        After tick 0, an allocator reported gone, or silent for ``partition_timeout_s``, is not
+        waited for: the agent keeps the assignment it has.
         """
         if k == 0 and not self._links_ready([j for j in self.status[0] if j != self.i]):
             if self._links_since is None:
@@ -231,8 +235,8 @@ class UavAgent(FleetNode):
         rnd = self.p.round_of(k)
         if rnd in self.assignments:
             self.exit_of = self.assignments[rnd]
-        elif k > 0 and self.exit_of is not None and \
-                time.monotonic() - self._round_since > self.p.peer_timeout_s:
+        elif k > 0 and self.exit_of is not None and (
+                self.gone(codec.ALLOCATOR) or time.monotonic() - self._round_since > self.p.partition_timeout_s):
             self.warn("noassign", f"tick {k}: no assignment for round {rnd}; keeping the last one")
         else:
             return False
@@ -297,8 +301,23 @@ class UavAgent(FleetNode):
         # waits that only time can end: links at tick 0, a silent allocator at a round
         if (self.next_tick == 0 and self._links_since is not None) or self.next_tick in self.row_sent:
             self._try_solve()
-        if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.peer_timeout_s:
+        if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.partition_timeout_s:
             self._try_solve(force=True)
+
+    def on_departure(self, role: int, index: int, status: int) -> None:
+        if role == codec.SIMULATOR:
+            if not self.done:
+                self.get_logger().error(f"the simulator's process exited (status {status}): leaving")
+                self.exit_code, self.done = (0 if status == 0 else 4), True
+            return
+        self._try_solve()                 # nobody waits for a peer or an allocator that is gone
+
+    def diagnostic_values(self) -> dict:
+        solve = self.core.solve_cpu_ms
+        waiting = [] if self.done else self._missing(self.next_tick)[1]
+        return {"ticks_solved": len(solve), "solve_cpu_ms_last": round(solve[-1], 3) if solve else "",
+                "solve_cpu_ms_median": round(float(np.median(solve)), 3) if solve else "",
+                "waiting_for_peers": ",".join(f"uav_{j}" for j in waiting)}
 
     def stats(self) -> dict:
         return {"vehicle": self.i, "ticks_solved": len(self.core.solve_ms), "refined": self.core.refined,
@@ -310,6 +329,7 @@ class UavAgent(FleetNode):
                 "plans": self.plans}
 
     def on_shutdown(self, code: int) -> None:
+        self.announce_departure(code)
         if self.out_dir:
             out = Path(self.out_dir)
             out.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,9 @@ message.  Encodings of the multi-array topics (all indices 0-based):
   ``vehicles`` x ``x_y_v_psi_omega``.
 * status, ``Int32MultiArray``: ``[tick, phase, live_id ...]``, ``data_offset = 2``; phase is
   :data:`RUNNING`, :data:`ENDED` (the final tick, no command expected) or :data:`ABORTED`.
+* departure, ``Int32MultiArray``: ``[role, index, exit_status]``, ``data_offset = 0``; role
+  :data:`AGENT` (index = vehicle), :data:`SIMULATOR` or :data:`ALLOCATOR` (index 0); the exit
+  status as a shell gives it (128 + n for signal n; 0 for a clean leave).
 
 Times are sim time: tick k is stamped ``k * dt``.
 """
@@ -41,6 +44,8 @@ from fleet_core.dynamics import yaw_quaternion
 from . import topics
 
 RUNNING, ENDED, ABORTED = 0, 1, 2
+AGENT, SIMULATOR, ALLOCATOR = 0, 1, 2
+ROLE_NAMES = {AGENT: "agent", SIMULATOR: "simulator", ALLOCATOR: "allocator"}
 _NS = 1_000_000_000
 
 
@@ -309,6 +314,31 @@ def decode_status(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, list
             np.any(live >= n_vehicles) or len(set(live.tolist())) != live.size:
         raise MessageError("status holds a negative tick, an unknown phase or bad vehicle ids")
     return tick, phase, sorted(live.tolist())
+
+
+def encode_departure(role: int, index: int, status: int) -> Int32MultiArray:
+    msg = Int32MultiArray()
+    _layout(msg, [("role_index_status", 3)], 0)
+    msg.data = [int(role), int(index), int(status)]
+    return msg
+
+
+def decode_departure(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, int]:
+    data = np.asarray(msg.data, dtype=np.int64)
+    if data.size != 3:
+        raise MessageError(f"departure of {data.size} numbers, expected 3")
+    role, index, status = (int(x) for x in data)
+    if role not in ROLE_NAMES or not (0 <= index < (n_vehicles if role == AGENT else 1)) or \
+            not -255 <= status <= 255:
+        raise MessageError(f"departure {data.tolist()} names an unknown role, index or exit status")
+    return role, index, status
+
+
+def departed_node(role: int, index: int) -> str:
+    """The node a departure is about."""
+    if role == AGENT:
+        return topics.agent_node_name(index)
+    return topics.SIM_NODE if role == SIMULATOR else topics.ALLOCATOR_NODE
 
 
 def encode_map(G: np.ndarray, d_grid: float, stamp: Time) -> OccupancyGrid:

@@ -1,27 +1,63 @@
-"""What every fleet node shares: rate-limited warnings and decode-or-drop, exit bookkeeping."""
+"""What every fleet node shares: rate-limited warnings and decode-or-drop, exit bookkeeping,
+departures (who left the mission, and saying so when leaving) and ``/diagnostics``."""
 from __future__ import annotations
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-from . import codec
+from std_msgs.msg import Int32MultiArray
+
+from . import codec, qos, topics
 
 WARN_EVERY_S = 2.0
+DIAGNOSTICS_EVERY_S = 1.0
+# a wait for the next tick longer than this is reported as WARN on /diagnostics
+SLOW_TICK_S = 2.0
+
+
+def _refuse_sim_time(params) -> SetParametersResult:
+    for prm in params:
+        if prm.name == "use_sim_time" and prm.value:
+            return SetParametersResult(successful=False, reason="use_sim_time stays false on fleet nodes: "
+                                       "their times are the validated tick stamps of the fleet's messages")
+    return SetParametersResult(successful=True)
 
 
 class FleetNode(Node):
-    """A Node with ``done`` / ``exit_code`` for :func:`uav_msgs_py.node_main.run_node`."""
+    """A Node with ``done`` / ``exit_code`` for :func:`uav_msgs_py.node_main.run_node`.
+
+    No fleet node uses rclpy's ``use_sim_time``: with it, rclpy subscribes to ``/clock`` itself
+    and builds a ``Time`` from every message inside the executor, where a stamp with a negative
+    ``sec`` raises and ends the node (any participant on the domain could send one).  The fleet
+    never reads a node's ROS clock: its times are the tick stamps of its own messages, which
+    the codec validates; timers run on the steady clock.  Setting ``use_sim_time`` to true (a
+    parameter service call from anywhere on the domain) is refused with that reason.
+    """
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
+        if self.get_parameter("use_sim_time").value:      # from a parameter file or -p
+            self.get_logger().warning("use_sim_time:=true ignored: fleet nodes keep their clock off /clock")
+            self.set_parameters([Parameter("use_sim_time", value=False)])
+        self.add_on_set_parameters_callback(_refuse_sim_time)
         self.done = False
         self.exit_code = 0
         self._warned: dict[str, float] = {}
         self.last_tick = -1               # the latest simulator tick heard (heard_tick)
         self._heard_at: float | None = None    # when (monotonic s)
+        self.dropped = 0                  # messages dropped as malformed (decode)
+        self.longest_wait_s = 0.0         # the longest wall time between two ticks heard
+        self.departed: dict[tuple[int, int], int] = {}   # (role, index) -> exit status, as heard
+        self._me: tuple[int, int] | None = None
+        self._departure_pub = None
+        self._diag_pub = None
 
     def warn(self, key: str, text: str, every_s: float = WARN_EVERY_S) -> None:
         """Log a warning at most once per ``every_s`` for each ``key`` (per topic, per peer)."""
@@ -35,6 +71,7 @@ class FleetNode(Node):
         try:
             return fn(*args)
         except codec.MessageError as exc:
+            self.dropped += 1
             self.warn(key, f"dropped {what}: {exc}")
             return None
 
@@ -98,7 +135,10 @@ class FleetNode(Node):
     def heard_tick(self, tick: int) -> None:
         """The simulator's tick ``tick`` was heard (a legal status): the watchdog's evidence that
         the simulator lives, and the tick later messages are judged against."""
-        self._heard_at = time.monotonic()
+        now = time.monotonic()
+        if self._heard_at is not None and tick != self.last_tick:
+            self.longest_wait_s = max(self.longest_wait_s, now - self._heard_at)
+        self._heard_at = now
         self.last_tick = tick
 
     def _check_simulator(self) -> None:
@@ -113,6 +153,89 @@ class FleetNode(Node):
             self.get_logger().error(f"the simulator's clock stopped: no tick for {self._sim_timeout:.0f} s "
                                     f"after tick {self.last_tick}; leaving")
             self.exit_code, self.done = 4, True
+
+    # -- departures --------------------------------------------------------------------
+    def join_departures(self, n_vehicles: int, me: tuple[int, int] | None = None) -> None:
+        """Hear who leaves the mission (``/fleet/departures``, latched: also those who left
+        before this node came), and with ``me`` = (role, index) say so when this node leaves
+        (:meth:`announce_departure`).  Each departure is handed once to :meth:`on_departure`."""
+        self._n_departures = n_vehicles
+        self._me = me
+        self.create_subscription(Int32MultiArray, topics.DEPARTURES, self._on_departure_msg, qos.DEPARTURES)
+        if me is not None:
+            self._departure_pub = self.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+
+    def _on_departure_msg(self, msg: Int32MultiArray) -> None:
+        got = self.decode("departure", "departure", codec.decode_departure, msg, self._n_departures)
+        if got is None:
+            return
+        role, index, status = got
+        if (role, index) == self._me or (role, index) in self.departed:
+            return                         # an earlier incarnation of this node, or heard already
+        self.departed[(role, index)] = status
+        self.get_logger().info(f"{codec.departed_node(role, index)} left (exit status {status})")
+        self.on_departure(role, index, status)
+
+    def on_departure(self, role: int, index: int, status: int) -> None:
+        """A node left the mission (its process exited, as its host's orchestrator saw, or it
+        said so itself).  Nodes override this."""
+
+    def gone(self, role: int, index: int = 0) -> bool:
+        """Whether that node was reported gone (and has not been heard from since)."""
+        return (role, index) in self.departed
+
+    def back(self, role: int, index: int = 0) -> None:
+        """A node reported gone is heard from again (a restarted allocator)."""
+        self.departed.pop((role, index), None)
+
+    def announce_departure(self, status: int) -> None:
+        """Say that this node leaves, with its exit status; waits briefly for the readers."""
+        if self._departure_pub is None:
+            return
+        try:
+            self._departure_pub.publish(codec.encode_departure(*self._me, status))
+            self._departure_pub.wait_for_all_acked(Duration(seconds=1.0))
+        except (InvalidHandle, RuntimeError):
+            pass
+
+    # -- /diagnostics --------------------------------------------------------------------
+    def start_diagnostics(self, hardware_id: str) -> None:
+        """Publish this node's state on ``/diagnostics`` about once a second (wall time)."""
+        self._hardware_id = hardware_id
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.create_timer(DIAGNOSTICS_EVERY_S, self.publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def diagnostic_values(self) -> dict[str, object]:
+        """Node-specific figures for ``/diagnostics`` (nodes extend this)."""
+        return {}
+
+    def diagnostic_state(self) -> tuple[bytes, str]:
+        """(level, message): ERROR once the node failed, WARN while a tick is overdue or a
+        node was reported gone, OK otherwise."""
+        if self.done and self.exit_code != 0:
+            return DiagnosticStatus.ERROR, f"left with exit status {self.exit_code}"
+        waiting = 0.0 if self._heard_at is None or self.done else time.monotonic() - self._heard_at
+        if waiting > SLOW_TICK_S:
+            return DiagnosticStatus.WARN, f"waiting {waiting:.1f} s for tick {self.last_tick + 1}"
+        if self.departed:
+            gone = ", ".join(codec.departed_node(r, i) for r, i in sorted(self.departed))
+            return DiagnosticStatus.WARN, f"gone: {gone}"
+        return DiagnosticStatus.OK, "done" if self.done else "running"
+
+    def publish_diagnostics(self) -> None:
+        level, message = self.diagnostic_state()
+        values = {"tick": self.last_tick, "dropped_malformed": self.dropped,
+                  "longest_tick_wait_s": round(self.longest_wait_s, 3), **self.diagnostic_values()}
+        status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name(), message=message,
+                                  hardware_id=self._hardware_id,
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()      # wall time, as diagnostics are
+        try:
+            self._diag_pub.publish(msg)
+        except InvalidHandle:
+            pass
 
     def on_shutdown(self, code: int) -> None:
         """Called once by run_node before the node is destroyed."""

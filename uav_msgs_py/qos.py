@@ -24,6 +24,15 @@ def fleet_reliable(n_vehicles: int) -> QoSProfile:
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
+# Departures: every one a late joiner must still hear (a writer announces a few at most)
+DEPARTURES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# diagnostics: the ROS convention (what rqt_robot_monitor and the aggregator subscribe with)
+DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 

@@ -36,6 +36,10 @@ INITIAL_STATES = "/fleet/initial_states"
 COOP = "/fleet/coop_update"
 MAP = "/fleet/map"
 ASSIGNMENT = "/fleet/assignment"
+# who left the mission and how: the orchestrator of the host that ran a node when it sees the
+# process exit, or the node itself when it leaves cleanly (codec.encode_departure)
+DEPARTURES = "/fleet/departures"
+DIAGNOSTICS = "/diagnostics"        # diagnostic_msgs/DiagnosticArray, about 1 Hz (wall) per node
 MARKERS = "/fleet/markers"          # RViz view of the fleet (fleet_viz.node), one array per tick
 
 SIM_NODE = "fleet_sim"
