@@ -69,6 +69,7 @@ from fleet_cli.ros_env import check_domain, check_domain_range  # noqa: E402
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 
+from .calibrate import calibration, calibration_line  # noqa: E402
 from .procfs import run_fleet_measured  # noqa: E402
 
 PROG, ENTRY_POINT = "bench_perf.py", "fleet-bench"
@@ -453,6 +454,8 @@ def run_all(a, plan: dict, report: dict, tmp: Path, prog: str) -> int:
     micro_source = None
     print(f"bench_perf: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; ROS domain {domain}; "
           f"missions in {tmp}", flush=True)
+    report["machine"]["calibration"] = calibration()
+    print(calibration_line(report["machine"]["calibration"]), flush=True)
     if plan["fleet"] is not None:
         try:
             micro_source = bench_fleet(plan["fleet"], tmp, domain, report)

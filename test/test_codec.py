@@ -111,3 +111,15 @@ def test_initial_states_round_trip_and_validation():
         codec.decode_states(msg, 4)
     with pytest.raises(codec.MessageError):
         codec.decode_states(Float64MultiArray(data=[math.nan] * 15), 3)
+
+
+def test_departures_round_trip_and_validation():
+    msg = codec.encode_departure(codec.AGENT, 2, 137)
+    assert list(msg.data) == [0, 2, 137]
+    assert codec.decode_departure(msg, 3) == (codec.AGENT, 2, 137)
+    assert codec.decode_departure(codec.encode_departure(codec.SIMULATOR, 0, 0), 3) == (codec.SIMULATOR, 0, 0)
+    assert codec.departed_node(codec.AGENT, 2) == "uav_agent_2"
+    assert codec.departed_node(codec.ALLOCATOR, 0) == "exit_allocator"
+    for bad in ([0, 3, 0], [1, 1, 0], [5, 0, 0], [0, 0], [0, 0, 0, 0], [0, -1, 0], [0, 0, 999]):
+        with pytest.raises(codec.MessageError):
+            codec.decode_departure(Int32MultiArray(data=bad), 3)

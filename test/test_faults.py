@@ -13,6 +13,7 @@ import pytest
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
+from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
@@ -47,6 +48,28 @@ def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path, run_inprocess
     rows = [l.split(",") for l in (tmp_path / "trajectories.csv").read_text().splitlines()[1:]]
     mine = [r for r in rows if r[2] == "2"]
     assert int(mine[-1][0]) == 10 and float(mine[-1][8]) == 0.0 and float(mine[-1][9]) == 0.0
+
+
+@pytest.mark.ros
+def test_a_mission_with_no_live_vehicle_left_ends_at_once(ros_domain, tmp_path, run_inprocess):
+    """Every agent gone at tick 5: the simulator does not tick on alone; it ends the mission at
+    once, interrupted, with exit status 5."""
+    seen = {}
+
+    def kill_all_at_5(fleet):
+        if fleet.tick == 5 and not fleet.dead:
+            for i in range(len(fleet.agents)):
+                fleet.kill_agent(i)
+
+    def grab(sim, alloc, agents):
+        seen["code"] = sim.exit_code
+
+    p = MissionParams(config="C", n_vehicles=2, duration_s=60.0, seed=2)
+    t0 = time.monotonic()
+    s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain, during=kill_all_at_5, inspect=grab)
+    assert time.monotonic() - t0 < 30.0                    # not partition_timeout_s per tick
+    assert seen["code"] == 5 and s["interrupted"] and s["ticks"] == 6
+    assert [x["vehicle"] for x in s["lost_vehicles"]] == [0, 1] and s["survivors"] == []
 
 
 @pytest.mark.ros
@@ -96,6 +119,11 @@ class Stranger:
         self.initial = nd.create_publisher(Float64MultiArray, topics.INITIAL_STATES, qos.LATCHED)
         self.clock = nd.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         self.map = nd.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
+        self.departures = nd.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+        from rcl_interfaces.srv import SetParameters
+        # a parameter service call that would turn rclpy's own /clock subscription on
+        self.set_params = [nd.create_client(SetParameters, f"/{topics.agent_node_name(i)}/set_parameters")
+                           for i in range(n)]
         self.k = 0
         self.replay: dict = {}          # first real messages seen, replayed later: stamps from the past
         nd.create_subscription(Int32MultiArray, topics.STATUS, lambda m: self.replay.setdefault("status", m),
@@ -146,7 +174,21 @@ class Stranger:
         self.exits.publish(Float64MultiArray(data=[1.0, math.nan]))
         self.initial.publish(Float64MultiArray(data=[1.0] * (5 * self.n - 1)))            # one number short
         self.clock.publish(Clock())
+        # stamps rclpy's TimeSource would raise on (sec < 0; 2^31 s read as an int32; nanosec >= 1e9)
+        for sec, nanosec in ((-1, 0), (-2 ** 31, 0), (2 ** 31 - 1, 2 ** 32 - 1)):
+            self.clock.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
         self.map.publish(OccupancyGrid())
+        self.departures.publish(Int32MultiArray(data=[7, 0, 0]))                    # unknown role
+        self.departures.publish(Int32MultiArray(data=[codec.AGENT, n + 3, 9]))      # unknown vehicle
+        self.departures.publish(Int32MultiArray(data=[codec.SIMULATOR, 0]))         # too short
+        if k % 10 == 1:
+            from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+            from rcl_interfaces.srv import SetParameters
+            req = SetParameters.Request(parameters=[ParameterMsg(
+                name="use_sim_time", value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=True))])
+            for c in self.set_params:
+                if c.service_is_ready():
+                    c.call_async(req)
 
 
 @pytest.mark.ros
@@ -267,3 +309,131 @@ def test_same_seed_same_csv_across_processes(tmp_path, ros_domain):
         assert proc.returncode == 0
         outs.append((out / "trajectories.csv").read_text())
     assert outs[0] == outs[1] and len(outs[0].splitlines()) == 1 + 3 * 31
+
+
+class StrangerProcess:
+    """A Stranger spinning in a thread of this test process, on its own Context (a participant
+    of its own, as a process on another machine would be)."""
+
+    def __init__(self, domain: int, n: int):
+        import threading
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.stranger = Stranger(self.ctx, n)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.stranger.node)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while not self.stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        import rclpy
+        self.stop.set()
+        self.thread.join(5)
+        self.stranger.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.mark.system
+def test_a_stranger_cannot_kill_or_change_the_node_processes(tmp_path, ros_domain):
+    """Malformed traffic on every topic, /clock stamps of -1 s and 2^31 s among it, forged
+    departures and use_sim_time set through the parameter services: against the node processes
+    (the EventsExecutor path), no node exits and the trajectories are the clean run's."""
+    mission = ["--n", "3", "--duration", "25", "--seed", "4", "--config", "D"]
+    clean = _start([*mission, "--out", str(tmp_path / "clean")], tmp_path, ros_domain)
+    clean.communicate(timeout=120)
+    assert clean.returncode == 0
+    stranger = StrangerProcess(ros_domain, 3)
+    try:
+        noisy = _start([*mission, "--out", str(tmp_path / "noisy")], tmp_path, ros_domain)
+        out, err = noisy.communicate(timeout=180)
+    finally:
+        stranger.close()
+    assert noisy.returncode == 0, err
+    assert stranger.stranger.k > 20                              # it was there the whole time
+    logs = tmp_path / "noisy" / "logs"
+    for name in ("fleet_sim", "exit_allocator", "uav_agent_0", "uav_agent_1", "uav_agent_2"):
+        text = (logs / f"{name}.log").read_text()
+        assert "Traceback" not in text and "ValueError" not in text, name
+    assert "dropped departure" in (logs / "fleet_sim.log").read_text()
+    assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
+        (tmp_path / "clean" / "trajectories.csv").read_text()
+
+
+def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
+    from fleet_launch.link_bench import agent_pid
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        pid = agent_pid(orchestrator, i)
+        if pid is not None:
+            return pid
+        time.sleep(0.02)
+    raise AssertionError(f"uav_agent_{i} never started")
+
+
+@pytest.mark.system
+def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
+    """An agent process stopped for 4 s (SIGSTOP) and continued: the virtual time waits, nobody
+    is declared lost, the trajectories are those of the undisturbed run."""
+    mission = ["--n", "3", "--duration", "30", "--seed", "8", "--config", "D"]
+    ref = _start([*mission, "--out", str(tmp_path / "ref")], tmp_path, ros_domain)
+    ref.communicate(timeout=120)
+    out = tmp_path / "m"
+    proc = _start([*mission, "--out", str(out)], tmp_path, ros_domain)
+    pid = _agent_pid(proc.pid, 1)
+    _wait_for_ticks(out, 3 * 10)
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(4.0)
+    os.kill(pid, signal.SIGCONT)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["lost_vehicles"] == [] and s["ticks"] == 30
+    assert (out / "trajectories.csv").read_text() == (tmp_path / "ref" / "trajectories.csv").read_text()
+
+
+@pytest.mark.system
+def test_a_killed_agent_is_declared_lost_at_once(tmp_path, ros_domain):
+    """SIGKILL: run_fleet.py sees its child exit and says so; the simulator declares the vehicle
+    lost within 2 s (not after partition_timeout_s) and the others finish at their exits."""
+    out = tmp_path / "m"
+    proc = _start(["--n", "3", "--duration", "150", "--seed", "2", "--out", str(out)], tmp_path, ros_domain)
+    pid = _agent_pid(proc.pid, 2)
+    _wait_for_ticks(out, 3 * 10)
+    os.kill(pid, signal.SIGKILL)
+    killed_at = time.time()
+    proc.communicate(timeout=120)
+    assert proc.returncode == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert [x["vehicle"] for x in s["lost_vehicles"]] == [2]
+    log = (out / "logs" / "fleet_sim.log").read_text()
+    line = next(x for x in log.splitlines() if "uav_2: its agent's process exited (status 137)" in x)
+    assert float(line.split("]")[1].strip(" [")) - killed_at < 2.0
+    assert s["d_exit_m"][2] is None and max(s["d_exit_m"][i] for i in (0, 1)) < 1.5
+
+
+@pytest.mark.system
+def test_a_child_dead_at_start_up_stops_the_fleet_with_status_3(tmp_path, ros_domain):
+    """An agent killed while the fleet starts: run_fleet.py stops the others and exits 3 within
+    2 s, with one line naming it and its exit status."""
+    out = tmp_path / "m"
+    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
+    pid = _agent_pid(proc.pid, 1)
+    children = _children(proc.pid)
+    os.kill(pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 2.0
+    assert proc.returncode == 3
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("run_fleet.py: error: uav_agent_1 exited with status 137 "
+                                                   "during start-up"), err
+    assert _alive(children) == []

@@ -80,3 +80,30 @@ def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain
         ex = cols["exit"][cols["vehicle"] == v]
         ticks = cols["tick"][cols["vehicle"] == v]
         assert all(int(ticks[k]) % 10 == 0 for k in np.flatnonzero(np.diff(ex) != 0) + 1)
+
+
+def test_every_node_reports_on_diagnostics(ros_domain, run_inprocess):
+    """/diagnostics (diagnostic_msgs/DiagnosticArray, about 1 Hz wall): each node's state and
+    figures, the agents' solve times among them."""
+    heard = {}
+
+    def listener(ctx):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+
+        from uav_msgs_py import qos, topics
+        node = Node("diag_listener", context=ctx)
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                 lambda m: heard.update({s.name: s for s in m.status}), qos.DIAGNOSTICS)
+        return [node]
+
+    p = MissionParams(n_vehicles=2, duration_s=4.0, seed=3, realtime=True, dt_s=0.1)   # 4 s of wall time
+    run_inprocess(p, domain_id=ros_domain, extra_nodes=listener)
+    assert {"/fleet_sim", "/exit_allocator", "/uav_agent_0", "/uav_agent_1"} <= set(heard)
+    agent = {kv.key: kv.value for kv in heard["/uav_agent_0"].values}
+    assert {"tick", "dropped_malformed", "longest_tick_wait_s", "ticks_solved", "solve_cpu_ms_median"} <= set(agent)
+    assert int(agent["ticks_solved"]) > 0 and float(agent["solve_cpu_ms_median"]) > 0
+    assert agent["dropped_malformed"] == "0"
+    assert heard["/uav_agent_0"].hardware_id == "uav_0" and heard["/uav_agent_0"].level in (b"\x00", b"\x01")
+    sim = {kv.key: kv.value for kv in heard["/fleet_sim"].values}
+    assert int(sim["ticks_done"]) > 0 and sim["live"] == "2"

@@ -6,8 +6,8 @@ loopback, so DDS must discover and talk across the link as between two machines.
 mission must give the same trajectories.csv as the same mission on one host (lockstep).
 Needs root (CI runs as root); otherwise skipped with the reason.
 """
+import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -22,45 +22,32 @@ SCRIPT = ROOT / "scripts" / "run_fleet.py"
 MISSION = ["--n", "3", "--duration", "40", "--seed", "5", "--config", "D", "--quiet"]
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=20)
-
-
 @pytest.fixture(params=["multicast", "static"])
 def two_hosts(request):
     """Two namespaces; with "multicast" a multicast route on the link (SUBNET discovery), with
     "static" none, so that only ROS_STATIC_PEERS can join them."""
-    if shutil.which("ip") is None:
-        pytest.skip("no `ip` command (iproute2) to create network namespaces")
-    if os.geteuid() != 0:
-        pytest.skip("creating network namespaces needs root (CI runs as root)")
-    tag = os.getpid() % 100000
-    a, b = f"uavfleet_a{tag}", f"uavfleet_b{tag}"
-    va, vb = f"uva{tag}", f"uvb{tag}"          # interface names: at most 15 characters
-    made = []
+    from fleet_launch.netns import NetnsUnavailable, TwoHosts
     try:
-        for ns in (a, b):
-            _ip("netns", "add", ns)
-            made.append(ns)
-        _ip("link", "add", va, "type", "veth", "peer", "name", vb)
-        for ns, dev, addr in ((a, va, "198.18.0.1/24"), (b, vb, "198.18.0.2/24")):
-            _ip("link", "set", dev, "netns", ns)
-            _ip("-n", ns, "addr", "add", addr, "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-            if request.param == "multicast":      # SUBNET discovery (SPDP) needs a route over the link
-                _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)
-    except subprocess.CalledProcessError as exc:
-        for ns in made:
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        pytest.skip(f"cannot create network namespaces here: {exc.stderr.strip() or exc}")
+        hosts = TwoHosts(f"{os.getpid() % 100000}{request.param[0]}", multicast=request.param == "multicast")
+        with hosts:
+            yield hosts.a, hosts.b, request.param
+    except NetnsUnavailable as exc:
+        pytest.skip(str(exc))
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+    assert not {hosts.a, hosts.b} & set(out)          # removed, whatever happened
+
+
+@pytest.fixture
+def lossy_hosts():
+    """Two namespaces joined by a link whose loss and partitions the test sets (nftables)."""
+    from fleet_launch.netns import NetnsUnavailable, TwoHosts
+    if TwoHosts.faults_available() is not None:
+        pytest.skip(TwoHosts.faults_available())
     try:
-        yield a, b, request.param
-    finally:
-        for ns in made:                     # deleting a namespace removes its end of the veth
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
-        assert not {a, b} & set(subprocess.run(["ip", "netns", "list"], capture_output=True,
-                                               text=True).stdout.split())
+        with TwoHosts(f"{os.getpid() % 100000}l") as hosts:
+            yield hosts
+    except NetnsUnavailable as exc:
+        pytest.skip(str(exc))
 
 
 def _fleet(args, out, domain, ns=None):
@@ -106,6 +93,37 @@ def test_a_mission_split_across_two_hosts_flies_as_on_one(two_hosts, tmp_path, r
     assert not (tmp_path / "b" / "trajectories.csv").exists()
     assert sorted(p.name for p in (tmp_path / "b").glob("agent_*.json")) == [f"agent_{i}.json" for i in range(3)]
     print(f"{how}: one host {one_wall:.1f} s, two namespaces {split_wall:.1f} s")
+
+
+def test_a_lossy_link_and_a_partition_change_nothing(lossy_hosts, tmp_path, ros_domain):
+    """10 % of the packets dropped both ways for the whole mission, and the link cut for 3 s in
+    the middle of it: the split mission still gives the one-host trajectories (lockstep waits,
+    Fast DDS repairs what was lost at the fleet profile's 50 ms heartbeats) and nobody is lost."""
+    from fleet_sim.records import last_recorded_tick
+    hosts = lossy_hosts
+    code, log = _finish(_fleet([], tmp_path / "one", ros_domain))
+    assert code == 0, log
+    hosts.set_loss(10)
+    net = ["--discovery", "subnet"]
+    agents = _fleet(["--only", "agents", *net], tmp_path / "b", ros_domain, hosts.b)
+    sim = _fleet(["--only", "sim,allocator", *net], tmp_path / "a", ros_domain, hosts.a)
+    cut_at = None
+    t0 = time.monotonic()
+    while sim.poll() is None and time.monotonic() - t0 < 240:
+        tick = last_recorded_tick(tmp_path / "a" / "trajectories.csv")
+        if cut_at is None and tick is not None and tick >= 15:
+            hosts.partition(True)
+            cut_at = time.monotonic()
+        if cut_at is not None and hosts.cut and time.monotonic() - cut_at > 3.0:
+            hosts.partition(False)
+        time.sleep(0.05)
+    code_a, log_a = _finish(sim)
+    code_b, log_b = _finish(agents)
+    assert cut_at is not None and not hosts.cut
+    assert code_a == 0 and code_b == 0, log_a + log_b
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert s["lost_vehicles"] == [] and not s["interrupted"]
+    assert (tmp_path / "a" / "trajectories.csv").read_text() == (tmp_path / "one" / "trajectories.csv").read_text()
 
 
 def test_a_missing_host_is_named_and_times_out(tmp_path, ros_domain):

@@ -224,8 +224,9 @@ def test_a_recorded_mission_reads_back_as_flown(ros_domain, tmp_path, run_inproc
                 assignments.append((t, [int(v) for v in msg.data]))
         defs = {c.topic: c.msgdef.data for c in r.connections}
     assert stamps_ok
-    # every fleet topic, and per tick what the simulator and the agents published
-    assert set(counts) == set(seen["published"])
+    # every fleet topic, and per tick what the simulator and the agents published (nobody left
+    # during the mission: /fleet/departures has writers but carried nothing)
+    assert set(counts) == set(seen["published"]) - {topics.DEPARTURES}
     rows_per_vehicle = [int(np.sum(cols["vehicle"] == i)) for i in range(n)]
     assert rows_per_vehicle == [ticks + 1] * n
     want = {topics.CLOCK: ticks + 1, topics.STATUS: ticks + 1, topics.EXITS: 1, topics.ASSIGNMENT: 1,
@@ -254,7 +255,8 @@ def test_a_recorded_mission_reads_back_as_flown(ros_domain, tmp_path, run_inproc
     assert all(q["reliability"] == "reliable" for qs in qos_of.values() for q in qs)
     # the definitions stored are those the publishers used (same type description hash)
     assert {t["topic_metadata"]["name"]: {t["topic_metadata"]["type_description_hash"]}
-            for t in meta["topics_with_message_count"]} == seen["published"]
+            for t in meta["topics_with_message_count"]} == \
+        {k: v for k, v in seen["published"].items() if k != topics.DEPARTURES}
     assert meta["duration"]["nanoseconds"] == ticks * 10**9 and meta["starting_time"]["nanoseconds_since_epoch"] == 0
     # recording changes nothing in the mission
     run_inprocess(p, out_dir=str(tmp_path / "unrecorded"), domain_id=ros_domain)

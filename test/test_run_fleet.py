@@ -151,3 +151,31 @@ def test_a_bad_environment_exits_2_with_one_line(env, words, tmp_path, cli, monk
     lines = err.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.unit
+def test_exit_statuses_read_as_a_shell_reads_them():
+    from fleet_launch.supervise import exit_status
+    assert [exit_status(c) for c in (0, 1, 3, -9, -15, None)] == [0, 1, 3, 137, 143, 0]
+
+
+@pytest.mark.unit
+def test_every_node_process_gets_the_fleet_dds_profile_unless_one_is_named(monkeypatch):
+    from fleet_launch.supervise import FASTDDS_PROFILE, child_env
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.delenv(var, raising=False)
+    env = child_env()
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE) and FASTDDS_PROFILE.is_file()
+    text = FASTDDS_PROFILE.read_text()
+    assert "<heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>" in text
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/etc/mine.xml")
+    assert child_env()["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml"
+
+
+@pytest.mark.unit
+def test_link_bench_refuses_unknown_cases_in_one_line(cli):
+    from fleet_launch import link_bench
+    assert link_bench.check_cases("clean,loss5,kill") == ["clean", "loss5", "kill"]
+    for bad in ("loss0", "loss100", "flood", "kill,,pause"):
+        code, out, err = cli(link_bench.main, ["--cases", bad])
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "--cases" in err, (bad, err)

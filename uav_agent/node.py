@@ -120,6 +120,12 @@ class UavAgent(FleetNode):
             self.get_logger().info(f"mission {'ended' if phase == codec.ENDED else 'aborted'} at tick {tick}")
             self.done = True
             return
+        if self.i not in live:
+            # declared lost while unreachable (partition_timeout_s): out of the mission for good
+            self.get_logger().error(f"tick {tick}: the simulator no longer counts uav_{self.i} (declared lost): "
+                                    f"leaving")
+            self.exit_code, self.done = 4, True
+            return
         self.status[tick] = live
         self._try_solve()
 

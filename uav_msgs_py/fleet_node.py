@@ -189,8 +189,9 @@ class FleetNode(Node):
         self.departed.pop((role, index), None)
 
     def announce_departure(self, status: int) -> None:
-        """Say that this node leaves, with its exit status; waits briefly for the readers."""
-        if self._departure_pub is None:
+        """Say that this node leaves, with its exit status; waits briefly for the readers.  A node
+        leaving because the mission is over (done, status 0) has nothing to announce."""
+        if self._departure_pub is None or (self.done and status == 0):
             return
         try:
             self._departure_pub.publish(codec.encode_departure(*self._me, status))
