@@ -154,7 +154,8 @@ def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
         stats = json.loads(f.read_text())
         ticks = stats.get("ticks_solved", 0) - 1
         if stats.get("loop_cpu_s") is not None and ticks > 0:
-            out.append(1000.0 * stats["loop_cpu_s"] / ticks)
+            # a process that runs K agents spends its CPU on all K: this vehicle's share
+            out.append(1000.0 * stats["loop_cpu_s"] / ticks / stats.get("process_agents", 1))
     return out
 
 
@@ -381,7 +382,9 @@ def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict)
         loop = loop_seconds_from_log(run_dir / "logs" / "fleet_sim.log")
         sim = m["nodes"].get("fleet_sim", {})
         agents_rss = [r["peak_rss_mib"] for name, r in m["nodes"].items()
-                      if name.startswith("uav_agent_") and "peak_rss_mib" in r]
+                      if name.startswith("uav_agent") and "peak_rss_mib" in r]
+        # memory per vehicle: every agent process's peak, shared by the agents it runs
+        per_vehicle_mib = sum(agents_rss) / p.n_vehicles if agents_rss else None
         rows.append({"n": p.n_vehicles, "field_size_m": p.field_size_m, "exit_code": m["exit_code"],
                      "ticks": s.get("ticks"), "lost_vehicles": len(s.get("lost_vehicles", [])),
                      "agent_cpu_ms_per_tick_median": percentiles(per)["median"],
@@ -389,16 +392,17 @@ def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict)
                      "sim_cpu_s": sim.get("cpu_s"), "loop_s": loop,
                      "realtime_factor": p.duration_s / loop if loop else None,
                      "subprocess_wall_s": m["subprocess_wall_s"],
+                     "agent_processes": len(agents_rss), "agent_mib_per_vehicle": per_vehicle_mib,
                      "agent_peak_rss_mib_median": percentiles(agents_rss)["median"]})
         print(f"  n = {p.n_vehicles}: exit {m['exit_code']}, loop {_f(loop, 1)} s, "
               f"{m['subprocess_wall_s']:.1f} s in all", flush=True)
     report["scaling_processes"] = rows
-    print_table(["n", "field m", "ticks", "agent CPU ms per tick, median (max)", "loop s", "real-time factor",
-                 "wall s with start-up", "agent peak MiB"],
-                [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"],
+    print_table(["n", "field m", "ticks", "agent processes", "agent CPU ms per vehicle-step, median (max)", "loop s",
+                 "real-time factor", "wall s with start-up", "agent MiB per vehicle"],
+                [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"], r["agent_processes"],
                   f"{_f(r['agent_cpu_ms_per_tick_median'])} ({_f(r['agent_cpu_ms_per_tick_max'])})",
                   _f(r["loop_s"], 1), _f(r["realtime_factor"], 1), f"{r['subprocess_wall_s']:.1f}",
-                  _f(r["agent_peak_rss_mib_median"], 0)] for r in rows])
+                  _f(r["agent_mib_per_vehicle"], 0)] for r in rows])
 
 
 def bench_scaling_inprocess(a, plan: dict, tmp: Path, domain: int, report: dict) -> Path | None:

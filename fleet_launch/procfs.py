@@ -50,8 +50,12 @@ def node_name(pid: int) -> str | None:
     for a in args:
         if a.startswith("__node:="):
             return a.split(":=", 1)[1]
+    if "--ids" in args and args.index("--ids") + 1 < len(args):      # uav_agent.group
+        return f"uav_agents_{args[args.index('--ids') + 1]}"
     if "-m" in args and args.index("-m") + 1 < len(args):
-        return args[args.index("-m") + 1].split(".")[0]
+        module = args[args.index("-m") + 1]
+        # before exec a child still shows the orchestrator's own command line
+        return None if module.startswith("fleet_launch") else module.split(".")[0]
     return None
 
 

@@ -12,6 +12,7 @@ its process group) and still writes the partial results.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -70,6 +71,9 @@ def parse_args(argv):
     ap.add_argument("--peers", default=None, metavar="HOSTS",
                     help="static discovery peers (addresses or names, comma-separated) for networks "
                          "without multicast; sets ROS_STATIC_PEERS")
+    ap.add_argument("--agents-per-process", default="auto", metavar="K",
+                    help="uav_agent nodes per OS process (one participant each process; default auto: "
+                         "ceil(agents / (4 x CPUs)), 1 for up to 8 agents on 2 CPUs)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar (there is none either when stderr is not a terminal)")
     return ap.parse_args(argv)
 
@@ -129,6 +133,26 @@ def print_summary(s: dict, out: Path, p: MissionParams) -> None:
     print(f"output   {out}")
 
 
+def agents_per_process(text: str, n_agents: int, cpus: int | None = None) -> int:
+    """``--agents-per-process``: a whole number >= 1, or ``auto``: ceil(n / (4 x CPUs)), so that a
+    small fleet keeps one process per vehicle and a large one does not outnumber the cores by
+    much (every process is a DDS participant and about 150 MB)."""
+    if text.strip().lower() == "auto":
+        return max(1, math.ceil(n_agents / (4 * (cpus or os.cpu_count() or 1))))
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise ValueError(f"--agents-per-process {text!r}: expected a whole number >= 1 or auto")
+    return k
+
+
+def agent_groups(ids: list[int], per_process: int) -> list[list[int]]:
+    """This host's agents, ``per_process`` to a process, in id order."""
+    return [ids[k:k + per_process] for k in range(0, len(ids), per_process)]
+
+
 class StartupFailure(Exception):
     """A node process exited before the mission was under way."""
 
@@ -157,7 +181,7 @@ def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, sh
             for q in procs:
                 if q.poll() is not None and not q.announced:
                     launcher.announce(q)
-                    if not started and q.role is not None:
+                    if not started and q.roles:
                         raise StartupFailure(q)
             if not running():
                 break
@@ -184,6 +208,16 @@ def main(argv=None) -> int:
         executor_choice()              # the same check every node makes, once, before any starts
         if (a.record or a.rviz) and not sim_here:
             raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
+        per_process = agents_per_process(a.agents_per_process, len(agent_ids))
+        discovery = (a.discovery or os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "localhost").upper()
+        # + 1: this process's own participant (Launcher)
+        participants = (int(sim_here) + int(alloc_here) + len(agent_groups(agent_ids, per_process)) +
+                        int(a.record) + int(a.rviz) + 1)
+        if discovery == "LOCALHOST" and participants > LOCALHOST_PARTICIPANTS:
+            # the last ones would never discover each other and plan blind (measured with 34)
+            raise ValueError(f"{participants} DDS participants on this host, but Fast DDS's localhost discovery "
+                             f"reaches {LOCALHOST_PARTICIPANTS}: use a larger --agents-per-process, split the fleet "
+                             f"across hosts, or --discovery subnet")
     except ValueError as exc:
         return fail(prog, str(exc))
     if a.dump_params:
@@ -196,12 +230,6 @@ def main(argv=None) -> int:
         stale.unlink(missing_ok=True)
     env = child_env(a.discovery, a.peers)
     partial = a.only is not None
-    # + 1: this process's own participant (Launcher)
-    local_nodes = int(sim_here) + int(alloc_here) + len(agent_ids) + int(a.record) + int(a.rviz) + 1
-    if env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and local_nodes > LOCALHOST_PARTICIPANTS:
-        print(f"{prog}: warning: {local_nodes} nodes on this host, but Fast DDS's localhost discovery "
-              f"reaches {LOCALHOST_PARTICIPANTS} participants: the last ones may never discover each other "
-              f"(measured with 34); split the fleet across hosts or use --discovery subnet", file=sys.stderr)
     stop = {"sig": None}
 
     def on_signal(signum, _frame):
@@ -221,18 +249,23 @@ def main(argv=None) -> int:
         if sim_here:
             sim = start(topics.SIM_NODE, "fleet_sim.node", ros_args(p, pf, {
                 "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}), logs, env,
-                (codec.SIMULATOR, 0))
+                [(codec.SIMULATOR, 0)])
             procs.append(sim)
         if alloc_here:
             procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {}), logs, env,
-                               (codec.ALLOCATOR, 0)))
+                               [(codec.ALLOCATOR, 0)]))
         if a.rviz:
             procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, {}), logs, env))
-        for i in agent_ids:
-            name = topics.agent_node_name(i)
-            procs.append(start(name, "uav_agent.node",
-                               ros_args(p, pf, {"vehicle_id": i, "out_dir": str(out)}) +
-                               ["-r", f"__node:={name}"], logs, env, (codec.AGENT, i)))
+        for ids in agent_groups(agent_ids, per_process):
+            names = [topics.agent_node_name(i) for i in ids]
+            if len(ids) == 1:            # one node per process: the node's own executable
+                procs.append(start(names[0], "uav_agent.node",
+                                   ros_args(p, pf, {"vehicle_id": ids[0], "out_dir": str(out)}) +
+                                   ["-r", f"__node:={names[0]}"], logs, env, [(codec.AGENT, ids[0])]))
+            else:
+                procs.append(start(f"uav_agents_{ids[0]}-{ids[-1]}", "uav_agent.group",
+                                   ["--ids", ",".join(map(str, ids)), *ros_args(p, pf, {"out_dir": str(out)})],
+                                   logs, env, [(codec.AGENT, i) for i in ids], names))
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
               f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
         seen_all = False

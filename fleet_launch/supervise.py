@@ -48,16 +48,18 @@ def exit_status(returncode: int | None) -> int:
 
 
 def start(name: str, module: str, args: list[str], logs: Path, env: dict,
-          role: tuple[int, int] | None = None) -> subprocess.Popen:
-    """Start one node process; ``role`` is what its departure says (codec.AGENT, i), ... or None
-    for a node the mission does not depend on (the recorder, the viewer)."""
+          roles: list[tuple[int, int]] | None = None, nodes: list[str] | None = None) -> subprocess.Popen:
+    """Start one node process (``logs/<name>.log``).  ``nodes``: the ROS nodes it runs (default
+    ``[name]``); ``roles``: what its exit means, one (codec.AGENT, i), ... per node the mission
+    depends on (none for the recorder, the viewer)."""
     log = open(logs / f"{name}.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, env=env, start_new_session=True, cwd=str(ROOT),
                             preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
     proc.node_name = name
+    proc.nodes = nodes or [name]
     proc.log = log
-    proc.role = role
+    proc.roles = roles or []
     proc.announced = False
     return proc
 
@@ -101,12 +103,13 @@ class Launcher:
         self.pub = self.node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
 
     def announce(self, proc: subprocess.Popen) -> None:
-        """Say, once, that ``proc`` (a fleet node with a role) exited, with its exit status."""
-        if proc.role is None or proc.announced or proc.poll() is None:
+        """Say, once, that the nodes of ``proc`` exited, with its exit status."""
+        if proc.announced or proc.poll() is None:
             return
         from uav_msgs_py import codec
         proc.announced = True
-        self.pub.publish(codec.encode_departure(*proc.role, exit_status(proc.returncode)))
+        for role in proc.roles:
+            self.pub.publish(codec.encode_departure(*role, exit_status(proc.returncode)))
 
     def node_names(self) -> set[str]:
         return set(self.node.get_node_names())
@@ -133,7 +136,7 @@ def wait_for_peers(p: MissionParams, procs: list, launcher: Launcher, stop: dict
     ends as soon as one of this host's nodes is done."""
     domain = launcher.domain
     expected = fleet_node_names(p)
-    local = {q.node_name for q in procs}
+    local = {name for q in procs for name in q.nodes}
     seen: set[str] = set()
     t0 = time.monotonic()
     said = None

@@ -75,3 +75,48 @@ def test_a_bad_executor_choice_is_one_line_and_status_2(ros_domain):
                        timeout=30, env=env)
     assert r.returncode == 2
     assert r.stderr.strip() == "error: FLEET_EXECUTOR='multi': expected events or single"
+
+
+GROUP = """
+import sys, time
+sys.path.insert(0, {root!r})
+import uav_msgs_py.node_main as nm
+from uav_msgs_py.fleet_node import FleetNode
+
+class Faulty(FleetNode):
+    def __init__(self):
+        super().__init__("faulty_node")
+        self.create_timer(0.2, self.boom)
+    def boom(self):
+        raise RuntimeError("a bug")
+    def on_shutdown(self, code):
+        print(f"faulty down {{code}} at {{time.monotonic() - T0:.1f}}", flush=True)
+
+class Steady(FleetNode):
+    def __init__(self):
+        super().__init__("steady_node")
+        self.ticks = 0
+        self.create_timer(0.1, self.tick)
+    def tick(self):
+        self.ticks += 1
+        self.done = self.ticks >= 15
+    def on_shutdown(self, code):
+        print(f"steady down {{code}} after {{self.ticks}} ticks", flush=True)
+
+T0 = time.monotonic()
+sys.exit(nm.run_nodes(lambda: [Faulty(), Steady()]))
+"""
+
+
+@pytest.mark.system
+def test_a_node_that_fails_leaves_alone_and_its_group_goes_on(ros_domain):
+    """Two nodes in one process (as uav_agent.group runs K agents): a bug in one's callback ends
+    that node only (logged, status 1, its on_shutdown at once); the other finishes its work; the
+    process exits with the failed node's status."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    r = subprocess.run([sys.executable, "-c", GROUP.format(root=str(ROOT))], capture_output=True, text=True,
+                       timeout=30, env=env)
+    assert r.returncode == 1, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].startswith("faulty down 1 at 0.") and lines[1] == "steady down 0 after 15 ticks", r.stdout
+    assert "callback failed, leaving" in r.stderr and "RuntimeError: a bug" in r.stderr

@@ -179,3 +179,37 @@ def test_link_bench_refuses_unknown_cases_in_one_line(cli):
     for bad in ("loss0", "loss100", "flood", "kill,,pause"):
         code, out, err = cli(link_bench.main, ["--cases", bad])
         assert code == 2 and len(err.strip().splitlines()) == 1 and "--cases" in err, (bad, err)
+
+
+@pytest.mark.unit
+def test_agents_per_process_and_the_participant_ceiling(cli, tmp_path):
+    from uav_agent.group import parse_ids
+    assert run_fleet.agents_per_process("auto", 4, cpus=2) == 1
+    assert run_fleet.agents_per_process("auto", 64, cpus=2) == 8
+    assert run_fleet.agents_per_process("3", 64) == 3
+    assert run_fleet.agent_groups([0, 1, 2, 3, 4], 2) == [[0, 1], [2, 3], [4]]
+    assert parse_ids("0,2,5-6") == [0, 2, 5, 6] and parse_ids("3") == [3]
+    for bad in ("0", "-2", "many"):
+        with pytest.raises(ValueError, match="--agents-per-process"):
+            run_fleet.agents_per_process(bad, 4)
+    # 40 agents one per process on one host, with the simulator, the allocator and run_fleet.py itself:
+    # 43 participants, refused before anything starts
+    code, out, err = cli(run_fleet.main, ["--n", "40", "--set", "field_size_m=247", "--agents-per-process", "1",
+                                          "--discovery", "localhost", "--out", str(tmp_path / "x")])
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "43 DDS participants" in err and "--agents-per-process" in err and not (tmp_path / "x").exists()
+
+
+@pytest.mark.system
+def test_agents_grouped_per_process_fly_the_same_mission(tmp_path, ros_domain):
+    """K = 1 and K = 3 agents per process: the same trajectories (every vehicle keeps its node,
+    parameters, topics and MPC; only the packaging changes), the same agent files."""
+    mission = ["--n", "3", "--duration", "25", "--seed", "6", "--config", "D", "--quiet"]
+    one = run([*mission, "--agents-per-process", "1", "--out", str(tmp_path / "k1")], tmp_path, ros_domain)
+    grouped = run([*mission, "--agents-per-process", "3", "--out", str(tmp_path / "k3")], tmp_path, ros_domain)
+    assert one.returncode == 0 and grouped.returncode == 0, grouped.stderr
+    assert (tmp_path / "k1" / "trajectories.csv").read_text() == (tmp_path / "k3" / "trajectories.csv").read_text()
+    assert sorted(p.name for p in (tmp_path / "k3" / "logs").iterdir()) == \
+        ["exit_allocator.log", "fleet_sim.log", "uav_agents_0-2.log"]
+    stats = json.loads((tmp_path / "k3" / "agent_1.json").read_text())
+    assert stats["process_agents"] == 3 and stats["ticks_solved"] == 25

@@ -48,6 +48,7 @@ class UavAgent(FleetNode):
             "out_dir", "", ParameterDescriptor(description="directory for agent_<i>.json solve "
                                                "statistics ('' writes nothing)", read_only=True)).value
         self.i = vid
+        self.process_agents = 1             # set by uav_agent.group for the nodes it runs together
         self.core = AgentCore(self.p, vid)
         self.next_tick = 0
         self.plans: list = []          # what agent_<i>.json keeps of each solve, for figures
@@ -331,6 +332,8 @@ class UavAgent(FleetNode):
                 "solve_cpu_ms": np.round(self.core.solve_cpu_ms, 4).tolist(),
                 # process CPU seconds from the end of the first solve to the end of the last one
                 "loop_cpu_s": None if self._cpu_first is None else self._cpu_last - self._cpu_first,
+                # the agents sharing that process (uav_agent.group): loop_cpu_s is theirs together
+                "process_agents": self.process_agents,
                 # [tick, [[x, y] per predicted step, current position first]] per solved tick
                 "plans": self.plans}
 

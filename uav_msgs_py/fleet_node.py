@@ -3,6 +3,7 @@ departures (who left the mission, and saying so when leaving) and ``/diagnostics
 from __future__ import annotations
 
 import time
+import traceback
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
@@ -58,6 +59,28 @@ class FleetNode(Node):
         self._me: tuple[int, int] | None = None
         self._departure_pub = None
         self._diag_pub = None
+
+    # -- callbacks that cannot take the process down ------------------------------------
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        return super().create_subscription(msg_type, topic, self._guarded(callback), qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, **kwargs):
+        return super().create_timer(timer_period_sec, self._guarded(callback), **kwargs)
+
+    def _guarded(self, fn):
+        """``fn`` as a callback of this node: an unexpected exception ends this node only (exit
+        status 1, logged with its traceback), not the process and the other nodes it may share
+        with (``run_nodes``); a failed node's callbacks do nothing afterwards."""
+        def callback(*args):
+            if self.done and self.exit_code != 0:
+                return None
+            try:
+                return fn(*args)
+            except Exception:                 # noqa: BLE001 - anything a bug can raise
+                self.get_logger().error("callback failed, leaving:\n" + traceback.format_exc())
+                self.exit_code, self.done = 1, True
+                return None
+        return callback
 
     def warn(self, key: str, text: str, every_s: float = WARN_EVERY_S) -> None:
         """Log a warning at most once per ``every_s`` for each ``key`` (per topic, per peer)."""

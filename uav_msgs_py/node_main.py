@@ -26,6 +26,21 @@ SHUTDOWN_GRACE_S = 5.0
 
 
 def run_node(factory, args=None) -> int:
+    """Run the one node ``factory()`` makes; its exit code (see the module docstring)."""
+    return run_nodes(lambda: [factory()], args)
+
+
+def run_nodes(factory, args=None) -> int:
+    """Run the nodes ``factory()`` makes, on one context (one DDS participant) and one executor,
+    until every one is done (or a signal); the process's exit code is the first non-zero one
+    of its nodes (0 when all succeed).
+
+    A node that is done while the others go on (an agent declared lost, one whose callback
+    failed: ``FleetNode`` turns that into exit status 1) is dropped on its own: its
+    ``on_shutdown`` runs at once (it writes its files and announces its departure), and it
+    stays on the executor, inert, until the process ends, since the EventsExecutor cannot take
+    a node away with its events still queued (rclpy #1644).
+    """
     stop = {"sig": None}
 
     def on_signal(signum, _frame):
@@ -34,28 +49,44 @@ def run_node(factory, args=None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
-    node = None
+    nodes: list = []
+    shut: set[int] = set()
     code = 0
     try:
         try:
             executor = make_executor()
-            node = factory()
+            nodes = list(factory())
         except (ValueError, ParameterException) as exc:   # invalid parameters: one readable line
             print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+            for n in nodes:
+                n.destroy_node()
+            nodes = []
             return 2
-        executor.add_node(node)
-        while rclpy.ok() and not node.done and stop["sig"] is None:
+        for n in nodes:
+            executor.add_node(n)
+        while rclpy.ok() and stop["sig"] is None and not all(n.done for n in nodes):
             executor.spin_once(timeout_sec=0.1)
-        code = 128 + int(stop["sig"]) if stop["sig"] is not None else node.exit_code
+            if len(nodes) > 1:
+                for k, n in enumerate(nodes):
+                    if n.done and k not in shut and not all(m.done for m in nodes):
+                        shut.add(k)
+                        n.on_shutdown(n.exit_code)
+        if stop["sig"] is not None:
+            code = 128 + int(stop["sig"])
+        else:
+            code = next((n.exit_code for n in nodes if n.exit_code != 0), 0)
     except ExternalShutdownException:
         code = 130
     finally:
-        if node is not None:
+        if nodes:
             try:
-                node.on_shutdown(code)
+                for k, n in enumerate(nodes):
+                    if k not in shut:
+                        n.on_shutdown(code if stop["sig"] is not None or code == 130 else n.exit_code)
             finally:
                 _exit_if_stuck(code)
-                node.destroy_node()
+                for n in nodes:
+                    n.destroy_node()
         rclpy.try_shutdown()
     return code
 
