@@ -369,7 +369,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
 
 def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict) -> None:
     """The scaling sweep through run_fleet.py: what each vehicle's process pays per tick."""
-    print(f"\nscaling sweep through run_fleet.py (one process per node), config {a.config}, "
+    print(f"\nscaling sweep through run_fleet.py (agents grouped by --agents-per-process auto), config {a.config}, "
           f"{a.scaling_duration:g} s missions, field 78 sqrt(n/4) m, n exits:", flush=True)
     rows = []
     for p in plan["scaling"]:
@@ -385,6 +385,9 @@ def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict)
                       if name.startswith("uav_agent") and "peak_rss_mib" in r]
         # memory per vehicle: every agent process's peak, shared by the agents it runs
         per_vehicle_mib = sum(agents_rss) / p.n_vehicles if agents_rss else None
+        # complete: every agent had the simulator and all its peers matched before tick 0
+        logs = sorted((run_dir / "logs").glob("uav_agent*.log"))
+        complete = bool(logs) and not any("not every peer is matched" in f.read_text(errors="replace") for f in logs)
         rows.append({"n": p.n_vehicles, "field_size_m": p.field_size_m, "exit_code": m["exit_code"],
                      "ticks": s.get("ticks"), "lost_vehicles": len(s.get("lost_vehicles", [])),
                      "agent_cpu_ms_per_tick_median": percentiles(per)["median"],
@@ -393,16 +396,17 @@ def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict)
                      "realtime_factor": p.duration_s / loop if loop else None,
                      "subprocess_wall_s": m["subprocess_wall_s"],
                      "agent_processes": len(agents_rss), "agent_mib_per_vehicle": per_vehicle_mib,
+                     "discovery_complete": complete,
                      "agent_peak_rss_mib_median": percentiles(agents_rss)["median"]})
         print(f"  n = {p.n_vehicles}: exit {m['exit_code']}, loop {_f(loop, 1)} s, "
               f"{m['subprocess_wall_s']:.1f} s in all", flush=True)
     report["scaling_processes"] = rows
     print_table(["n", "field m", "ticks", "agent processes", "agent CPU ms per vehicle-step, median (max)", "loop s",
-                 "real-time factor", "wall s with start-up", "agent MiB per vehicle"],
+                 "real-time factor", "wall s with start-up", "agent MiB per vehicle", "discovery complete"],
                 [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"], r["agent_processes"],
                   f"{_f(r['agent_cpu_ms_per_tick_median'])} ({_f(r['agent_cpu_ms_per_tick_max'])})",
                   _f(r["loop_s"], 1), _f(r["realtime_factor"], 1), f"{r['subprocess_wall_s']:.1f}",
-                  _f(r["agent_mib_per_vehicle"], 0)] for r in rows])
+                  _f(r["agent_mib_per_vehicle"], 0), "yes" if r["discovery_complete"] else "NO"] for r in rows])
 
 
 def bench_scaling_inprocess(a, plan: dict, tmp: Path, domain: int, report: dict) -> Path | None:

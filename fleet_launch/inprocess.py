@@ -21,6 +21,7 @@ from std_msgs.msg import Int32MultiArray
 from exit_allocator.node import ExitAllocator
 from fleet_core.params import MissionParams
 from fleet_sim.node import FleetSim
+from uav_agent.group import CoopHub
 from uav_agent.node import UavAgent
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.node_main import make_executor
@@ -49,7 +50,8 @@ class Fleet:
     announced as run_fleet.py announces a child's exit (SIGKILL's status, 137).
     """
 
-    def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = ""):
+    def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = "",
+                 shared_coop: bool = False):
         self.p, self.ctx = p, ctx
         self.executor = make_executor(context=ctx)
         self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
@@ -57,8 +59,10 @@ class Fleet:
         self.allocator: ExitAllocator | None = None
         self.allocators: list[ExitAllocator] = []
         self.start_allocator()
-        self.agents = [UavAgent(i, context=ctx, parameter_overrides=_overrides(
+        self.agents = [UavAgent(i, shared_coop=shared_coop, context=ctx, parameter_overrides=_overrides(
             p, {"vehicle_id": i, "out_dir": out_dir})) for i in range(p.n_vehicles)]
+        # as uav_agent.group does for the agents of one process: one reader of the updates for all
+        self.coop_hub = CoopHub(self.agents) if shared_coop else None
         self.dead: list = []
         # what run_fleet.py's Launcher is to a host: says which node's "process" is gone
         self.launcher = Node("fleet_launcher", context=ctx, start_parameter_services=False)
@@ -105,7 +109,7 @@ def _ignore(*_args) -> None:
 def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = None,
                   wall_timeout_s: float = 600.0, inspect: Callable | None = None,
                   during: Callable | None = None, extra_nodes: Callable | None = None,
-                  wait_for_nodes: str = "") -> dict:
+                  wait_for_nodes: str = "", shared_coop: bool = False) -> dict:
     """Fly mission ``p``; returns the simulator's summary plus ``wall_s`` and solve times.
 
     With ``out_dir`` the nodes write what they write under run_fleet.py: the simulator
@@ -113,7 +117,9 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     ``during(fleet)`` is called after every executor spin (fault injection);
     ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain, a
     listener); ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
-    ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder).
+    ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder);
+    ``shared_coop``: the agents read the cooperation updates through one shared reader, as the
+    agents of one ``uav_agent.group`` process do.
     Past ``wall_timeout_s`` the mission is stopped the way a signal stops a node process
     (``on_shutdown``, which writes the partial results marked interrupted).
     """
@@ -122,7 +128,7 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     fleet = None
     extras = []
     try:
-        fleet = Fleet(p, ctx, out_dir, wait_for_nodes)
+        fleet = Fleet(p, ctx, out_dir, wait_for_nodes, shared_coop)
         extras = list(extra_nodes(ctx)) if extra_nodes else []
         for n in extras:
             fleet.executor.add_node(n)

@@ -24,6 +24,7 @@ during the first lossy case.  A bad argument exits 2 with one line.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -57,6 +58,8 @@ def parse_args(argv):
     ap.add_argument("--duration", type=positive_seconds, default=120.0, help="mission time in s (default 120)")
     ap.add_argument("--seed", type=int, default=43, help="scenario seed (default 43)")
     ap.add_argument("--config", default="D", help="configuration (default D)")
+    ap.add_argument("--paper-density", action="store_true",
+                    help="field of side 78 sqrt(n / 4) m with n exits (the paper's density), as bench_perf's sweep")
     ap.add_argument("--fault-at", type=positive_int, default=40, help="tick at which a fault starts (default 40)")
     ap.add_argument("--fault-s", type=positive_seconds, default=10.0,
                     help="seconds a partition or a pause lasts (default 10)")
@@ -79,7 +82,10 @@ def check_cases(text: str) -> list[str]:
 
 
 def mission_args(a) -> list[str]:
-    return ["--n", str(a.n), "--duration", repr(a.duration), "--seed", str(a.seed), "--config", a.config, "--quiet"]
+    out = ["--n", str(a.n), "--duration", repr(a.duration), "--seed", str(a.seed), "--config", a.config, "--quiet"]
+    if a.paper_density:
+        out += ["--exits", str(a.n), "--set", f"field_size_m={round(78.0 * math.sqrt(a.n / 4.0), 6)!r}"]
+    return out
 
 
 def _env(domain: int) -> dict:
@@ -215,7 +221,9 @@ def main(argv=None) -> int:
         domain = a.domain_id if a.domain_id is not None else (214 if env_domain is None else env_domain)
         check_domain_range(domain, 1)
         from fleet_core.params import MissionParams
-        MissionParams(n_vehicles=a.n, duration_s=a.duration, seed=a.seed, config=a.config)
+        MissionParams(n_vehicles=a.n, duration_s=a.duration, seed=a.seed, config=a.config,
+                      **({"n_exits": a.n, "field_size_m": round(78.0 * math.sqrt(a.n / 4.0), 6)}
+                         if a.paper_density else {}))
         if any(c != "clean" for c in cases) and TwoHosts.faults_available() is not None:
             raise ValueError(TwoHosts.faults_available())
         hosts = TwoHosts(str(os.getpid() % 10000))

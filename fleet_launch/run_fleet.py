@@ -181,7 +181,9 @@ def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, sh
             for q in procs:
                 if q.poll() is not None and not q.announced:
                     launcher.announce(q)
-                    if not started and q.roles:
+                    # status 0 is a node that flew its mission (a short one can end before this
+                    # host has seen every node of the other hosts), never a start-up failure
+                    if not started and q.roles and q.returncode != 0:
                         raise StartupFailure(q)
             if not running():
                 break

@@ -123,7 +123,8 @@ class FleetSim(FleetNode):
                 need(topics.odom(i), alloc)
         if not self.writers_among(topics.ASSIGNMENT, alloc):
             missing |= alloc
-        need(topics.COOP, agents | extra)
+        missing.update(agents - self.coop_readers(agents)[0])     # own or their process's reader
+        need(topics.COOP, extra)
         need(topics.STATUS, agents | alloc | extra)
         need(topics.CLOCK, extra)
         return sorted(missing)

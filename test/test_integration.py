@@ -107,3 +107,27 @@ def test_every_node_reports_on_diagnostics(ros_domain, run_inprocess):
     assert heard["/uav_agent_0"].hardware_id == "uav_0" and heard["/uav_agent_0"].level in (b"\x00", b"\x01")
     sim = {kv.key: kv.value for kv in heard["/fleet_sim"].values}
     assert int(sim["ticks_done"]) > 0 and sim["live"] == "2"
+
+
+def test_a_shared_reader_gives_every_agent_the_same_map_and_plans(ros_domain, tmp_path, run_inprocess):
+    """One reader of /fleet/coop_update for all the agents (what a uav_agent.group process does):
+    each agent's map is still exactly the ground truth of what it can know, and the mission is
+    the one with a reader per agent, byte for byte."""
+    seen = {}
+
+    def grab(sim, alloc, agents):
+        seen["agents"] = [a.core.grid.G.copy() for a in agents]
+        seen["next_tick"] = [a.next_tick for a in agents]
+
+    p = MissionParams(config="D", n_vehicles=4, duration_s=40.0, seed=7, realloc_period_s=10.0)
+    run_inprocess(p, out_dir=str(tmp_path / "own"), domain_id=ros_domain)
+    run_inprocess(p, out_dir=str(tmp_path / "shared"), domain_id=ros_domain, inspect=grab, shared_coop=True)
+    assert (tmp_path / "shared" / "trajectories.csv").read_text() == (tmp_path / "own" / "trajectories.csv").read_text()
+    cols = read_trajectories(tmp_path / "shared" / "trajectories.csv")
+    for i, G in enumerate(seen["agents"]):
+        last = seen["next_tick"][i] - 1
+        expect = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
+        keep = ((cols["vehicle"] == i) & (cols["tick"] <= last)) | ((cols["vehicle"] != i) & (cols["tick"] <= last - 1))
+        expect.observe(np.column_stack([cols["x"][keep], cols["y"][keep]]))
+        np.testing.assert_array_equal(G, expect.G)
+

@@ -205,10 +205,14 @@ def test_agents_grouped_per_process_fly_the_same_mission(tmp_path, ros_domain):
     """K = 1 and K = 3 agents per process: the same trajectories (every vehicle keeps its node,
     parameters, topics and MPC; only the packaging changes), the same agent files."""
     mission = ["--n", "3", "--duration", "25", "--seed", "6", "--config", "D", "--quiet"]
-    one = run([*mission, "--agents-per-process", "1", "--out", str(tmp_path / "k1")], tmp_path, ros_domain)
-    grouped = run([*mission, "--agents-per-process", "3", "--out", str(tmp_path / "k3")], tmp_path, ros_domain)
-    assert one.returncode == 0 and grouped.returncode == 0, grouped.stderr
-    assert (tmp_path / "k1" / "trajectories.csv").read_text() == (tmp_path / "k3" / "trajectories.csv").read_text()
+    runs = {k: run([*mission, "--agents-per-process", str(k), "--out", str(tmp_path / f"k{k}")], tmp_path, ros_domain)
+            for k in (1, 2, 3)}                 # K = 2: a group of two beside an agent alone
+    assert all(r.returncode == 0 for r in runs.values()), runs[3].stderr
+    for k in (2, 3):
+        assert (tmp_path / "k1" / "trajectories.csv").read_text() == \
+            (tmp_path / f"k{k}" / "trajectories.csv").read_text(), k
+    # no agent had to start without its peers matched (the shared reader counts for its group)
+    assert "not every peer is matched" not in (tmp_path / "k3" / "logs" / "uav_agents_0-2.log").read_text()
     assert sorted(p.name for p in (tmp_path / "k3" / "logs").iterdir()) == \
         ["exit_allocator.log", "fleet_sim.log", "uav_agents_0-2.log"]
     stats = json.loads((tmp_path / "k3" / "agent_1.json").read_text())

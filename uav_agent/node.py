@@ -35,7 +35,10 @@ from .core import AgentCore, predict_from_path, predict_from_state
 
 
 class UavAgent(FleetNode):
-    def __init__(self, vehicle_id: int | None = None, **kwargs):
+    def __init__(self, vehicle_id: int | None = None, shared_coop: bool = False, **kwargs):
+        """``shared_coop``: the process reads the cooperation updates once for all its agents
+        (:class:`uav_agent.group.CoopHub` hands them to :meth:`take_update`), so this node makes
+        no subscription of its own."""
         name = topics.agent_node_name(vehicle_id) if vehicle_id is not None else "uav_agent"
         super().__init__(name, **kwargs)
         self.p = declare_mission_params(self)
@@ -83,8 +86,8 @@ class UavAgent(FleetNode):
         # the peers' start, for tick 0 (before any of their plans exists)
         self.create_subscription(Float64MultiArray, topics.INITIAL_STATES, self._on_initial_states,
                                  qos.LATCHED_READER)
-        self.coop_sub = self.create_subscription(Float64MultiArray, topics.COOP, self._on_updates,
-                                                 qos.fleet_reliable(n))
+        self.coop_sub = None if shared_coop else self.create_subscription(
+            Float64MultiArray, topics.COOP, self._on_updates, qos.fleet_reliable(n))
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
         self.join_departures(n, me=(codec.AGENT, vid))
@@ -167,8 +170,11 @@ class UavAgent(FleetNode):
     def _take_update(self, msg: Float64MultiArray) -> None:
         got = self.decode("update", "cooperation update", codec.decode_coop_update,
                           msg, self.p.n_vehicles, self.p.hp_steps + 1, self.core.grid.n_cells)
-        if got is None:
-            return
+        if got is not None:
+            self.take_update(got)
+
+    def take_update(self, got: tuple) -> None:
+        """A decoded cooperation update (codec.decode_coop_update), kept if its tick can be used."""
         peer, tick, xy, idx, levels = got
         if peer == self.i:
             return                            # its own, looped back by the shared topic
@@ -209,10 +215,11 @@ class UavAgent(FleetNode):
         """Whether the simulator and every live peer read this agent's first messages: named in
         the graph (not just counted, see fleet_sim) and matched by the publishers."""
         names = {topics.agent_node_name(j) for j in peers}
+        covered, readers = self.coop_readers(names)
         return (self.readers_among(topics.cmd_accel(self.i), {topics.SIM_NODE}) == {topics.SIM_NODE}
-                and self.readers_among(topics.COOP, names) == names
+                and covered == names
                 and self.cmd_pub.get_subscription_count() >= 1
-                and self.coop_pub.get_subscription_count() >= len(names))
+                and self.coop_pub.get_subscription_count() >= readers)
 
     def _round_prepare(self, k: int) -> bool:
         """At an allocation round: send this vehicle's eq. 10 row once, then wait for the round's

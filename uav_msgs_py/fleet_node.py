@@ -2,6 +2,7 @@
 departures (who left the mission, and saying so when leaving) and ``/diagnostics``."""
 from __future__ import annotations
 
+import re
 import time
 import traceback
 
@@ -18,6 +19,7 @@ from std_msgs.msg import Int32MultiArray
 from . import codec, qos, topics
 
 WARN_EVERY_S = 2.0
+_AGENT_NAME = re.compile(topics.agent_node_name(0).replace("0", r"\d+"))
 DIAGNOSTICS_EVERY_S = 1.0
 # a wait for the next tick longer than this is reported as WARN on /diagnostics
 SLOW_TICK_S = 2.0
@@ -142,6 +144,32 @@ class FleetNode(Node):
         there yet (tick 0's reliable volatile messages would then be lost to it).
         """
         return {e.node_name for e in self.get_subscriptions_info_by_topic(topic)} & names
+
+    def coop_readers(self, names: set[str]) -> tuple[set[str], int]:
+        """The agents of ``names`` whose cooperation updates are read, and by how many readers.
+
+        An agent reads ``/fleet/coop_update`` with its own subscription, or, in a process that
+        runs several agents (``uav_agent.group``), through the one subscription that process
+        shares among them: an agent counts as a reader when some reader of the topic lives in
+        its DDS participant (the first 12 bytes of an endpoint's GID), the participant that
+        writes its commands."""
+        readers = self.get_subscriptions_info_by_topic(topics.COOP)
+        agents = [e for e in readers if _AGENT_NAME.fullmatch(e.node_name)]
+        by_prefix = {bytes(e.endpoint_gid)[:12]: e for e in agents}
+        covered, used = set(), set()
+        for name in names:
+            own = [e for e in readers if e.node_name == name]
+            if own:
+                covered.add(name)
+                used.add(bytes(own[0].endpoint_gid))
+                continue
+            index = int(name.rsplit("_", 1)[1])
+            for w in self.get_publishers_info_by_topic(topics.cmd_accel(index)):
+                hub = by_prefix.get(bytes(w.endpoint_gid)[:12]) if w.node_name == name else None
+                if hub is not None:
+                    covered.add(name)
+                    used.add(bytes(hub.endpoint_gid))
+        return covered, len(used)
 
     def writers_among(self, topic: str, names: set[str]) -> set[str]:
         """The nodes of ``names`` that publish ``topic`` (from the ROS graph)."""
