@@ -147,19 +147,14 @@ class FleetSim(FleetNode):
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_assignment(self, msg: Int32MultiArray) -> None:
-        got = self.decode("assignment", "assignment", codec.decode_assignment, msg, self.p.n_vehicles, len(self.scenario.exits))
+        got = self.accept_assignment(msg, self.p, self.world.tick)
         if got is None:
             return
         rnd, exit_of = got
         if not within_capacity(exit_of, self.scenario.capacities):
-            self.warn("assignment", f"dropped assignment of round {rnd}: it exceeds a capacity")
-            return
-        if not self.p.is_round(rnd) or rnd > self.world.tick:
-            self.warn("assignment", f"dropped assignment for round {rnd}: not an allocation round up to "
-                      f"tick {self.world.tick}")
+            self.warn("capacity", f"dropped assignment of round {rnd}: it exceeds a capacity")
             return
         self.assignments[rnd] = exit_of
-        self.back(codec.ALLOCATOR)
         self._try_advance()
 
     @property

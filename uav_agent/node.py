@@ -142,16 +142,11 @@ class UavAgent(FleetNode):
         self._try_solve()
 
     def _on_assignment(self, msg: Int32MultiArray) -> None:
-        got = self.decode("assign", "assignment", codec.decode_assignment, msg, self.p.n_vehicles, self.p.exits_count)
+        got = self.accept_assignment(msg, self.p, self.next_tick)
         if got is None:
             return
         rnd, exit_of = got
-        if not self.p.is_round(rnd) or rnd > self.next_tick:
-            self.warn("assignround", f"dropped assignment for round {rnd}: not an allocation round "
-                      f"up to tick {self.next_tick}")
-            return
         self.assignments[rnd] = exit_of
-        self.back(codec.ALLOCATOR)
         self._try_solve()
 
     def _on_initial_states(self, msg: Float64MultiArray) -> None:

@@ -205,6 +205,21 @@ class FleetNode(Node):
                                     f"after tick {self.last_tick}; leaving")
             self.exit_code, self.done = 4, True
 
+    def accept_assignment(self, msg, p, upto_tick: int):
+        """An allocator's broadcast as (round, exit of every vehicle), or None after a rate-limited
+        warning: malformed, or not an allocation round up to ``upto_tick`` (``p``: the mission's
+        MissionParams).  A legal one also means the allocator is there (:meth:`back`)."""
+        got = self.decode("assignment", "assignment", codec.decode_assignment, msg, p.n_vehicles, p.exits_count)
+        if got is None:
+            return None
+        rnd = got[0]
+        if not p.is_round(rnd) or rnd > upto_tick:
+            self.warn("assignround", f"dropped assignment for round {rnd}: not an allocation round up to "
+                      f"tick {upto_tick}")
+            return None
+        self.back(codec.ALLOCATOR)
+        return got
+
     # -- departures --------------------------------------------------------------------
     def join_departures(self, n_vehicles: int, me: tuple[int, int] | None = None) -> None:
         """Hear who leaves the mission (``/fleet/departures``, latched: also those who left
