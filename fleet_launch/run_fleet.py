@@ -242,7 +242,6 @@ def main(argv=None) -> int:
     sim_code = None
     launcher = None
     try:
-        launcher = Launcher(env)
         pf = a.params_file
         sim = None
         if a.record:      # first, so that it is there when the simulator looks for it
@@ -268,6 +267,9 @@ def main(argv=None) -> int:
                 procs.append(start(f"uav_agents_{ids[0]}-{ids[-1]}", "uav_agent.group",
                                    ["--ids", ",".join(map(str, ids)), *ros_args(p, pf, {"out_dir": str(out)})],
                                    logs, env, [(codec.AGENT, i) for i in ids], names))
+        # after the children: its rclpy start-up overlaps theirs (a child that exits meanwhile is
+        # still seen, and announced, by the first look of watch_mission)
+        launcher = Launcher(env)
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
               f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
         seen_all = False
