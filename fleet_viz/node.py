@@ -99,14 +99,11 @@ class FleetViz(FleetNode):
         self._flush()
 
     def _on_assignment(self, msg: Int32MultiArray) -> None:
-        got = self.decode("assign", "assignment", codec.decode_assignment, msg, self.p.n_vehicles,
-                          self.p.exits_count)
+        # any round of the mission: a viewer joining late gets the latest one, from the past
+        got = self.accept_assignment(msg, self.p, self.p.n_ticks)
         if got is None:
             return
         rnd, exit_of = got
-        if not self.p.is_round(rnd):      # any round: a late joiner gets the latest from the past
-            self.warn("assignround", f"dropped assignment for round {rnd}: not an allocation round")
-            return
         self.feed.add_assignment(rnd, exit_of)
         self._flush()
 
