@@ -9,18 +9,21 @@ grid.  Two questions follow, both answered here on the project's own grid metric
   lanes can reach on the field, whatever their spacing, with no turns, no transit and no leg
   home.  For 4 vehicles x 300 s x v_max = 1 m/s on 78 m: 1200 m of lanes.
 * **A plan per vehicle** (:func:`fleet_plans`): the field's lanes (along y or along x, at a
-  spacing chosen per mission) are split into consecutive blocks, one per vehicle, each as wide
-  as what its vehicle can fly by the end: ``plan_speed (T - reserve)`` metres less its legs from
-  its position into the block and from the block's end to its exit.  Vehicles are matched to
-  blocks by least total legs, so each region lies between its vehicle's start and its exit, and
-  each block is flown from the corner (of four) that makes the legs shortest.  Lanes are joined
-  by half circles of diameter s, which at s >= 5 m the vehicle flies at 1 m/s within Table 2's
-  turn rate (0.4 of 0.5 rad/s).  Spacing and orientation are chosen by the Expl the fleet's
-  plans reach, estimated on the grid.
+  spacing chosen per mission) are joined into one boustrophedon (:func:`snake`), and that path
+  is cut into consecutive pieces, one per vehicle (:func:`split_snake`): each piece may begin
+  and end in mid-lane and is flown in either direction, so a vehicle joins the lanes near where
+  it is and leaves them near its exit, and the cuts are placed (dynamic programming) to cover
+  the most path with every vehicle's legs, piece and turns within what it can fly by the end,
+  ``plan_speed (T - reserve)`` metres.  Lanes are joined by half circles of diameter s, which at
+  s >= 5 m the vehicle flies at 1 m/s within Table 2's turn rate (0.4 of 0.5 rad/s).  Spacing,
+  orientation and the snake's starting end are chosen by the Expl the fleet's plans reach,
+  estimated on the grid.
 
 Where the paper is silent (it has no such plan): lanes are spread evenly over the field's
-width, their ends s/2 inside the edge so that the turns stay inside the field; vehicles are
-matched to blocks in the order of the midpoint of start and exit across the lanes.
+width, their ends s/2 inside the edge so that the turns stay inside the field; vehicles follow
+one another along the snake in the order that matches them to equal pieces at least cost (all
+orders were tried on seeds 1-10: 0.5 point more of planned Expl for four times the time); the
+cuts lie on a grid of about 2 m along the snake.
 """
 from __future__ import annotations
 
@@ -33,10 +36,11 @@ from .grid import cells_per_side, f_expl, footprint_reach
 
 TURN_POINTS = 9            # samples of each half-circle turn
 # The share of a plan's length that its vehicle flies in the plan's time, for the estimate that
-# chooses spacing and orientation: 0.97 m/s was measured on lanes planned at 1 m/s, and the
-# wandering path about the lane covers less than the lane; on seeds 1-6, with 1.0 the choice
-# went to 5-5.5 m lanes that reached 65.8 % where 6.5 m lanes reached 68.1 %.
-PLAN_EFFICIENCY = 0.85
+# chooses spacing and orientation: vehicles planned at 1 m/s flew 0.90-0.94 m/s on average (the
+# start, the MPC's weave about its lane, its wider turns).  With lanes joined where the vehicles
+# are (split_snake), 0.93 chose 6 m lanes in 13 of seeds 1-20 and reached 69.6 %; 0.85 kept to
+# 6.5 m and reached 69.2 %; 1.0 chose as 0.93 did.
+PLAN_EFFICIENCY = 0.93
 
 
 def _grid_coverage(points: np.ndarray, field: float, d_grid: float, r_max: float,
@@ -160,100 +164,99 @@ def _block_path(lanes: np.ndarray, vertical: bool, lo: float, hi: float, spacing
     return arr if vertical else arr[:, ::-1]
 
 
-def _split(weights: np.ndarray, total: int) -> np.ndarray:
-    """Integer sizes summing to ``total``, proportional to ``weights`` (largest remainder)."""
-    w = np.maximum(np.asarray(weights, float), 1e-9)
-    share = w / w.sum() * total
-    out = np.floor(share).astype(int)
-    for i in np.argsort(-(share - out), kind="stable")[: total - int(out.sum())]:
-        out[i] += 1
-    return out
+def _angle(a, b):
+    """Absolute difference of headings (rad), in [0, pi]."""
+    return np.abs((np.asarray(a) - b + np.pi) % (2.0 * np.pi) - np.pi)
 
 
-def _truncate(path: np.ndarray, length: float) -> np.ndarray:
-    """The first ``length`` metres of a polyline."""
-    seg = np.hypot(*np.diff(path, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    if length >= cum[-1]:
-        return path
-    k = int(np.searchsorted(cum, length, side="right"))
-    t = (length - cum[k - 1]) / max(seg[k - 1], 1e-12)
-    return np.vstack([path[:k], path[k - 1] + t * (path[k] - path[k - 1])])
+def snake(lanes: np.ndarray, vertical: bool, spacing: float, field: float, start_low: bool) -> np.ndarray:
+    """The field's lanes flown one after the other, in the order of their offsets, from the low
+    end (``start_low``) or the high end of the first: one boustrophedon over the whole field."""
+    return _block_path(np.sort(np.asarray(lanes, float)), vertical, 0.5 * spacing, field - 0.5 * spacing,
+                       spacing, False, start_low)
 
 
-def _block_options(block: np.ndarray, vertical: bool, lo: float, hi: float, spacing: float):
-    """The four ways to fly a block of lanes: from either outer lane, from either end."""
-    return [_block_path(block, vertical, lo, hi, spacing, rev, low) for rev in (False, True) for low in (True, False)]
+def split_snake(path: np.ndarray, positions: np.ndarray, exits: np.ndarray, budget: float,
+                radius: float, headings=None, step: float = 2.0) -> list[np.ndarray]:
+    """One polyline per vehicle (its position first, its exit last): consecutive pieces of
+    ``path``, one per vehicle, as long together as the budget allows.
 
-
-def _angle(a: float, b: float) -> float:
-    return abs((a - b + math.pi) % (2.0 * math.pi) - math.pi)
-
-
-def _entry_cost(pos, heading, route, radius: float) -> float:
-    """Length of the leg into ``route`` plus what its turns cost: from the vehicle's heading onto
-    the leg, and from the leg onto the route's first lane (a hairpin is not free)."""
-    leg = route[0] - pos
-    dist = float(np.hypot(*leg))
-    if radius <= 0.0 or dist < 1e-9:
-        return dist
-    bearing = math.atan2(leg[1], leg[0])
-    first = route[1] - route[0] if len(route) > 1 else leg
-    turn = _angle(math.atan2(first[1], first[0]), bearing)
-    if heading is not None:
-        turn += _angle(bearing, heading)
-    return dist + radius * turn
-
-
-def plan_for(lanes: np.ndarray, vertical: bool, spacing: float, positions: np.ndarray,
-             exits: np.ndarray, remaining: float, st: PlanSettings, headings=None) -> list[np.ndarray]:
-    """One polyline per vehicle (its position first, its exit last) over the given lanes.
-
-    The lanes are split into consecutive blocks, one per vehicle, sized to what each vehicle can
-    fly once its legs are paid; vehicles are matched to blocks by least total legs (scipy's
-    ``linear_sum_assignment``), and each flies its block from the corner (of four) that makes its
-    legs shortest.  A vehicle whose budget ends inside its block's last lane flies that lane as
-    far as the budget goes, then leaves for its exit.
+    A piece may begin and end anywhere along the path, in mid-lane too, and is flown in either
+    direction, so a vehicle joins the lanes where they pass near it and leaves them near its
+    exit; a piece costs its length plus the legs from the vehicle onto it and from it to the exit,
+    and the turns those take (``radius`` metres per radian: from the heading onto the leg, from
+    the leg onto the path, and a quarter turn on average off it).  Vehicles follow one another
+    along the path in the order scipy's ``linear_sum_assignment`` gives for equal pieces; the cut
+    points (every ``step`` m of the path) are then chosen by dynamic programming to cover the
+    most path length with every vehicle's cost within ``budget`` metres.  Where the budgets cannot
+    cover the path, pieces leave gaps between them; a vehicle that cannot afford any flies home.
     """
     from scipy.optimize import linear_sum_assignment
     n = len(positions)
-    lo, hi = 0.5 * spacing, st.field - 0.5 * spacing
-    lane_len, turn_len = hi - lo, 0.5 * math.pi * spacing
-    budget = st.plan_speed * max(remaining - st.reserve_s, 0.0)
-    lanes = np.sort(np.asarray(lanes, float))
-    legs = np.zeros(n)
-    owner = np.arange(n)                    # block b is flown by vehicle owner[b]
-    paths: list[np.ndarray] = [None] * n
-    for it in range(3):                     # legs depend on the blocks, blocks on the legs
-        capacity = np.maximum((budget - legs + turn_len) / (lane_len + turn_len), 0.0)
-        sizes = _split(capacity[owner], len(lanes)) if len(lanes) else np.zeros(n, int)
-        edges = np.concatenate([[0], np.cumsum(sizes)])
-        blocks = [lanes[edges[b]:edges[b + 1]] for b in range(n)]
-        options = [_block_options(bl, vertical, lo, hi, spacing) if len(bl) else [] for bl in blocks]
+    cum = _arc_lengths(path)
+    sig = np.arange(0.0, cum[-1] + 1e-9, step)
+    if cum[-1] - sig[-1] > 1e-9:
+        sig = np.append(sig, cum[-1])
+    k = len(sig)
+    pts = _at(path, cum, sig)
+    ahead = _at(path, cum, np.minimum(sig + 0.5, cum[-1])) - _at(path, cum, np.maximum(sig - 0.5, 0.0))
+    tangent = np.arctan2(ahead[:, 1], ahead[:, 0])
 
-        def legs_of(v, b):
-            if not options[b]:
-                return float(np.hypot(*(exits[v] - positions[v]))), None
-            h = None if headings is None else float(headings[v])
-            got = [(_entry_cost(positions[v], h, o, st.turn_radius) + float(np.hypot(*(o[-1] - exits[v]))), o)
-                   for o in options[b]]
-            return min(got, key=lambda g: g[0])
-        if it == 0:
-            cost = np.array([[legs_of(v, b)[0] for b in range(n)] for v in range(n)])
-            rows, cols = linear_sum_assignment(cost)
-            owner = np.empty(n, int)
-            owner[cols] = rows
-        for b in range(n):
-            v = owner[b]
-            legs[v], route = legs_of(v, b)
-            if route is None:
-                paths[v] = np.array([positions[v], exits[v]], float)
-                continue
-            route = _truncate(route, max(budget - legs[v], 0.0))
-            legs[v] = float(np.hypot(*(route[0] - positions[v])) + np.hypot(*(route[-1] - exits[v])))
-            if st.turn_radius > 0.0:
-                legs[v] += st.turn_radius * math.pi / 2        # the turns on and off the lanes, on average
-            paths[v] = np.vstack([positions[v], route, exits[v]])
+    def entry(v, backwards):
+        leg = pts - positions[v]
+        dist = np.hypot(leg[:, 0], leg[:, 1])
+        if radius <= 0.0:
+            return dist
+        bearing = np.arctan2(leg[:, 1], leg[:, 0])
+        turn = _angle(tangent + (np.pi if backwards else 0.0), bearing)
+        if headings is not None:
+            turn = turn + _angle(bearing, float(headings[v]))
+        return dist + radius * turn
+
+    costs = []
+    for v in range(n):
+        home = np.hypot(*(pts - exits[v]).T) + radius * 0.5 * np.pi
+        costs.append((entry(v, False), entry(v, True), home))
+    edges = np.linspace(0, k - 1, n + 1).astype(int)
+    equal = np.array([[min(f[edges[b]] + h[edges[b + 1]], r[edges[b + 1]] + h[edges[b]])
+                       for b in range(n)] for f, r, h in costs])
+    rows, cols = linear_sum_assignment(equal)
+    order = np.empty(n, int)
+    order[cols] = rows                      # piece b is flown by vehicle order[b]
+    length = sig[None, :] - sig[:, None]    # [a, c] -> the piece's length
+    reach = np.zeros(k)                     # most length covered by the pieces so far ending by each cut
+    back = []
+    for b in range(n):
+        fwd, rev, home = costs[order[b]]
+        forward = fwd[:, None] + length + home[None, :]
+        backward = rev[None, :] + length + home[:, None]
+        ok = (length >= 0.0) & (np.minimum(forward, backward) <= budget)
+        value = np.where(ok, reach[:, None] + length, -np.inf)
+        first = np.argmax(value, axis=0)
+        best = value[first, np.arange(k)]
+        used = best > reach                 # else the vehicle flies no piece and goes home
+        here = np.where(used, best, reach)
+        reach = np.maximum.accumulate(here)
+        where = np.maximum.accumulate(np.where(here == reach, np.arange(k), 0))
+        back.append((first, used, where, forward <= backward))
+    pieces = [None] * n
+    c = int(back[-1][2][k - 1])
+    for b in range(n - 1, -1, -1):
+        first, used, _, forwards = back[b]
+        a = int(first[c]) if used[c] else c
+        if used[c]:
+            pieces[b] = (a, c, bool(forwards[a, c]))
+        if b:
+            c = int(back[b - 1][2][a])
+    paths: list[np.ndarray] = [None] * n
+    for b, v in enumerate(order):
+        if pieces[b] is None:
+            paths[v] = np.array([positions[v], exits[v]], float)
+            continue
+        a, c, forwards = pieces[b]
+        inner = (cum > sig[a] + 1e-9) & (cum < sig[c] - 1e-9)
+        piece = np.vstack([pts[a], path[inner], pts[c]])
+        paths[v] = np.vstack([positions[v], piece if forwards else piece[::-1], exits[v]])
     return paths
 
 
@@ -280,18 +283,25 @@ def fleet_plans(positions: np.ndarray, exits: np.ndarray, remaining: float, st: 
     # a plan is flown slower than planned (the MPC weaves about its lanes and widens its
     # turns): the estimate counts only the share of each plan a vehicle gets through
     reach = PLAN_EFFICIENCY * st.plan_speed * max(remaining, 0.0)
+    budget = st.plan_speed * max(remaining - st.reserve_s, 0.0)
     for spacing, vertical, thin in choices:
         lanes = lane_offsets(st.field, spacing)
         actual = st.field / len(lanes)              # lanes are spread evenly over the field
         if open_lanes is not None:
             lanes = open_lanes(vertical, lanes)[::thin]
-        paths = plan_for(lanes, vertical, actual, positions, exits, remaining, st, headings) if len(lanes) else \
-            [np.array([q, e]) for q, e in zip(positions, exits)]
-        pts = np.concatenate([_sample(path, 0.25 * st.d_grid, reach) for path in paths])
-        cov = _grid_coverage(pts, st.field, st.d_grid, st.r_max, base)
-        if best is None or cov > best[0] + 1e-9:
-            best = (cov, paths, {"spacing_m": float(spacing), "lanes_along": "y" if vertical else "x",
-                                 "every_nth_lane": thin, "estimated_expl_pct": cov})
+        for start_low in (True, False) if len(lanes) else (True,):
+            if len(lanes):
+                path = snake(lanes, vertical, actual, st.field, start_low)
+                # a 2 m cut grid, coarser on large fields, keeps the programme to about 600 cuts
+                step = max(2.0, float(_arc_lengths(path)[-1]) / 600.0)
+                paths = split_snake(path, positions, exits, budget, st.turn_radius, headings, step)
+            else:
+                paths = [np.array([q, e]) for q, e in zip(positions, exits)]
+            pts = np.concatenate([_sample(p, 0.25 * st.d_grid, reach) for p in paths])
+            cov = _grid_coverage(pts, st.field, st.d_grid, st.r_max, base)
+            if best is None or cov > best[0] + 1e-9:
+                best = (cov, paths, {"spacing_m": float(spacing), "lanes_along": "y" if vertical else "x",
+                                     "every_nth_lane": thin, "estimated_expl_pct": cov})
     return best[1], best[2]
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fleet_core.coverage import PlanSettings, PlanTracker, _grid_coverage, _sample, ceiling, fleet_plans, \
-    lane_offsets
+    lane_offsets, split_snake
 from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
 
@@ -63,6 +63,31 @@ def test_plans_start_at_the_vehicle_end_at_its_exit_and_fit_the_time(seed):
             assert (d.min(axis=1) < 1.0).mean() < 0.05, (a, b)
     # together they reach most of the ceiling
     assert info["estimated_expl_pct"] > 0.75 * ceiling(p.field_size_m, p.d_grid, p.r_max, 4 * budget)[0]
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("budget, expected", [(80.0, 100.0), (50.0, 80.0)])
+def test_the_snake_is_cut_where_each_vehicle_can_afford_its_piece(budget, expected):
+    """One 100 m lane along x, no turn costs, 1 m cuts.  Vehicle 0 starts at x = 30 and ends at
+    x = 0, vehicle 1 starts at x = 70 and ends at x = 100.  Flying back from c to 0 costs
+    |30 - c| + c, so vehicle 0 affords [0, c] up to c = (budget + 30) / 2; vehicle 1 symmetrically
+    [100 - (budget + 30) / 2, 100].  With 80 m each the cuts meet (45 <= cut <= 55) and the whole
+    lane is flown; with 50 m each they reach 40 and 60 and leave the 20 m between unflown."""
+    lane = np.array([[0.0, 0.0], [100.0, 0.0]])
+    starts = np.array([[30.0, 0.0], [70.0, 0.0]])
+    exits = np.array([[0.0, 0.0], [100.0, 0.0]])
+    paths = split_snake(lane, starts, exits, budget, 0.0, step=1.0)
+    flown = 0.0
+    for v, path in enumerate(paths):
+        np.testing.assert_allclose(path[0], starts[v])
+        np.testing.assert_allclose(path[-1], exits[v])
+        assert float(np.hypot(*np.diff(path, axis=0).T).sum()) <= budget + 1e-9
+        piece = path[1:-1, 0]
+        flown += piece.max() - piece.min()
+    assert flown == pytest.approx(expected)
+    reach = (budget + 30.0) / 2.0
+    assert paths[0][1:-1, 0].max() <= min(reach, 55.0) + 1e-9 and paths[1][1:-1, 0].min() >= max(100.0 - reach, 45.0) - 1e-9
+    assert paths[0][1:-1, 0].max() <= paths[1][1:-1, 0].min() + 1e-9        # the pieces do not overlap
 
 
 @pytest.mark.unit
