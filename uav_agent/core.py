@@ -169,10 +169,16 @@ class AgentCore:
             # progress is looked for as far ahead as the horizon reaches, so a vehicle pushed
             # off its plan (or slower than it) picks it up again where it rejoins it
             self.tracker.advance(state[:2], p.hp_steps * p.v_max * p.dt_s)
-            # a plan flown with time to spare hands the rest of the mission to E's exploration
-            tracking = self.tracker.length - self.tracker.s > p.e_cruise_speed * p.dt_s * p.hp_steps
+            # a plan flown with time to spare hands the rest of the mission to E's exploration;
+            # the last leg is tracked to the exit: handed to E 21 m out, a vehicle still cruising
+            # (Algorithm 1 keeps C_expl up until T_danger) came in 10 s early at 0.55 m/s, could
+            # not turn back at v_min and ended 1.8 m past its exit (seed 63)
+            tracking = self.tracker.length - self.tracker.s > p.e_cruise_speed * p.dt_s
+        track_speed = p.e_cruise_speed
         if tracking:
             if self.plan_on_time(remaining):
+                # a plan ahead of time is flown slower, to end at the exit at T_end, not before
+                track_speed = min(track_speed, (self.tracker.length - self.tracker.s) / max(remaining, p.dt_s))
                 # G: the plan ends at the exit in time, so Algorithm 1 need not call the vehicle
                 # home before: it sees the exit as reached (T_danger 0, T_safe = T_margin).  A
                 # plan running late falls back to the exit's distance, and to Algorithm 1's homing.
@@ -194,7 +200,7 @@ class AgentCore:
             gap = 0.5 * (p.d_danger + p.d_safe)
             tracking = bool(np.hypot(*(near - nominal[None]).transpose(2, 0, 1)).min() >= gap)
         if tracking and bal.c_expl > 0.0:
-            track = self.tracker.point(self.tracker.s + p.e_cruise_speed * p.dt_s * np.arange(1, p.hp_steps + 1))
+            track = self.tracker.point(self.tracker.s + track_speed * p.dt_s * np.arange(1, p.hp_steps + 1))
         prob = Problem(state, np.asarray(target_xy, float), near, self.grid.G,
                        remaining, bal, plan_t, self.p.slot_ball_m if loiter else None,
                        self.p.slot_pull if loiter else 1.0,
