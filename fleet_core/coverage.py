@@ -185,7 +185,7 @@ def split_snake(path: np.ndarray, positions: np.ndarray, exits: np.ndarray, budg
     direction, so a vehicle joins the lanes where they pass near it and leaves them near its
     exit; a piece costs its length plus the legs from the vehicle onto it and from it to the exit,
     and the turns those take (``radius`` metres per radian: from the heading onto the leg, from
-    the leg onto the path, and a quarter turn on average off it).  Vehicles follow one another
+    the leg onto the path, and from the path onto the leg home).  Vehicles follow one another
     along the path in the order scipy's ``linear_sum_assignment`` gives for equal pieces; the cut
     points (every ``step`` m of the path) are then chosen by dynamic programming to cover the
     most path length with every vehicle's cost within ``budget`` metres.  Where the budgets cannot
@@ -213,13 +213,20 @@ def split_snake(path: np.ndarray, positions: np.ndarray, exits: np.ndarray, budg
             turn = turn + _angle(bearing, float(headings[v]))
         return dist + radius * turn
 
-    costs = []
-    for v in range(n):
-        home = np.hypot(*(pts - exits[v]).T) + radius * 0.5 * np.pi
-        costs.append((entry(v, False), entry(v, True), home))
+    def leave(v, backwards):
+        leg = exits[v] - pts
+        dist = np.hypot(leg[:, 0], leg[:, 1])
+        if radius <= 0.0:
+            return dist
+        # the turn off the path onto the leg home: a piece that ends past its exit and doubles
+        # back pays for its hairpin (seed 64: counted as a quarter turn, it made a vehicle late)
+        bearing = np.arctan2(leg[:, 1], leg[:, 0])
+        return dist + radius * np.where(dist > 1e-9, _angle(tangent + (np.pi if backwards else 0.0), bearing), 0.0)
+
+    costs = [(entry(v, False), entry(v, True), leave(v, False), leave(v, True)) for v in range(n)]
     edges = np.linspace(0, k - 1, n + 1).astype(int)
-    equal = np.array([[min(f[edges[b]] + h[edges[b + 1]], r[edges[b + 1]] + h[edges[b]])
-                       for b in range(n)] for f, r, h in costs])
+    equal = np.array([[min(f[edges[b]] + hf[edges[b + 1]], r[edges[b + 1]] + hb[edges[b]])
+                       for b in range(n)] for f, r, hf, hb in costs])
     rows, cols = linear_sum_assignment(equal)
     order = np.empty(n, int)
     order[cols] = rows                      # piece b is flown by vehicle order[b]
@@ -227,9 +234,9 @@ def split_snake(path: np.ndarray, positions: np.ndarray, exits: np.ndarray, budg
     reach = np.zeros(k)                     # most length covered by the pieces so far ending by each cut
     back = []
     for b in range(n):
-        fwd, rev, home = costs[order[b]]
-        forward = fwd[:, None] + length + home[None, :]
-        backward = rev[None, :] + length + home[:, None]
+        fwd, rev, home_fwd, home_rev = costs[order[b]]
+        forward = fwd[:, None] + length + home_fwd[None, :]
+        backward = rev[None, :] + length + home_rev[:, None]
         ok = (length >= 0.0) & (np.minimum(forward, backward) <= budget)
         value = np.where(ok, reach[:, None] + length, -np.inf)
         first = np.argmax(value, axis=0)
@@ -312,6 +319,14 @@ class PlanTracker:
         self.path = np.asarray(path, float)
         self.cum = _arc_lengths(self.path)
         self.s = 0.0
+        # the plan's corners sharper than a sampled half-circle turn's (pi / (TURN_POINTS - 1)
+        # a vertex): where a leg meets the lanes, which the vehicle flies round, not through
+        seg = np.diff(self.path, axis=0)
+        heading = np.arctan2(seg[:, 1], seg[:, 0]) if len(seg) else np.zeros(0)
+        turn = _angle(heading[1:], heading[:-1]) if len(heading) > 1 else np.zeros(0)
+        sharp = turn > 2.0 * math.pi / (TURN_POINTS - 1)
+        self._corner_s = self.cum[1:-1][sharp]
+        self._corner_rad = turn[sharp]
 
     @property
     def length(self) -> float:
@@ -319,6 +334,10 @@ class PlanTracker:
 
     def point(self, s: np.ndarray) -> np.ndarray:
         return _at(self.path, self.cum, np.clip(s, 0.0, self.length))
+
+    def corners_ahead(self) -> float:
+        """Sum of the sharp corners' angles (rad) still ahead of the progress."""
+        return float(self._corner_rad[self._corner_s > self.s].sum())
 
     def advance(self, xy: np.ndarray, window: float) -> float:
         """Move the progress to the nearest point of the plan within ``window`` m ahead of it

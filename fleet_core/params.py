@@ -178,7 +178,8 @@ class MissionParams:
     g_spacing_min_m: float = _p(6.0, "m", "G: smallest lane spacing tried (the fastest half turn at 1 m/s "
                                 "shifts the vehicle about 5 m; the MPC widens it)", 1.0, 1000.0)
     g_spacing_max_m: float = _p(9.0, "m", "G: largest lane spacing tried", 1.0, 1000.0)
-    g_reserve_s: float = _p(0.0, "s", "G: time kept in reserve before the end when sizing a plan", 0.0, 36000.0)
+    g_reserve_s: float = _p(2.5, "s", "G: time a plan keeps in reserve for its final approach (sized to end "
+                            "this long before T_end, flown to end at T_end)", 0.0, 36000.0)
     g_plan_speed_factor: float = _p(1.0, "", "G: the plan's speed as a share of e_cruise_speed (turns are "
                                     "flown slower)", 0.1, 1.0)
     # --- lawnmower peer, configuration L (uav_agent.lawnmower) ---------------------------

@@ -117,14 +117,43 @@ def test_a_replan_keeps_the_lanes_and_flies_only_the_open_ones():
 def test_the_tracker_moves_forward_only_and_gives_points_ahead():
     tr = PlanTracker(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]))
     assert tr.length == pytest.approx(20.0)
+    assert tr.corners_ahead() == pytest.approx(math.pi / 2)          # the right angle at (10, 0)
     tr.advance(np.array([2.0, 0.5]), 21.0)
     ref = tr.point(tr.s + np.arange(1, 4) * 1.0)
     np.testing.assert_allclose(ref, [[3.0, 0.0], [4.0, 0.0], [5.0, 0.0]])
     tr.advance(np.array([10.2, 4.0]), 21.0)
-    assert tr.s == pytest.approx(14.0)
+    assert tr.s == pytest.approx(14.0) and tr.corners_ahead() == 0.0
+    # a sampled half circle turns pi / 8 a vertex: no sharp corner
+    th = np.linspace(0.0, math.pi, 9)
+    assert PlanTracker(np.column_stack([np.cos(th), np.sin(th)]) * 3.0).corners_ahead() == 0.0
     tr.advance(np.array([0.0, 0.0]), 21.0)              # pushed back: progress holds
     assert tr.s == pytest.approx(14.0)
     np.testing.assert_allclose(tr.point(np.array([25.0])), [[10.0, 10.0]])
+
+
+@pytest.mark.unit
+def test_a_plan_keeps_its_reserve_for_the_final_approach_and_times_it_to_the_end():
+    """A 100 m plan at 1 m/s with g_reserve_s = 2.5: far out it is on time only with the reserve
+    left (100 s of plan needs 102.5 s), on its final approach (42 m and less with Table 2) only
+    with the time to T_end; there the tracked reference is slowed to end at the exit at T_end."""
+    from uav_agent.core import AgentCore
+    p = MissionParams(config="G", g_reserve_s=2.5)
+    core = AgentCore(p, 0)
+    core.tracker = PlanTracker(np.array([[10.0, 10.0], [110.0, 10.0]]))
+    assert not core.final_leg()
+    assert not core.plan_on_time(102.0) and core.plan_on_time(102.5)
+    core.tracker.s = 70.0                                  # 30 m left: the final approach
+    assert core.final_leg() and core.plan_on_time(30.0) and not core.plan_on_time(29.5)
+    others = np.zeros((0, p.hp_steps, 2))
+    core.kd = 1.0
+    remaining = 40.0                                       # 30 m in 40 s: 0.75 m/s
+    tick = int(round((p.duration_s - remaining) / p.dt_s))
+    state = np.array([80.0, 10.0, 0.75, 0.0, 0.0])
+    core.plan(tick, state, others, np.array([110.0, 10.0]))
+    # progress snapped to the vehicle's position, 30 m left; the reference ran 0.75 m a step
+    assert core.tracker.s == pytest.approx(70.0)
+    sol = core.plan(tick, state, others, np.array([110.0, 10.0]))
+    assert 0.6 < sol.states[1:6, 2].mean() < 0.9
 
 
 @pytest.mark.ros

@@ -95,12 +95,22 @@ class AgentCore:
         self.tracker = PlanTracker(paths[ids.index(self.vehicle)])
         self.plan_info.append({"tick": tick, "vehicles": list(ids), **info})
 
+    def final_leg(self) -> bool:
+        """Whether what is left of this vehicle's plan is its final approach: no more than two
+        horizons' flight at the cruise speed (42 m with Table 2), long enough that the reserve is
+        spent at a speed the vehicle holds (over one horizon, a vehicle 12 s early came in at
+        0.5 m/s and circled 0.9 m off its exit)."""
+        p = self.p
+        return self.tracker.length - self.tracker.s <= 2 * p.e_cruise_speed * p.dt_s * p.hp_steps
+
     def plan_on_time(self, remaining: float) -> bool:
         """Whether the rest of this vehicle's coverage plan, flown at the plan's speed, ends
-        g_reserve_s before the mission does."""
+        g_reserve_s before the mission does; on the final approach (:meth:`final_leg`), before
+        the mission does: the reserve is kept for it, to be spent there."""
         p = self.p
         left = self.tracker.length - self.tracker.s
-        return left / (p.g_plan_speed_factor * p.e_cruise_speed) <= remaining - p.g_reserve_s
+        reserve = 0.0 if self.final_leg() else p.g_reserve_s
+        return left / (p.g_plan_speed_factor * p.e_cruise_speed) <= remaining - reserve
 
     def observe(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Own map update at the current position; returns the delta to publish."""
@@ -165,25 +175,38 @@ class AgentCore:
         p = self.p
         home_dist = dist
         tracking = self.tracker is not None
+        settle = False
         if tracking:
             # progress is looked for as far ahead as the horizon reaches, so a vehicle pushed
             # off its plan (or slower than it) picks it up again where it rejoins it
             self.tracker.advance(state[:2], p.hp_steps * p.v_max * p.dt_s)
             # a plan flown with time to spare hands the rest of the mission to E's exploration;
-            # the last leg is tracked to the exit: handed to E 21 m out, a vehicle still cruising
-            # (Algorithm 1 keeps C_expl up until T_danger) came in 10 s early at 0.55 m/s, could
-            # not turn back at v_min and ended 1.8 m past its exit (seed 63)
+            # the final approach is tracked to the exit: handed to E 21 m out, a vehicle still
+            # cruising (Algorithm 1 keeps C_expl up until T_danger) came in 10 s early at 0.55 m/s,
+            # could not turn back at v_min and ended 1.8 m past its exit (seed 63)
             tracking = self.tracker.length - self.tracker.s > p.e_cruise_speed * p.dt_s
+            # a plan flown less than T_margin before the end: the vehicle holds its exit with the
+            # exit terms at full weight, as A does (A's vehicles end within 1.0 m); handed to E,
+            # one 9 s early went exploring and circled back 2.1 m off (seed 17)
+            settle = not tracking and remaining <= p.t_margin_s
         track_speed = p.e_cruise_speed
         if tracking:
             if self.plan_on_time(remaining):
-                # a plan ahead of time is flown slower, to end at the exit at T_end, not before
-                track_speed = min(track_speed, (self.tracker.length - self.tracker.s) / max(remaining, p.dt_s))
+                if self.final_leg():
+                    # the approach is timed to end at the exit at T_end, neither before (a vehicle
+                    # cannot hover) nor after: g_reserve_s, kept until here, absorbs the detours
+                    # that peers homing across it force (seed 28: 2.9 m short with no reserve;
+                    # seeds 1-20: 2.5 s cost 0.4 point of Expl, 5 s cost 0.7 and circled more)
+                    # sharp corners (onto the leg home) are flown round: they cost the
+                    # plan's turn allowance (seed 64: a hairpin 40 m out left a vehicle 4.1 m short)
+                    left = self.tracker.length - self.tracker.s + \
+                        PlanSettings.from_params(p).turn_radius * self.tracker.corners_ahead()
+                    track_speed = min(track_speed, left / max(remaining, p.dt_s))
                 # G: the plan ends at the exit in time, so Algorithm 1 need not call the vehicle
                 # home before: it sees the exit as reached (T_danger 0, T_safe = T_margin).  A
                 # plan running late falls back to the exit's distance, and to Algorithm 1's homing.
                 home_dist = 0.0
-        if self.homing:         # the lawnmower goes home as configuration A does: exit terms at full weight
+        if self.homing or settle:   # the lawnmower goes home as configuration A does: exit terms at full weight
             bal = Balance(0.0, 1.0, 1.0)
         else:
             bearing = math.atan2(target_xy[1] - state[1], target_xy[0] - state[0])
