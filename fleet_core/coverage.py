@@ -276,7 +276,7 @@ def fleet_plans(positions: np.ndarray, exits: np.ndarray, remaining: float, st: 
     ``remaining`` the time left (s).  ``open_lanes(vertical, lanes)`` (optional) keeps only the
     lanes still worth flying (a replan in mid-mission); by default all are.  ``base``: the map so
     far, which the estimate of each choice starts from (an empty map by default); ``headings``
-    (n,) the vehicles' headings (rad), which the choice of each block's corner accounts for.  ``keep``: an
+    (n,) the vehicles' headings (rad), whose turns onto the legs the pieces' costs count.  ``keep``: an
     earlier plan's choice (its ``spacing_m`` and ``lanes_along``), kept instead of searched, so
     that a replan re-divides the same lanes rather than crossing the ones flown.
     """

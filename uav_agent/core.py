@@ -63,6 +63,7 @@ class AgentCore:
         self.tracker: PlanTracker | None = None        # configuration G: this vehicle's coverage plan
         self.plan_key = None                           # (live ids, their exits) the plan was made for
         self.plan_info: list[dict] = []                # what each (re)plan chose, with its tick
+        self.plan_settings = PlanSettings.from_params(p)
 
     def set_fleet_start(self, positions: np.ndarray, exits: np.ndarray, own: int | None = None) -> None:
         """Fix k_d from eq. 13 with every vehicle's start and every exit; in configuration L,
@@ -81,7 +82,7 @@ class AgentCore:
         After tick 0 only the lanes the map still shows open are planned (a lane is open while the
         mean level along it is below one half), over what has been explored already."""
         remaining = self.p.duration_s - tick * self.p.dt_s
-        st = PlanSettings.from_params(self.p)
+        st = self.plan_settings
         open_lanes, base = None, None
         if tick > 0:
             base = self.grid.G
@@ -200,7 +201,7 @@ class AgentCore:
                     # sharp corners (onto the leg home) are flown round: they cost the
                     # plan's turn allowance (seed 64: a hairpin 40 m out left a vehicle 4.1 m short)
                     left = self.tracker.length - self.tracker.s + \
-                        PlanSettings.from_params(p).turn_radius * self.tracker.corners_ahead()
+                        self.plan_settings.turn_radius * self.tracker.corners_ahead()
                     track_speed = min(track_speed, left / max(remaining, p.dt_s))
                 # G: the plan ends at the exit in time, so Algorithm 1 need not call the vehicle
                 # home before: it sees the exit as reached (T_danger 0, T_safe = T_margin).  A
