@@ -54,7 +54,7 @@
     g_track_weight: 1.0    # G: weight of the plan-tracking term (uav_agent.costs.evaluate), in units of its worst case over the horizon
     g_spacing_min_m: 6.0    # G: smallest lane spacing tried (the fastest half turn at 1 m/s shifts the vehicle about 5 m; the MPC widens it) [m]
     g_spacing_max_m: 9.0    # G: largest lane spacing tried [m]
-    g_reserve_s: 0.0    # G: time kept in reserve before the end when sizing a plan [s]
+    g_reserve_s: 2.5    # G: time a plan keeps in reserve for its final approach (sized to end this long before T_end, flown to end at T_end) [s]
     g_plan_speed_factor: 1.0    # G: the plan's speed as a share of e_cruise_speed (turns are flown slower)
     lawnmower_spacing_m: 5.0    # lane spacing of the lawnmower peer (about r_max: the swath of a straight pass) [m]
     lawnmower_lookahead_m: 5.0    # pure-pursuit look-ahead of the lawnmower peer [m]
