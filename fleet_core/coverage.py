@@ -230,29 +230,36 @@ def split_snake(path: np.ndarray, positions: np.ndarray, exits: np.ndarray, budg
     rows, cols = linear_sum_assignment(equal)
     order = np.empty(n, int)
     order[cols] = rows                      # piece b is flown by vehicle order[b]
-    length = sig[None, :] - sig[:, None]    # [a, c] -> the piece's length
+    # a piece [a, c] is no longer than the budget, so only cuts a within a band behind c are
+    # looked at: row j of the band is a = c - j (a quarter of the field's pairs on 78 m)
+    width = min(int(budget // step) + 2, k)
+    cut = np.arange(k)[None, :] - np.arange(width)[:, None]
+    inside = cut >= 0
+    cut = np.maximum(cut, 0)
+    length = sig[None, :] - sig[cut]        # [a, c] -> the piece's length
     reach = np.zeros(k)                     # most length covered by the pieces so far ending by each cut
     back = []
     for b in range(n):
         fwd, rev, home_fwd, home_rev = costs[order[b]]
-        forward = fwd[:, None] + length + home_fwd[None, :]
-        backward = rev[None, :] + length + home_rev[:, None]
-        ok = (length >= 0.0) & (np.minimum(forward, backward) <= budget)
-        value = np.where(ok, reach[:, None] + length, -np.inf)
-        first = np.argmax(value, axis=0)
-        best = value[first, np.arange(k)]
+        forward = fwd[cut] + length + home_fwd[None, :]
+        backward = rev[None, :] + length + home_rev[cut]
+        ok = inside & (np.minimum(forward, backward) <= budget)
+        value = np.where(ok, reach[cut] + length, -np.inf)
+        # the smallest a (the last band row) among equals, as a search over all a would give
+        row = width - 1 - np.argmax(value[::-1], axis=0)
+        best = value[row, np.arange(k)]
         used = best > reach                 # else the vehicle flies no piece and goes home
         here = np.where(used, best, reach)
         reach = np.maximum.accumulate(here)
         where = np.maximum.accumulate(np.where(here == reach, np.arange(k), 0))
-        back.append((first, used, where, forward <= backward))
+        back.append((row, used, where, forward <= backward))
     pieces = [None] * n
     c = int(back[-1][2][k - 1])
     for b in range(n - 1, -1, -1):
-        first, used, _, forwards = back[b]
-        a = int(first[c]) if used[c] else c
+        row, used, _, forwards = back[b]
+        a = c - int(row[c]) if used[c] else c
         if used[c]:
-            pieces[b] = (a, c, bool(forwards[a, c]))
+            pieces[b] = (a, c, bool(forwards[row[c], c]))
         if b:
             c = int(back[b - 1][2][a])
     paths: list[np.ndarray] = [None] * n
@@ -291,8 +298,12 @@ def fleet_plans(positions: np.ndarray, exits: np.ndarray, remaining: float, st: 
     # turns): the estimate counts only the share of each plan a vehicle gets through
     reach = PLAN_EFFICIENCY * st.plan_speed * max(remaining, 0.0)
     budget = st.plan_speed * max(remaining - st.reserve_s, 0.0)
+    tried = set()
     for spacing, vertical, thin in choices:
         lanes = lane_offsets(st.field, spacing)
+        if (len(lanes), vertical, thin) in tried:
+            continue                                # two spacings round to one set of lanes
+        tried.add((len(lanes), vertical, thin))
         actual = st.field / len(lanes)              # lanes are spread evenly over the field
         if open_lanes is not None:
             lanes = open_lanes(vertical, lanes)[::thin]

@@ -39,6 +39,13 @@ def predict_from_state(state: np.ndarray, p: MissionParams) -> np.ndarray:
     return np.column_stack([px, py])
 
 
+# the fleet's last coverage plan and what it was made from: agents that share a process (the
+# in-process fleet, uav_agent.group) make the same plan from the same inputs, and one of them
+# computing it spares the others 0.1-0.5 s each at tick 0 (the map is part of the key, so an
+# agent whose map differed would plan for itself)
+_LAST_FLEET_PLAN: tuple | None = None
+
+
 class AgentCore:
     """State and decisions of vehicle ``vehicle``; the node only feeds it messages."""
 
@@ -92,7 +99,15 @@ class AgentCore:
                 level = self.grid.G[:, cols].mean(axis=0) if vertical else self.grid.G[cols, :].mean(axis=1)
                 return np.asarray(lanes, float)[level < 0.5]
         keep = self.plan_info[-1] if self.plan_info else None
-        paths, info = fleet_plans(positions, exits_xy, remaining, st, open_lanes, base, keep, headings)
+        key = (tick, tuple(ids), np.asarray(positions, float).tobytes(), np.asarray(exits_xy, float).tobytes(),
+               None if headings is None else np.asarray(headings, float).tobytes(),
+               None if base is None else base.tobytes(), None if keep is None else repr(sorted(keep.items())), st)
+        global _LAST_FLEET_PLAN
+        if _LAST_FLEET_PLAN is not None and _LAST_FLEET_PLAN[0] == key:
+            paths, info = _LAST_FLEET_PLAN[1]
+        else:
+            paths, info = fleet_plans(positions, exits_xy, remaining, st, open_lanes, base, keep, headings)
+            _LAST_FLEET_PLAN = (key, (paths, info))
         self.tracker = PlanTracker(paths[ids.index(self.vehicle)])
         self.plan_info.append({"tick": tick, "vehicles": list(ids), **info})
 
@@ -207,7 +222,7 @@ class AgentCore:
                 # home before: it sees the exit as reached (T_danger 0, T_safe = T_margin).  A
                 # plan running late falls back to the exit's distance, and to Algorithm 1's homing.
                 home_dist = 0.0
-        if self.homing or settle:   # the lawnmower goes home as configuration A does: exit terms at full weight
+        if self.homing or settle:   # as configuration A: the exit terms at full weight (L going home, G settling)
             bal = Balance(0.0, 1.0, 1.0)
         else:
             bearing = math.atan2(target_xy[1] - state[1], target_xy[0] - state[0])
