@@ -142,11 +142,18 @@ class PlanSettings:
                             p.g_reserve_s, spacings, p.e_cruise_speed / (0.5 * p.omega_max))
 
 
-def _block_path(lanes: np.ndarray, vertical: bool, lo: float, hi: float, spacing: float,
-                reverse: bool, start_low: bool) -> np.ndarray:
-    """Waypoints of a block's lanes flown in order (reversed or not), starting at the low end or
-    the high end, each pair joined by a half circle of diameter ``spacing`` outside the lanes."""
-    order = lanes[::-1] if reverse else lanes
+def _angle(a, b):
+    """Absolute difference of headings (rad), in [0, pi]."""
+    return np.abs((np.asarray(a) - b + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def snake(lanes: np.ndarray, vertical: bool, spacing: float, field: float, start_low: bool) -> np.ndarray:
+    """Waypoints of the field's lanes flown one after the other, in the order of their offsets,
+    from the low end (``start_low``) or the high end of the first: one boustrophedon over the
+    whole field.  A lane runs from s/2 to ``field`` - s/2 (s = ``spacing``) and each pair is
+    joined by a half circle between them, beyond the end just reached."""
+    lo, hi = 0.5 * spacing, field - 0.5 * spacing
+    order = np.sort(np.asarray(lanes, float))
     pts = []
     low = start_low
     for k, c in enumerate(order):
@@ -162,18 +169,6 @@ def _block_path(lanes: np.ndarray, vertical: bool, lo: float, hi: float, spacing
         low = not low
     arr = np.array(pts, float)
     return arr if vertical else arr[:, ::-1]
-
-
-def _angle(a, b):
-    """Absolute difference of headings (rad), in [0, pi]."""
-    return np.abs((np.asarray(a) - b + np.pi) % (2.0 * np.pi) - np.pi)
-
-
-def snake(lanes: np.ndarray, vertical: bool, spacing: float, field: float, start_low: bool) -> np.ndarray:
-    """The field's lanes flown one after the other, in the order of their offsets, from the low
-    end (``start_low``) or the high end of the first: one boustrophedon over the whole field."""
-    return _block_path(np.sort(np.asarray(lanes, float)), vertical, 0.5 * spacing, field - 0.5 * spacing,
-                       spacing, False, start_low)
 
 
 def split_snake(path: np.ndarray, positions: np.ndarray, exits: np.ndarray, budget: float,
