@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import cells_per_side, f_expl, footprint_reach
+from .grid import ExplorationGrid
 
 TURN_POINTS = 9            # samples of each half-circle turn
 # The share of a plan's length that its vehicle flies in the plan's time, for the estimate that
@@ -47,22 +47,11 @@ def _grid_coverage(points: np.ndarray, field: float, d_grid: float, r_max: float
                    base: np.ndarray | None = None) -> float:
     """Expl (%) of a map that starts as ``base`` (empty by default) and sees a vehicle at each
     of ``points`` (N, 2)."""
-    n = cells_per_side(field, d_grid)
-    reach = footprint_reach(r_max, d_grid)
-    g = np.zeros(n * n) if base is None else np.array(base, float).reshape(-1)
-    if len(points):
-        pts = np.asarray(points, float)
-        cx = np.floor(pts[:, 0] / d_grid).astype(np.int64)
-        cy = np.floor(pts[:, 1] / d_grid).astype(np.int64)
-        offs = np.arange(-reach, reach + 1)
-        oc, orow = (a.ravel() for a in np.meshgrid(offs, offs))
-        cols = cx[:, None] + oc[None, :]
-        rows = cy[:, None] + orow[None, :]
-        inside = (cols >= 0) & (cols < n) & (rows >= 0) & (rows < n)
-        d = np.hypot((cols + 0.5) * d_grid - pts[:, 0:1], (rows + 0.5) * d_grid - pts[:, 1:2])
-        f = f_expl(d, r_max)
-        np.maximum.at(g, (rows * n + cols)[inside], f[inside])
-    return 100.0 * float(g.sum()) / (n * n)
+    grid = ExplorationGrid(field, d_grid, r_max)
+    if base is not None:
+        grid.G[:] = np.asarray(base, float).reshape(grid.n, grid.n)
+    grid.sweep(points)
+    return grid.coverage_pct()
 
 
 def lane_offsets(width: float, spacing: float) -> np.ndarray:
@@ -337,6 +326,11 @@ class PlanTracker:
     @property
     def length(self) -> float:
         return float(self.cum[-1])
+
+    @property
+    def left(self) -> float:
+        """Length (m) of the plan still ahead of the progress."""
+        return self.length - self.s
 
     def point(self, s: np.ndarray) -> np.ndarray:
         return _at(self.path, self.cum, np.clip(s, 0.0, self.length))

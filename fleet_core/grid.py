@@ -95,6 +95,21 @@ class ExplorationGrid:
         order = np.argsort(keys)
         return keys[order], vals[order]
 
+    def sweep(self, positions: np.ndarray) -> None:
+        """The §4.1 update for many positions at once (a whole path's samples), without the delta
+        :meth:`observe` returns: every position's footprint in one vectorised pass."""
+        pts = np.asarray(positions, float).reshape(-1, 2)
+        if not len(pts):
+            return
+        n, d = self.n, self.d_grid
+        offs = np.arange(-self._reach, self._reach + 1)
+        oc, orow = (a.ravel() for a in np.meshgrid(offs, offs))
+        cols = np.floor(pts[:, 0] / d).astype(np.int64)[:, None] + oc[None, :]
+        rows = np.floor(pts[:, 1] / d).astype(np.int64)[:, None] + orow[None, :]
+        inside = (cols >= 0) & (cols < n) & (rows >= 0) & (rows < n)
+        f = f_expl(np.hypot((cols + 0.5) * d - pts[:, 0:1], (rows + 0.5) * d - pts[:, 1:2]), self.r_max)
+        np.maximum.at(self.G.reshape(-1), (rows * n + cols)[inside], f[inside])
+
     def apply_delta(self, idx: np.ndarray, values: np.ndarray) -> None:
         """Merge another copy's delta: ``G = max(G, values)`` at ``idx``."""
         flat = self.G.reshape(-1)

@@ -117,16 +117,15 @@ class AgentCore:
         spent at a speed the vehicle holds (over one horizon, a vehicle 12 s early came in at
         0.5 m/s and circled 0.9 m off its exit)."""
         p = self.p
-        return self.tracker.length - self.tracker.s <= 2 * p.e_cruise_speed * p.dt_s * p.hp_steps
+        return self.tracker.left <= 2 * p.e_cruise_speed * p.dt_s * p.hp_steps
 
     def plan_on_time(self, remaining: float) -> bool:
         """Whether the rest of this vehicle's coverage plan, flown at the plan's speed, ends
         g_reserve_s before the mission does; on the final approach (:meth:`final_leg`), before
         the mission does: the reserve is kept for it, to be spent there."""
         p = self.p
-        left = self.tracker.length - self.tracker.s
         reserve = 0.0 if self.final_leg() else p.g_reserve_s
-        return left / (p.g_plan_speed_factor * p.e_cruise_speed) <= remaining - reserve
+        return self.tracker.left / (p.g_plan_speed_factor * p.e_cruise_speed) <= remaining - reserve
 
     def observe(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Own map update at the current position; returns the delta to publish."""
@@ -200,7 +199,7 @@ class AgentCore:
             # the final approach is tracked to the exit: handed to E 21 m out, a vehicle still
             # cruising (Algorithm 1 keeps C_expl up until T_danger) came in 10 s early at 0.55 m/s,
             # could not turn back at v_min and ended 1.8 m past its exit (seed 63)
-            tracking = self.tracker.length - self.tracker.s > p.e_cruise_speed * p.dt_s
+            tracking = self.tracker.left > p.e_cruise_speed * p.dt_s
             # a plan flown less than T_margin before the end: the vehicle holds its exit with the
             # exit terms at full weight, as A does (A's vehicles end within 1.0 m); handed to E,
             # one 9 s early went exploring and circled back 2.1 m off (seed 17)
@@ -215,8 +214,7 @@ class AgentCore:
                     # seeds 1-20: 2.5 s cost 0.4 point of Expl, 5 s cost 0.7 and circled more)
                     # sharp corners (onto the leg home) are flown round: they cost the
                     # plan's turn allowance (seed 64: a hairpin 40 m out left a vehicle 4.1 m short)
-                    left = self.tracker.length - self.tracker.s + \
-                        self.plan_settings.turn_radius * self.tracker.corners_ahead()
+                    left = self.tracker.left + self.plan_settings.turn_radius * self.tracker.corners_ahead()
                     track_speed = min(track_speed, left / max(remaining, p.dt_s))
                 # G: the plan ends at the exit in time, so Algorithm 1 need not call the vehicle
                 # home before: it sees the exit as reached (T_danger 0, T_safe = T_margin).  A
