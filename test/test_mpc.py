@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -92,3 +94,38 @@ def test_planner_steers_around_a_neighbour_on_its_line(params):
     sep = np.hypot(*(traj - other[0]).T)
     assert abs(sol.u[0, 1]) > 0.05                  # it turns now
     assert sep.min() > p.d_danger
+
+
+def test_the_buffered_sqp_call_returns_what_the_keyword_call_returns(params):
+    """SqpCall (CasADi's copy-free buffer) against the solver's documented keyword call, on problems
+    with and without neighbours, and a second planner built from the same graph.  Equal to round-off, not
+    bit for bit: each buffer has its own solver memory, whose history nudges the last bit (1.7e-18
+    seen here)."""
+    rng = np.random.default_rng(3)
+    planner = MpcPlanner(params)
+    other = MpcPlanner(dataclasses.replace(params, seed=params.seed + 1, duration_s=120.0))
+    assert other.local_objective is planner.local_objective         # the graph holds neither
+    p = params
+    lim = np.tile([p.dv_max, p.domega_max], p.hc_steps)
+    moved = 0
+    for _ in range(6):
+        prob = _random_problem(rng, p)
+        cands = candidate_inputs(prob.state, p)
+        costs, parts = evaluate(cands, prob, p, planner.w, with_parts=True)
+        b = int(np.argmin(costs))
+        par = planner._local_params(prob, parts["px"][b], parts["py"][b])
+        s = prob.state
+        lbg = np.tile([p.v_min - s[2], -p.omega_max - s[4]], p.hc_steps)
+        ubg = np.tile([p.v_max - s[2], p.omega_max - s[4]], p.hc_steps)
+        ref = np.asarray(planner._solver(x0=cands[b].ravel(), p=par, lbx=-lim, ubx=lim, lbg=lbg, ubg=ubg)["x"]).ravel()
+        moved += bool(np.abs(ref - cands[b].ravel()).max() > 1e-6)
+        np.testing.assert_allclose(planner._sqp(cands[b], par, s), ref, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(other._sqp(cands[b], par, s), ref, rtol=0.0, atol=1e-12)
+    assert moved >= 3                              # the solves did something to compare
+
+
+def test_planners_of_different_graphs_do_not_share_one(params):
+    base = MpcPlanner(params)
+    for change in ({"config": "E"}, {"hp_steps": 15}, {"n_vehicles": 6, "k_coll_norm": "fleet"}):
+        assert MpcPlanner(dataclasses.replace(params, **change)).local_objective is not base.local_objective
+    assert MpcPlanner(params)._solver is not base._solver           # a solver of its own

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
+import functools
 import os
 import sys
 import time
@@ -184,6 +186,165 @@ def select_cells(grid: np.ndarray, seed_px: np.ndarray, seed_py: np.ndarray, p: 
         cells[rows, 2] = gv[sel]
 
 
+# what a mission's scenario, allocation and timeouts are made of: none of it enters the local
+# solve's graph (checked by name against costs, hessian, dynamics, grid and this module)
+_NOT_IN_GRAPH = ("seed", "scenario", "scenario_draw", "duration_s", "n_exits", "exit_capacity", "exit_capacities",
+                 "allocation", "allocation_method", "realloc_period_s", "realloc_hysteresis", "partition_timeout_s",
+                 "startup_timeout_s", "peer_timeout_s", "sim_timeout_s", "realtime")
+
+
+def local_solver(p: MissionParams):
+    """The local solve for missions with parameters ``p``: (CasADi SQP solver, the objective J
+    as a plain function of (z, p), its assembled Hessian).
+
+    The symbolic graph (:func:`_local_graph`, 60 of the 100 ms a planner took to build) is
+    made once per process for every mission that differs only in what it does not hold (the
+    seed, the scenario, the allocation, the timeouts).  The solver itself is new for every
+    planner: qpOASES keeps state in the solver's memory from one solve to the next, which
+    moves the last bit of an answer (1.7e-18 seen), so a planner sharing a solver would no
+    longer repeat its own mission exactly.
+    """
+    ref = MissionParams()
+    nlp, opts, local_objective, objective_hessian = _local_graph(
+        dataclasses.replace(p, **{k: getattr(ref, k) for k in _NOT_IN_GRAPH}))
+    return ca.nlpsol("mpc", "sqpmethod", nlp, opts), local_objective, objective_hessian
+
+
+@functools.lru_cache(maxsize=8)
+def _local_graph(p: MissionParams):
+    """The local solve's problem for ``p``: (nlpsol's problem dict, its options, J as a plain
+    function of (z, p), J's assembled Hessian).  The graph holds only the parameters of the
+    problem's shape and weights; everything that changes per tick (state, map cells,
+    neighbours, balance) is a parameter of the solve."""
+    w = Weights.from_params(p)
+    hp, hc = p.hp_steps, p.hc_steps
+    z = ca.SX.sym("u", 2 * hc)
+    layout = param_layout(hp)
+    par = ca.SX.sym("p", sum(size for _, size in layout))
+    slot, i = {}, 0
+    for name, size in layout:
+        slot[name], i = par[i:i + size], i + size
+    st = slot["state"]
+    ex = slot["exit"]
+    radius = slot["ball"]
+    ref = ca.reshape(slot["ref"], hp, 2)
+    c_expl, c_mt, c_mf = ca.vertsplit(slot["balance"])
+    v_home = slot["v_home"]
+    term = slot["term"]
+    mask = slot["mask"].T
+    nom = ca.reshape(slot["nominal"], hp, 2)
+    oth = ca.reshape(slot["others"], MAX_NEIGHBOURS, 2 * hp)
+    cells = ca.reshape(slot["cells"], CELL_SLOTS * hp, 3)
+    u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
+    px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
+    PX = ca.horzcat(*px)
+    PY = ca.horzcat(*py)
+    V = ca.horzcat(*v)
+    OM = ca.horzcat(*om)
+    # eq. 5 (in E plus the barrier, at the reciprocal distance: costs.effective_path)
+    def dist_to_others(X, Y):
+        return ca.sqrt((ca.repmat(X, MAX_NEIGHBOURS, 1) - oth[:, :hp]) ** 2
+                       + (ca.repmat(Y, MAX_NEIGHBOURS, 1) - oth[:, hp:]) ** 2)
+    pen = collision_penalty(dist_to_others(PX, PY), p, CASADI)
+    if p.barrier_weight > 0.0:
+        pen = pen + barrier_penalty(dist_to_others(*effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)),
+                                    p, CASADI)
+    j_coll = w.coll * ca.sum2(ca.sum1(pen) * mask)
+    # eq. 7 on slots: CELL_SLOTS cells per step t, each one whose nearest seed point is at
+    # step t; since f_expl decreases with distance, max_t f(d_t) is f at the nearest
+    # point, which a local move can only shift to a neighbouring step.
+    q = None
+    for lag in (-1, 0, 1):
+        cols = [min(max(t + lag, 0), hp - 1) for t in range(hp)]
+        sx = ca.repmat(ca.horzcat(*[px[c] for c in cols]), CELL_SLOTS, 1)
+        sy = ca.repmat(ca.horzcat(*[py[c] for c in cols]), CELL_SLOTS, 1)
+        ql = (ca.vec(sx) - cells[:, 0]) ** 2 + (ca.vec(sy) - cells[:, 1]) ** 2 + 1e-9
+        q = ql if q is None else ca.fmin(q, ql)
+    # f_expl falls with distance, so the best of the three lags is f at the nearest one:
+    # one root and one cosine per cell instead of three (a third of the graph, same values)
+    best = ca.fmax(cells[:, 2], f_expl(ca.sqrt(q), p.r_max, CASADI))
+    j_expl = -w.expl * c_expl * ca.sum1(best - cells[:, 2])
+    # eq. 8-9
+    steps = ca.DM(np.arange(1, hp + 1)).T
+    j_mv = w.mv * ca.sum2((V - speed_reference(c_expl, p, v_home)) ** 2 * mask)
+    j_mom = w.momega * ca.sum2(OM**2 * mask)
+    j_mt = w.mt * c_mt * ca.sum2(smooth_norm(PX - ref[:, 0].T, PY - ref[:, 1].T, CASADI) * mask / steps)
+    pxf = ca.dot(PX.T, term)
+    pyf = ca.dot(PY.T, term)
+    j_mf = w.mf * c_mf * ball_distance(pxf - ex[0], pyf - ex[1], radius, CASADI)
+    trk = ca.reshape(slot["track"], hp, 2)
+    j_track = slot["track_w"] * ca.sum2(((PX - trk[:, 0].T) ** 2 + (PY - trk[:, 1].T) ** 2) * mask)
+    J = j_coll + j_expl + j_mv + j_mom + j_mt + j_mf + j_track
+    # cumulative speed / turn-rate changes, bounded per call (eq. 3)
+    g = []
+    for k in range(hc):
+        g.append(p.dt_s * ca.sum1(z[0:2 * (k + 1):2]))
+        g.append(p.dt_s * ca.sum1(z[1:2 * (k + 1):2]))
+    quiet = {"print_header": False, "print_iteration": False, "print_status": False,
+             "print_time": False, "error_on_fail": False}
+    # qpOASES solves these 4-variable QPs in ~20 us; QRQP took ~500 us each (measured)
+    # calc_lam_p: the parameters' multipliers are never read, and computing them cost 0.14 ms
+    # of the 1 ms a call takes (measured)
+    opts = dict(quiet, qpsol="qpoases", max_iter=MAX_SQP_ITER, convexify_strategy="eigen-clip",
+                qpsol_options={"printLevel": "none", "error_on_fail": False}, calc_lam_p=False)
+    # the same objective as a plain function, to check it against the numpy evaluator
+    local_objective = ca.Function("local_objective", [z, par], [J])
+    # its Hessian from per-point pieces (uav_agent.hessian), a third of the instructions of
+    # CasADi's own.  Both kernels use it: the SQP stops after 3 iterations, and round-off
+    # differences between two Hessians grew to 3e-3 in a few commands (measured), while with
+    # the same Hessian the kernels' commands are equal
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", len(g))
+    H = lagrangian_hessian(z, slot, (px, py, v, None, om), p, w, CELL_SLOTS, MAX_NEIGHBOURS)
+    objective_hessian = ca.Function("objective_hessian", [z, par], [H])
+    opts["hess_lag"] = ca.Function("hess_lag", [z, par, lam_f, lam_g], [lam_f * H],
+                                   ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    return {"x": z, "p": par, "f": J, "g": ca.vertcat(*g)}, opts, local_objective, objective_hessian
+
+
+class SqpCall:
+    """One call of the local solve through CasADi's copy-free buffer interface.
+
+    ``Function.buffer()`` (CasADi issue #2433) evaluates on numpy memory in place: the keyword
+    call converts six arguments to DM and six results back, 0.2 of its 0.77 ms (measured on
+    the quick-start mission's problems, calibration 15 ms), and the buffer returns the same
+    bits.  The box bounds on the input changes are constant; the cumulative-change bounds
+    (eq. 3) move with the state.
+    """
+
+    def __init__(self, solver, p: MissionParams):
+        self.p = p
+        self._buf, self._eval = solver.buffer()
+        self._in = {name: i for i, name in enumerate(solver.name_in())}
+        self._out = [np.zeros(solver.size1_out(i) * solver.size2_out(i)) for i in range(solver.n_out())]
+        self._x = self._out[solver.name_out().index("x")]
+        for i, res in enumerate(self._out):
+            self._buf.set_res(i, memoryview(res))
+        lim = np.tile([p.dv_max, p.domega_max], p.hc_steps)
+        self._lbg, self._ubg = np.zeros(2 * p.hc_steps), np.zeros(2 * p.hc_steps)
+        # the buffer keeps pointers: every array it reads lives as long as this object
+        self._fixed = {"lbx": -lim, "ubx": lim, "lam_x0": np.zeros(lim.size), "lam_g0": np.zeros(lim.size),
+                       "lbg": self._lbg, "ubg": self._ubg}
+        for name, arr in self._fixed.items():
+            self._buf.set_arg(self._in[name], memoryview(arr))
+
+    def __call__(self, u0: np.ndarray, par: np.ndarray, state: np.ndarray) -> np.ndarray | None:
+        """The SQP's answer (2 Hc,) from ``u0`` (Hc, 2) with parameters ``par``; None when
+        CasADi reports a failed evaluation."""
+        p = self.p
+        self._lbg[0::2] = p.v_min - state[2]
+        self._lbg[1::2] = -p.omega_max - state[4]
+        self._ubg[0::2] = p.v_max - state[2]
+        self._ubg[1::2] = p.omega_max - state[4]
+        x0 = np.ascontiguousarray(u0, dtype=float).ravel()
+        par = np.ascontiguousarray(par, dtype=float)
+        self._buf.set_arg(self._in["x0"], memoryview(x0))
+        self._buf.set_arg(self._in["p"], memoryview(par))
+        self._eval()
+        if self._buf.ret() != 0:
+            return None
+        return self._x.copy()
+
+
 def _numpy_scorer(prob: Problem, p: MissionParams, w: Weights):
     """The reference path's scorer for one problem (uav_agent.kernel.prepare's counterpart)."""
     return lambda u, with_parts=False: evaluate(u, prob, p, w, with_parts)
@@ -221,9 +382,11 @@ class MpcPlanner:
             raise ValueError(f"kernel {self.kernel!r}: expected numba or numpy")
         self._prev_u: np.ndarray | None = None
         self._solver = None
+        self.layout = param_layout(p.hp_steps)
         with _silenced_stdout():
             if p.mpc_refine:
-                self._solver = self._build_solver()
+                self._solver, self.local_objective, self.objective_hessian = local_solver(p)
+                self._sqp = SqpCall(self._solver, p)
             self._warm_up()
 
     def _warm_up(self) -> None:
@@ -238,91 +401,6 @@ class MpcPlanner:
         self._prev_u = None
 
     # -- local solve ---------------------------------------------------------------------
-    def _build_solver(self):
-        p, w = self.p, self.w
-        hp, hc = p.hp_steps, p.hc_steps
-        z = ca.SX.sym("u", 2 * hc)
-        self.layout = param_layout(hp)
-        par = ca.SX.sym("p", sum(size for _, size in self.layout))
-        slot, i = {}, 0
-        for name, size in self.layout:
-            slot[name], i = par[i:i + size], i + size
-        st = slot["state"]
-        ex = slot["exit"]
-        radius = slot["ball"]
-        ref = ca.reshape(slot["ref"], hp, 2)
-        c_expl, c_mt, c_mf = ca.vertsplit(slot["balance"])
-        v_home = slot["v_home"]
-        term = slot["term"]
-        mask = slot["mask"].T
-        nom = ca.reshape(slot["nominal"], hp, 2)
-        oth = ca.reshape(slot["others"], MAX_NEIGHBOURS, 2 * hp)
-        cells = ca.reshape(slot["cells"], CELL_SLOTS * hp, 3)
-        u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
-        px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
-        PX = ca.horzcat(*px)
-        PY = ca.horzcat(*py)
-        V = ca.horzcat(*v)
-        OM = ca.horzcat(*om)
-        # eq. 5 (in E plus the barrier, at the reciprocal distance: costs.effective_path)
-        def dist_to_others(X, Y):
-            return ca.sqrt((ca.repmat(X, MAX_NEIGHBOURS, 1) - oth[:, :hp]) ** 2
-                           + (ca.repmat(Y, MAX_NEIGHBOURS, 1) - oth[:, hp:]) ** 2)
-        pen = collision_penalty(dist_to_others(PX, PY), p, CASADI)
-        if p.barrier_weight > 0.0:
-            pen = pen + barrier_penalty(dist_to_others(*effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)),
-                                        p, CASADI)
-        j_coll = w.coll * ca.sum2(ca.sum1(pen) * mask)
-        # eq. 7 on slots: CELL_SLOTS cells per step t, each one whose nearest seed point is at
-        # step t; since f_expl decreases with distance, max_t f(d_t) is f at the nearest
-        # point, which a local move can only shift to a neighbouring step.
-        q = None
-        for lag in (-1, 0, 1):
-            cols = [min(max(t + lag, 0), hp - 1) for t in range(hp)]
-            sx = ca.repmat(ca.horzcat(*[px[c] for c in cols]), CELL_SLOTS, 1)
-            sy = ca.repmat(ca.horzcat(*[py[c] for c in cols]), CELL_SLOTS, 1)
-            ql = (ca.vec(sx) - cells[:, 0]) ** 2 + (ca.vec(sy) - cells[:, 1]) ** 2 + 1e-9
-            q = ql if q is None else ca.fmin(q, ql)
-        # f_expl falls with distance, so the best of the three lags is f at the nearest one:
-        # one root and one cosine per cell instead of three (a third of the graph, same values)
-        best = ca.fmax(cells[:, 2], f_expl(ca.sqrt(q), p.r_max, CASADI))
-        j_expl = -w.expl * c_expl * ca.sum1(best - cells[:, 2])
-        # eq. 8-9
-        steps = ca.DM(np.arange(1, hp + 1)).T
-        j_mv = w.mv * ca.sum2((V - speed_reference(c_expl, p, v_home)) ** 2 * mask)
-        j_mom = w.momega * ca.sum2(OM**2 * mask)
-        j_mt = w.mt * c_mt * ca.sum2(smooth_norm(PX - ref[:, 0].T, PY - ref[:, 1].T, CASADI) * mask / steps)
-        pxf = ca.dot(PX.T, term)
-        pyf = ca.dot(PY.T, term)
-        j_mf = w.mf * c_mf * ball_distance(pxf - ex[0], pyf - ex[1], radius, CASADI)
-        trk = ca.reshape(slot["track"], hp, 2)
-        j_track = slot["track_w"] * ca.sum2(((PX - trk[:, 0].T) ** 2 + (PY - trk[:, 1].T) ** 2) * mask)
-        J = j_coll + j_expl + j_mv + j_mom + j_mt + j_mf + j_track
-        # cumulative speed / turn-rate changes, bounded per call (eq. 3)
-        g = []
-        for k in range(hc):
-            g.append(p.dt_s * ca.sum1(z[0:2 * (k + 1):2]))
-            g.append(p.dt_s * ca.sum1(z[1:2 * (k + 1):2]))
-        quiet = {"print_header": False, "print_iteration": False, "print_status": False,
-                 "print_time": False, "error_on_fail": False}
-        # qpOASES solves these 4-variable QPs in ~20 us; QRQP took ~500 us each (measured)
-        # calc_lam_p: the parameters' multipliers are never read, and computing them cost 0.14 ms
-        # of the 1 ms a call takes (measured)
-        opts = dict(quiet, qpsol="qpoases", max_iter=MAX_SQP_ITER, convexify_strategy="eigen-clip",
-                    qpsol_options={"printLevel": "none", "error_on_fail": False}, calc_lam_p=False)
-        # the same objective as a plain function, to check it against the numpy evaluator
-        self.local_objective = ca.Function("local_objective", [z, par], [J])
-        # its Hessian from per-point pieces (uav_agent.hessian), a third of the instructions of
-        # CasADi's own.  Both kernels use it: the SQP stops after 3 iterations, and round-off
-        # differences between two Hessians grew to 3e-3 in a few commands (measured), while with
-        # the same Hessian the kernels' commands are equal
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", len(g))
-        H = lagrangian_hessian(z, slot, (px, py, v, None, om), p, w, CELL_SLOTS, MAX_NEIGHBOURS)
-        self.objective_hessian = ca.Function("objective_hessian", [z, par], [H])
-        opts["hess_lag"] = ca.Function("hess_lag", [z, par, lam_f, lam_g], [lam_f * H],
-                                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-        return ca.nlpsol("mpc", "sqpmethod", {"x": z, "p": par, "f": J, "g": ca.vertcat(*g)}, opts)
-
     def _local_params(self, prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray) -> np.ndarray:
         p = self.p
         hp = p.hp_steps
@@ -361,15 +439,8 @@ class MpcPlanner:
 
     def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py) -> np.ndarray | None:
         p = self.p
-        lbg, ubg = [], []
-        for _ in range(p.hc_steps):
-            lbg += [p.v_min - prob.state[2], -p.omega_max - prob.state[4]]
-            ubg += [p.v_max - prob.state[2], p.omega_max - prob.state[4]]
-        lim = np.tile([p.dv_max, p.domega_max], p.hc_steps)
-        res = self._solver(x0=u0.ravel(), p=self._local_params(prob, seed_px, seed_py),
-                           lbx=-lim, ubx=lim, lbg=np.array(lbg), ubg=np.array(ubg))
-        z = np.asarray(res["x"]).ravel()
-        if not np.all(np.isfinite(z)):
+        z = self._sqp(u0, self._local_params(prob, seed_px, seed_py), prob.state)
+        if z is None or not np.all(np.isfinite(z)):
             return None
         return self._project(z.reshape(p.hc_steps, 2), prob.state, p)
 
