@@ -8,6 +8,7 @@ MAX_DOMAIN_ID = 232
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 EXECUTOR_ENV = "FLEET_EXECUTOR"
 KERNEL_ENV = "FLEET_KERNEL"
+SQP_CODEGEN_ENV = "FLEET_SQP_CODEGEN"
 
 
 def check_domain(text: str | None) -> int | None:
@@ -64,4 +65,14 @@ def kernel_choice() -> str:
     choice = os.environ.get(KERNEL_ENV, "numba").strip().lower()
     if choice not in ("numba", "numpy"):
         raise ValueError(f"{KERNEL_ENV}={choice!r}: expected numba or numpy")
+    return choice
+
+
+def sqp_codegen_choice() -> str:
+    """``$FLEET_SQP_CODEGEN`` checked: ``auto`` (the default: with the numba kernel, the SQP's
+    derivatives run as compiled C once this machine has built them, ``uav_agent.sqp_code``) or
+    ``off`` (CasADi's virtual machine only); ValueError otherwise."""
+    choice = os.environ.get(SQP_CODEGEN_ENV, "auto").strip().lower()
+    if choice not in ("auto", "off"):
+        raise ValueError(f"{SQP_CODEGEN_ENV}={choice!r}: expected auto or off")
     return choice

@@ -201,13 +201,21 @@ def inprocess_child(values: dict, out_dir: str, domain: int) -> dict:
             "lost_vehicles": len(s["lost_vehicles"])}
 
 
-def micro_child(mission_dir: str, kernels: tuple[str, ...] = ("numpy", "numba")) -> dict:
-    """Re-plan every tick of every vehicle of a recorded mission with AgentCore, on one CPU, once
-    per kernel (uav_agent.mpc.MpcPlanner): each vehicle has one core per kernel, fed the same
-    inputs, and every tick the kernels take turns to go first, so both see the same machine.
+# what the micro benchmark replays with: (name, scoring kernel, SQP derivatives) -- the numpy
+# reference path, the kernel path as configured ($FLEET_SQP_CODEGEN), and the kernel path on
+# CasADi's virtual machine (what the compiled derivatives gain; left out when they are off)
+MICRO_VARIANTS = (("numpy", "numpy", "off"), ("numba", "numba", None), ("numba-vm", "numba", "off"))
 
-    Per kernel: the solve times and how many replayed commands equal the recorded ones (1e-6);
-    across kernels: the largest difference between their commands on any vehicle-step.
+
+def micro_child(mission_dir: str, variants: tuple = MICRO_VARIANTS) -> dict:
+    """Re-plan every tick of every vehicle of a recorded mission with AgentCore, on one CPU, once
+    per variant (name, kernel, codegen of uav_agent.mpc.MpcPlanner): each vehicle has one core
+    per variant, fed the same inputs, and every tick the variants take turns to go first, so all
+    see the same machine.
+
+    Per variant: the solve times, what evaluated the SQP's derivatives, and how many replayed
+    commands equal the recorded ones (1e-6); across variants: the largest difference between
+    their commands on any vehicle-step.
     """
     import numpy as np
 
@@ -237,10 +245,15 @@ def micro_child(mission_dir: str, kernels: tuple[str, ...] = ("numpy", "numba"))
         plans[st["vehicle"]] = {int(k): np.array(xy) for k, xy in st["plans"]}
     n_ticks = min(int(summary["ticks"]), p.n_ticks)
     hp = p.hp_steps
-    out = {k: {"solve_ms": [], "solve_cpu_ms": [], "commands_reproduced": 0} for k in kernels}
+    cores = {name: AgentCore(p, 0, kernel=k, codegen=c) for name, k, c in variants}
+    if cores.get("numba") is not None and cores["numba"].planner.sqp_code != "c":
+        variants = tuple(v for v in variants if v[0] != "numba-vm")      # the same as "numba"
+    kernels = tuple(v[0] for v in variants)
+    out = {k: {"solve_ms": [], "solve_cpu_ms": [], "commands_reproduced": 0, "sqp_code": cores[k].planner.sqp_code}
+           for k in kernels}
     solved, worst = 0, 0.0
     for i in range(p.n_vehicles):
-        cores = {k: AgentCore(p, i, kernel=k) for k in kernels}
+        cores = {name: AgentCore(p, i, kernel=k, codegen=c) for name, k, c in variants}
         start = np.array([state[(0, j)][:2] for j in live[0]])
         for core in cores.values():
             core.set_fleet_start(start, exits)
@@ -272,7 +285,7 @@ def micro_child(mission_dir: str, kernels: tuple[str, ...] = ("numpy", "numba"))
             mates = sorted(j for j in live[k] if exit_at.get((k, j)) == e)
             positions = [state[(k, i)][:2] if j == i else pos_now.get(j) for j in mates]
             others = np.array(others).reshape(-1, hp, 2)
-            order = kernels if k % 2 == 0 else kernels[::-1]
+            order = kernels[k % len(kernels):] + kernels[:k % len(kernels)]
             u0 = {}
             for name in order:
                 core = cores[name]
@@ -285,6 +298,24 @@ def micro_child(mission_dir: str, kernels: tuple[str, ...] = ("numpy", "numba"))
             out[name]["solve_ms"] += core.solve_ms
             out[name]["solve_cpu_ms"] += core.solve_cpu_ms
     return {"cpu": cpu, "vehicle_steps": solved, "kernels": out, "max_command_difference": worst}
+
+
+SQP_CODE = {"c": "compiled C", "vm": "CasADi VM", "none": "none"}
+
+
+def sqp_child(values: dict) -> dict:
+    """The compiled SQP derivatives of the missions' graph (uav_agent.sqp_code), built now when
+    missing, so that every planner of the benchmark finds them: what was done, in what time."""
+    from fleet_cli.ros_env import sqp_codegen_choice
+    from fleet_core.params import MissionParams
+    from uav_agent.mpc import sqp_library
+    if sqp_codegen_choice() == "off":
+        return {"state": "off"}
+    lib = sqp_library(MissionParams(**values))
+    if lib is None:
+        return {"state": "no C compiler"}
+    seconds = lib.build_now()
+    return {"state": "built" if seconds else "cached", "compile_s": seconds, "path": str(lib.path)}
 
 
 def in_child(fn, *args):
@@ -476,16 +507,21 @@ def bench_micro(micro_source: Path, report: dict) -> None:
     for name, k in mc["kernels"].items():
         report["micro"]["kernels"][name] = {"solve": solve_block(k["solve_ms"], k["solve_cpu_ms"]),
                                             "commands_reproduced": k["commands_reproduced"]}
-        print(stats_line(f"kernel {name} on CPU {mc['cpu']}", k["solve_ms"], k["solve_cpu_ms"]))
+        report["micro"]["kernels"][name]["sqp_code"] = k["sqp_code"]
+        print(stats_line(f"{name} (SQP {SQP_CODE[k['sqp_code']]}) on CPU {mc['cpu']}", k["solve_ms"],
+                         k["solve_cpu_ms"]))
         print(f"    replayed commands equal to the recorded ones (1e-6): {k['commands_reproduced']} of "
               f"{mc['vehicle_steps']}")
-    names = list(mc["kernels"])
-    if len(names) == 2:
-        base, new = (percentiles(mc["kernels"][n]["solve_cpu_ms"]) for n in names)
-        ratio = base["median"] / new["median"] if new["median"] else None
+    med = {n: percentiles(k["solve_cpu_ms"]) for n, k in mc["kernels"].items()}
+    if "numpy" in med and "numba" in med and med["numba"]["median"]:
+        new = med["numba"]
+        ratio = med["numpy"]["median"] / new["median"]
         report["micro"]["cpu_median_ratio"] = ratio
-        print(f"  CPU median {names[0]} / {names[1]}: {_f(ratio)}x;  {names[1]} p99 / median: "
-              f"{_f(new['p99'] / new['median'] if new['median'] else None)}")
+        line = f"  CPU median numpy / numba: {_f(ratio)}x"
+        if "numba-vm" in med:
+            report["micro"]["compiled_sqp_ratio"] = med["numba-vm"]["median"] / new["median"]
+            line += f";  numba-vm / numba: {_f(report['micro']['compiled_sqp_ratio'])}x"
+        print(f"{line};  numba p99 / median: {_f(new['p99'] / new['median'])}")
     print(f"  largest difference between the kernels' commands: {mc['max_command_difference']:.2e}")
 
 
@@ -496,6 +532,15 @@ def run_all(a, plan: dict, report: dict, tmp: Path, prog: str) -> int:
           f"missions in {tmp}", flush=True)
     report["machine"]["calibration"] = calibration()
     print(calibration_line(report["machine"]["calibration"]), flush=True)
+    from fleet_core.params import MissionParams
+    fleet_p = plan["fleet"] or MissionParams()
+    sqp = in_child(sqp_child, {"config": fleet_p.config, "n_vehicles": fleet_p.n_vehicles})
+    report["sqp_code"] = sqp
+    print({"off": "SQP derivatives: CasADi VM ($FLEET_SQP_CODEGEN=off)",
+           "no C compiler": "SQP derivatives: CasADi VM (no C compiler)",
+           "built": f"SQP derivatives: compiled C, built now in {sqp.get('compile_s', 0):.1f} s ({sqp.get('path')})",
+           "cached": f"SQP derivatives: compiled C, from this machine's cache ({sqp.get('path')})"}[sqp["state"]],
+          flush=True)
     if plan["fleet"] is not None:
         try:
             micro_source = bench_fleet(plan["fleet"], tmp, domain, report)

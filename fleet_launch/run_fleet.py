@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from fleet_cli.args import OneLineParser, fail, prog_name
-from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice
+from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, sqp_codegen_choice
 from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
 from fleet_results.figure import plot_mission
@@ -212,6 +212,7 @@ def main(argv=None) -> int:
         check_domain(os.environ.get("ROS_DOMAIN_ID"))
         executor_choice()              # the same checks every node makes, once, before any starts
         kernel_choice()
+        sqp_codegen_choice()
         if (a.record or a.rviz) and not sim_here:
             raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
         per_process = agents_per_process(a.agents_per_process, len(agent_ids))

@@ -11,6 +11,10 @@ if str(ROOT) not in sys.path:
 
 # DDS stays on this machine unless the user asked otherwise
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# no background compiles of the SQP's derivatives (uav_agent.sqp_code) under the tests: the suite
+# builds planners of a dozen graphs, and 12 s of compiler per graph would compete with missions
+# whose timeouts are a second; test_sqp_code builds and checks the compiled path itself
+os.environ.setdefault("FLEET_SQP_CODEGEN", "off")
 
 _counter = itertools.count()
 TIERS = ("unit", "ros", "system")
@@ -97,3 +101,25 @@ def run_inprocess():
     collecting the suite (``-m unit`` included) never imports rclpy."""
     from fleet_launch.inprocess import run_inprocess as run
     return run
+
+
+@pytest.fixture(scope="session")
+def compiled_cache(tmp_path_factory):
+    """A cache holding the compiled library of Table 2's graph (built once, about 12 s)."""
+    from fleet_core.params import MissionParams
+    from uav_agent import mpc, sqp_code
+    if sqp_code.compiler() is None:
+        pytest.skip("no C compiler: the VM is all there is")
+    path = tmp_path_factory.mktemp("sqp_cache")
+    old = os.environ.get(sqp_code.CACHE_ENV)
+    os.environ[sqp_code.CACHE_ENV] = str(path)
+    mpc._LIBRARIES.clear()
+    lib = mpc.sqp_library(MissionParams())
+    assert not lib.ready()
+    assert lib.build_now() > 0.0
+    yield path
+    mpc._LIBRARIES.clear()
+    if old is None:
+        os.environ.pop(sqp_code.CACHE_ENV, None)
+    else:
+        os.environ[sqp_code.CACHE_ENV] = old

@@ -228,7 +228,9 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert row["realtime_factor"] == pytest.approx(5 / row["loop_s"])
     micro = rep["micro"]
     assert micro["source"] == "fleet" and micro["vehicle_steps"] == 2 * 10
-    assert set(micro["kernels"]) == {"numpy", "numba"}
+    # the tests run with FLEET_SQP_CODEGEN=off: no compiled variant to set beside the VM
+    assert set(micro["kernels"]) == {"numpy", "numba"} and rep["sqp_code"] == {"state": "off"}
+    assert {k["sqp_code"] for k in micro["kernels"].values()} == {"vm"}
     for kernel in micro["kernels"].values():
         assert kernel["solve"]["vehicle_steps"] == 2 * 10 and kernel["solve"]["cpu_ms"]["median"] > 0
         # the replay is fed exactly what the nodes had: it gives back every recorded command

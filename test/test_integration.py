@@ -131,3 +131,18 @@ def test_a_shared_reader_gives_every_agent_the_same_map_and_plans(ros_domain, tm
         expect.observe(np.column_stack([cols["x"][keep], cols["y"][keep]]))
         np.testing.assert_array_equal(G, expect.G)
 
+
+
+def test_the_compiled_sqp_flies_the_mission_of_the_virtual_machine(ros_domain, tmp_path, run_inprocess,
+                                                                  compiled_cache, monkeypatch):
+    """Agents whose SQP derivatives run as compiled C (uav_agent.sqp_code) fly the mission of
+    agents on CasADi's virtual machine, byte for byte, and say which they used."""
+    import json
+    p = MissionParams(config="C", n_vehicles=3, duration_s=60.0, seed=4)
+    for code in ("auto", "off"):
+        monkeypatch.setenv("FLEET_SQP_CODEGEN", code)
+        s = run_inprocess(p, out_dir=str(tmp_path / code), domain_id=ros_domain)
+        assert s["ticks"] == 60 and not s["interrupted"]
+        used = {json.loads((tmp_path / code / f"agent_{i}.json").read_text())["sqp_code"] for i in range(3)}
+        assert used == {"c" if code == "auto" else "vm"}
+    assert (tmp_path / "auto" / "trajectories.csv").read_text() == (tmp_path / "off" / "trajectories.csv").read_text()

@@ -49,13 +49,14 @@ _LAST_FLEET_PLAN: tuple | None = None
 class AgentCore:
     """State and decisions of vehicle ``vehicle``; the node only feeds it messages."""
 
-    def __init__(self, p: MissionParams, vehicle: int, kernel: str | None = None):
-        """``kernel``: what scores the MPC's candidates (uav_agent.mpc.MpcPlanner), default
-        ``$FLEET_KERNEL``."""
+    def __init__(self, p: MissionParams, vehicle: int, kernel: str | None = None, codegen: str | None = None):
+        """``kernel``: what scores the MPC's candidates, ``codegen``: whether its SQP may use
+        compiled derivatives (uav_agent.mpc.MpcPlanner), defaults ``$FLEET_KERNEL`` and
+        ``$FLEET_SQP_CODEGEN``."""
         self.p = p
         self.vehicle = vehicle
         self.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
-        self.planner = MpcPlanner(p, kernel)
+        self.planner = MpcPlanner(p, kernel, codegen)
         self.kd: float | None = None
         self.di_rows: DoubleIntegratorRows | None = None
         self.solve_ms: list[float] = []

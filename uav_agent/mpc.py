@@ -32,13 +32,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from fleet_cli.ros_env import kernel_choice
+from fleet_cli.ros_env import kernel_choice, sqp_codegen_choice
 from fleet_core.dynamics import feasible_interval, rollout
 from fleet_core.grid import cells_per_side, f_expl
 from fleet_core.params import MissionParams
 
 from .costs import Problem, Weights, ball_distance, barrier_penalty, collision_penalty, \
     effective_path, evaluate, home_speed, reference_path, smooth_norm, speed_reference, step_mask, terminal_step
+from . import sqp_code
 from .hessian import lagrangian_hessian
 
 
@@ -193,21 +194,57 @@ _NOT_IN_GRAPH = ("seed", "scenario", "scenario_draw", "duration_s", "n_exits", "
                  "startup_timeout_s", "peer_timeout_s", "sim_timeout_s", "realtime")
 
 
-def local_solver(p: MissionParams):
+def local_solver(p: MissionParams, compiled: bool = False):
     """The local solve for missions with parameters ``p``: (CasADi SQP solver, the objective J
-    as a plain function of (z, p), its assembled Hessian).
+    as a plain function of (z, p), its assembled Hessian, ``"c"`` or ``"vm"``: what evaluates
+    the solver's derivatives).
 
     The symbolic graph (:func:`_local_graph`, 60 of the 100 ms a planner took to build) is
     made once per process for every mission that differs only in what it does not hold (the
     seed, the scenario, the allocation, the timeouts).  The solver itself is new for every
     planner: qpOASES keeps state in the solver's memory from one solve to the next, which
     moves the last bit of an answer (1.7e-18 seen), so a planner sharing a solver would no
-    longer repeat its own mission exactly.
+    longer repeat its own mission exactly.  With ``compiled``, the derivatives are the
+    machine's compiled library of this graph (uav_agent.sqp_code) once it exists; a missing one
+    is built in the background for the planners that come after.
     """
+    key = _graph_key(p)
+    nlp, opts, local_objective, objective_hessian = _local_graph(key)
+    solver = ca.nlpsol("mpc", "sqpmethod", nlp, opts)
+    code = "vm"
+    if compiled:
+        lib = _library(key, solver)
+        if lib is not None and lib.ready():
+            solver = ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()})
+            code = "c"
+        elif lib is not None:
+            lib.build_in_background()
+    return solver, local_objective, objective_hessian, code
+
+
+def _graph_key(p: MissionParams) -> MissionParams:
+    """``p`` with what the graph does not hold set to the defaults: equal keys, equal graphs."""
     ref = MissionParams()
-    nlp, opts, local_objective, objective_hessian = _local_graph(
-        dataclasses.replace(p, **{k: getattr(ref, k) for k in _NOT_IN_GRAPH}))
-    return ca.nlpsol("mpc", "sqpmethod", nlp, opts), local_objective, objective_hessian
+    return dataclasses.replace(p, **{k: getattr(ref, k) for k in _NOT_IN_GRAPH})
+
+
+# per process: each graph's compiled library (uav_agent.sqp_code.Library), None without a compiler
+_LIBRARIES: dict = {}
+
+
+def _library(key: MissionParams, solver):
+    if key not in _LIBRARIES:
+        cc = sqp_code.compiler()
+        _LIBRARIES[key] = None if cc is None else sqp_code.Library(solver, cc)
+    return _LIBRARIES[key]
+
+
+def sqp_library(p: MissionParams):
+    """The compiled library of ``p``'s graph (:class:`uav_agent.sqp_code.Library`, maybe not built
+    yet), or None without a C compiler: what a benchmark or a test builds before it measures."""
+    key = _graph_key(p)
+    nlp, opts, _, _ = _local_graph(key)
+    return _library(key, ca.nlpsol("mpc", "sqpmethod", nlp, opts))
 
 
 @functools.lru_cache(maxsize=8)
@@ -365,9 +402,12 @@ class Solution:
 class MpcPlanner:
     """One vehicle's MPC (paper §2.3): minimise eq. 12 over U in U^Hc."""
 
-    def __init__(self, p: MissionParams, kernel: str | None = None):
+    def __init__(self, p: MissionParams, kernel: str | None = None, codegen: str | None = None):
         """``kernel``: ``numba`` (uav_agent.kernel) or ``numpy`` (costs.evaluate, the reference)
-        scores the candidates; default ``$FLEET_KERNEL`` (fleet_cli.ros_env.kernel_choice)."""
+        scores the candidates; default ``$FLEET_KERNEL`` (fleet_cli.ros_env.kernel_choice).
+        ``codegen``: ``auto`` (the numba kernel's SQP evaluates its derivatives as the compiled C
+        of uav_agent.sqp_code once this machine has it) or ``off``; default
+        ``$FLEET_SQP_CODEGEN``.  The numpy path always stays on CasADi's virtual machine."""
         self.p = p
         self.w = Weights.from_params(p)
         self.kernel = kernel_choice() if kernel is None else kernel
@@ -382,10 +422,12 @@ class MpcPlanner:
             raise ValueError(f"kernel {self.kernel!r}: expected numba or numpy")
         self._prev_u: np.ndarray | None = None
         self._solver = None
+        self.sqp_code = "none"                 # no local solve (mpc_refine off)
         self.layout = param_layout(p.hp_steps)
         with _silenced_stdout():
             if p.mpc_refine:
-                self._solver, self.local_objective, self.objective_hessian = local_solver(p)
+                self._solver, self.local_objective, self.objective_hessian, self.sqp_code = local_solver(
+                    p, compiled=self.kernel == "numba" and (codegen or sqp_codegen_choice()) == "auto")
                 self._sqp = SqpCall(self._solver, p)
             self._warm_up()
 

@@ -1,0 +1,111 @@
+"""The SQP's derivatives as compiled C (uav_agent.sqp_code) against CasADi's virtual machine."""
+import os
+import time
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from fleet_core.params import MissionParams
+from uav_agent import mpc, sqp_code
+
+from test_kernel import _problems
+
+pytestmark = [pytest.mark.unit,
+              pytest.mark.skipif(sqp_code.compiler() is None, reason="no C compiler: the VM is all there is")]
+
+
+def test_the_compiled_derivatives_are_the_virtual_machines_bit_for_bit(compiled_cache):
+    p = MissionParams()
+    lib = mpc.sqp_library(p)
+    vm, _, _, code = mpc.local_solver(p, compiled=False)
+    assert code == "vm" and lib.ready()
+    ext = lib.options()
+    planner = mpc.MpcPlanner(p, "numba", "off")
+    rng = np.random.default_rng(1)
+    for prob in _problems(p, 12, seed=5):
+        z = rng.uniform(-0.1, 0.1, 2 * p.hc_steps)
+        seed_path = mpc.candidate_inputs(prob.state, p)[0]
+        _, parts = planner._prepare(prob, p, planner.w)(seed_path[None], with_parts=True)
+        par = planner._local_params(prob, parts["px"][0], parts["py"][0])
+        for option, internal in (("jac_fg", "nlp_jac_fg"), ("hess_lag", "nlp_hess_l")):
+            args = [z, par] + ([1.0, np.zeros(2 * p.hc_steps)] if option == "hess_lag" else [])
+            want = vm.get_function(internal)(*args)
+            got = ext[option](*args)
+            for a, b in zip(want if isinstance(want, tuple) else [want], got if isinstance(got, tuple) else [got]):
+                np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+
+
+def test_a_planner_with_the_compiled_derivatives_plans_exactly_as_on_the_vm(compiled_cache):
+    """The same sequence of ticks (the previous answer seeds the next) through both planners:
+    equal inputs, costs and predicted paths, to the last bit."""
+    p = MissionParams()
+    fast, slow = mpc.MpcPlanner(p, "numba", "auto"), mpc.MpcPlanner(p, "numba", "off")
+    assert (fast.sqp_code, slow.sqp_code) == ("c", "vm")
+    assert mpc.MpcPlanner(p, "numpy", "auto").sqp_code == "vm"        # the reference path stays
+    refined = 0
+    for prob in _problems(p, 30, seed=9):
+        a, b = fast.solve(prob), slow.solve(prob)
+        np.testing.assert_array_equal(a.u, b.u)
+        np.testing.assert_array_equal(a.states, b.states)
+        assert a.cost == b.cost
+        refined += a.refined
+    assert refined >= 10                      # the local solve did the work being compared
+
+
+def _toy_solver():
+    x, q = ca.SX.sym("x", 2), ca.SX.sym("q")
+    nlp = {"x": x, "p": q, "f": (x[0] - q) ** 2 + ca.sin(x[1]) ** 2, "g": x[0] + x[1]}
+    return ca.nlpsol("toy", "sqpmethod", nlp, {"print_header": False, "print_iteration": False,
+                                                "print_status": False, "print_time": False, "qpsol": "qpoases",
+                                                "qpsol_options": {"printLevel": "none"}})
+
+
+def test_a_missing_library_is_built_in_the_background_once(tmp_path, monkeypatch):
+    monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path))
+    lib = sqp_code.Library(_toy_solver(), sqp_code.compiler())
+    assert lib.path.parent == tmp_path and not lib.ready()
+    assert lib.build_in_background()
+    assert not lib.build_in_background()              # the first build holds the lock
+    deadline = time.monotonic() + 60.0
+    while not lib.ready() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert lib.ready()
+    while lib.path.with_suffix(".lock").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sorted(f.name for f in tmp_path.iterdir()) == [lib.path.name]     # no source, temp or lock left
+    assert set(lib.options()) == {"jac_fg", "hess_lag"}
+    assert not lib.build_in_background()              # nothing to do
+
+
+def test_a_stale_lock_does_not_block_the_build_for_ever(tmp_path, monkeypatch):
+    monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path))
+    lib = sqp_code.Library(_toy_solver(), sqp_code.compiler())
+    lock = lib.path.with_suffix(".lock")
+    lock.touch()
+    assert not lib.build_in_background()              # a build under way (a fresh lock)
+    old = time.time() - sqp_code.STALE_LOCK_S - 1.0
+    os.utime(lock, (old, old))
+    assert lib.build_in_background()                  # its compiler died: start another
+    deadline = time.monotonic() + 60.0
+    while not lib.ready() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert lib.ready()
+
+
+def test_no_compiler_means_the_virtual_machine(monkeypatch, tmp_path):
+    monkeypatch.setenv("CC", str(tmp_path / "no_such_cc"))
+    monkeypatch.setattr(mpc, "_LIBRARIES", {})
+    assert sqp_code.compiler() is None
+    p = MissionParams(hp_steps=12)
+    assert mpc.MpcPlanner(p, "numba", "auto").sqp_code == "vm"
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_environment_switch_is_checked(monkeypatch):
+    from fleet_cli.ros_env import sqp_codegen_choice
+    monkeypatch.setenv("FLEET_SQP_CODEGEN", "Off ")
+    assert sqp_codegen_choice() == "off"
+    monkeypatch.setenv("FLEET_SQP_CODEGEN", "always")
+    with pytest.raises(ValueError, match="FLEET_SQP_CODEGEN='always': expected auto or off"):
+        sqp_codegen_choice()

@@ -1,0 +1,132 @@
+"""The local solve's derivatives as compiled C: CasADi-generated code, built once per machine.
+
+CasADi's SQP (uav_agent.mpc) spends most of a call evaluating its derivative functions on
+CasADi's virtual machine: per iteration ``nlp_jac_fg`` (the objective's gradient and the
+constraints' Jacobian, 24 000 instructions) and ``nlp_hess_l`` (the assembled Hessian of
+uav_agent.hessian, 35 000).  The same functions generated as C by ``casadi.CodeGenerator`` and
+compiled with ``-O1`` run 3-4x faster (54 -> 17 us and 84 -> 21 us, measured with calibration
+15 ms) and return the same bits: the generated code performs the virtual machine's operations in
+its order with the same libm, so a solve with them gives the same answer to the last bit.  They
+are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options; its objective and
+constraint evaluation (``nlp_fg``, 10 000 instructions) stays on the VM, since sqpmethod rebuilds
+the objective's derivatives from whatever it is given as the problem.
+
+A library is named by a hash of its source, the CasADi version, the compiler and its flags, and
+kept under :func:`cache_dir`.  Compiling takes about 12 s (``-O1``; ``-O2`` took 26 s for no
+more speed, ``-O0`` 4 s for 1.5x), so a planner never waits for it: a missing library is built in
+the background by a detached, niced compiler (one per library, under a lock file) and used by
+the planners built after it is in place; until then the VM evaluates, with the same results.
+
+``$FLEET_SQP_CODEGEN`` (fleet_cli.ros_env.sqp_codegen_choice) turns this off (``off``: the VM
+only); without a C compiler (``$CC``, else ``cc``) it is off by itself.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import casadi as ca
+
+CACHE_ENV = "FLEET_SQP_CACHE"
+# sqpmethod's names of its derivative functions, with the option that replaces each
+FUNCTIONS = (("nlp_jac_fg", "jac_fg"), ("nlp_hess_l", "hess_lag"))
+FLAGS = ("-O1", "-shared", "-fPIC")
+# a lock older than this belongs to a compiler that died: the next planner starts another
+STALE_LOCK_S = 600.0
+COMPILE_TIMEOUT_S = 600.0
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries live: ``$FLEET_SQP_CACHE``, else ``$XDG_CACHE_HOME`` (or
+    ``~/.cache``) ``/uav_fleet_explore/sqp``."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "uav_fleet_explore" / "sqp"
+
+
+def compiler() -> str | None:
+    """The C compiler's path (``$CC``, else ``cc``), or None when there is none."""
+    return shutil.which(os.environ.get("CC") or "cc")
+
+
+class Library:
+    """The compiled derivatives of one solver graph: its source, and where it is (to be) built."""
+
+    def __init__(self, solver: ca.Function, cc: str):
+        gen = ca.CodeGenerator("fleet_sqp", {"with_header": False})
+        self.names = {}
+        for internal, option in FUNCTIONS:
+            fn = solver.get_function(internal)
+            gen.add(fn)
+            self.names[option] = fn.name()
+        self.source = gen.dump()
+        self.cc = cc
+        digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, self.source]).encode()).hexdigest()
+        self.path = cache_dir() / f"sqp_{digest[:24]}.so"
+
+    def ready(self) -> bool:
+        return self.path.is_file()
+
+    def options(self) -> dict:
+        """sqpmethod's options that take the compiled functions (the library must exist)."""
+        return {option: ca.external(name, str(self.path)) for option, name in self.names.items()}
+
+    def _lock(self) -> bool:
+        """Take the build lock (False while another live build holds it)."""
+        lock = self.path.with_suffix(".lock")
+        for _ in range(2):
+            try:
+                os.close(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                return True
+            except FileExistsError:
+                try:
+                    if time.time() - lock.stat().st_mtime < STALE_LOCK_S:
+                        return False
+                    lock.unlink()
+                except FileNotFoundError:
+                    pass
+        return False
+
+    def _command(self) -> tuple[list[str], Path]:
+        src = self.path.with_suffix(f".{os.getpid()}.c")
+        src.write_text(self.source)
+        tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
+        return [self.cc, *FLAGS, "-o", str(tmp), str(src)], src
+
+    def build_in_background(self) -> bool:
+        """Start a detached, niced compile unless one is running; False when none was started."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.ready() or not self._lock():
+            return False
+        cmd, src = self._command()
+        tmp, lock = cmd[cmd.index("-o") + 1], self.path.with_suffix(".lock")
+        # the subshell outlives this process (a node may end first) and is reaped by init;
+        # the rename makes the library appear whole or not at all
+        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {shlex.quote(tmp)} {shlex.quote(str(self.path))}; "
+                  f"rm -f {shlex.quote(tmp)} {shlex.quote(str(src))} {shlex.quote(str(lock))} ) "
+                  f"</dev/null >/dev/null 2>&1 &")
+        subprocess.run(["sh", "-c", script], check=False)
+        return True
+
+    def build_now(self) -> float:
+        """Compile in this process (a benchmark's or a test's set-up); the seconds it took, 0 when
+        the library was there.  RuntimeError when the compiler fails."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.ready():
+            return 0.0
+        cmd, src = self._command()
+        t0 = time.perf_counter()
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S)
+            if done.returncode != 0:
+                raise RuntimeError(f"{self.cc} failed on the SQP's generated code: {done.stderr.strip()[:300]}")
+            os.replace(cmd[cmd.index("-o") + 1], self.path)
+        finally:
+            src.unlink(missing_ok=True)
+        return time.perf_counter() - t0
