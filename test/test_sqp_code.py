@@ -109,3 +109,19 @@ def test_the_environment_switch_is_checked(monkeypatch):
     monkeypatch.setenv("FLEET_SQP_CODEGEN", "always")
     with pytest.raises(ValueError, match="FLEET_SQP_CODEGEN='always': expected auto or off"):
         sqp_codegen_choice()
+
+
+def test_a_broken_library_or_an_unwritable_cache_leaves_the_virtual_machine(tmp_path, monkeypatch):
+    p = MissionParams(hp_steps=10)
+    monkeypatch.setattr(mpc, "_LIBRARIES", {})
+    monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path / "cache"))
+    lib = mpc.sqp_library(p)
+    lib.path.parent.mkdir()
+    lib.path.write_bytes(b"not a shared library")
+    assert mpc.MpcPlanner(p, "numba", "auto").sqp_code == "vm"
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    monkeypatch.setenv(sqp_code.CACHE_ENV, str(blocked / "cache"))       # below a file: mkdir fails
+    monkeypatch.setattr(mpc, "_LIBRARIES", {})
+    assert mpc.MpcPlanner(p, "numba", "auto").sqp_code == "vm"
+    assert not mpc.sqp_library(p).build_in_background()

@@ -215,8 +215,11 @@ def local_solver(p: MissionParams, compiled: bool = False):
     if compiled:
         lib = _library(key, solver)
         if lib is not None and lib.ready():
-            solver = ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()})
-            code = "c"
+            try:
+                solver = ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()})
+                code = "c"
+            except RuntimeError:          # a library that does not load: the VM, as without one
+                pass
         elif lib is not None:
             lib.build_in_background()
     return solver, local_objective, objective_hessian, code

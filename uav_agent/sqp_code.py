@@ -35,7 +35,9 @@ import casadi as ca
 CACHE_ENV = "FLEET_SQP_CACHE"
 # sqpmethod's names of its derivative functions, with the option that replaces each
 FUNCTIONS = (("nlp_jac_fg", "jac_fg"), ("nlp_hess_l", "hess_lag"))
-FLAGS = ("-O1", "-shared", "-fPIC")
+# -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
+# aarch64), so that every operation rounds as on the VM
+FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
 # a lock older than this belongs to a compiler that died: the next planner starts another
 STALE_LOCK_S = 600.0
 COMPILE_TIMEOUT_S = 600.0
@@ -100,11 +102,15 @@ class Library:
         return [self.cc, *FLAGS, "-o", str(tmp), str(src)], src
 
     def build_in_background(self) -> bool:
-        """Start a detached, niced compile unless one is running; False when none was started."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.ready() or not self._lock():
+        """Start a detached, niced compile unless one is running; False when none was started
+        (also when the cache cannot be written: the VM then goes on evaluating)."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if self.ready() or not self._lock():
+                return False
+            cmd, src = self._command()
+        except OSError:
             return False
-        cmd, src = self._command()
         tmp, lock = cmd[cmd.index("-o") + 1], self.path.with_suffix(".lock")
         # the subshell outlives this process (a node may end first) and is reaped by init;
         # the rename makes the library appear whole or not at all
