@@ -304,18 +304,11 @@ SQP_CODE = {"c": "compiled C", "vm": "CasADi VM", "none": "none"}
 
 
 def sqp_child(values: dict) -> dict:
-    """The compiled SQP derivatives of the missions' graph (uav_agent.sqp_code), built now when
-    missing, so that every planner of the benchmark finds them: what was done, in what time."""
-    from fleet_cli.ros_env import sqp_codegen_choice
+    """The compiled SQP derivatives of the missions' graph (uav_agent.mpc.build_sqp_libraries),
+    built now when missing, so that every planner of the benchmark finds them."""
     from fleet_core.params import MissionParams
-    from uav_agent.mpc import sqp_library
-    if sqp_codegen_choice() == "off":
-        return {"state": "off"}
-    lib = sqp_library(MissionParams(**values))
-    if lib is None:
-        return {"state": "no C compiler"}
-    seconds = lib.build_now()
-    return {"state": "built" if seconds else "cached", "compile_s": seconds, "path": str(lib.path)}
+    from uav_agent.mpc import build_sqp_libraries
+    return build_sqp_libraries([MissionParams(**values)])
 
 
 def in_child(fn, *args):
@@ -533,14 +526,11 @@ def run_all(a, plan: dict, report: dict, tmp: Path, prog: str) -> int:
     report["machine"]["calibration"] = calibration()
     print(calibration_line(report["machine"]["calibration"]), flush=True)
     from fleet_core.params import MissionParams
+    from uav_agent.mpc import describe_sqp_libraries
     fleet_p = plan["fleet"] or MissionParams()
     sqp = in_child(sqp_child, {"config": fleet_p.config, "n_vehicles": fleet_p.n_vehicles})
     report["sqp_code"] = sqp
-    print({"off": "SQP derivatives: CasADi VM ($FLEET_SQP_CODEGEN=off)",
-           "no C compiler": "SQP derivatives: CasADi VM (no C compiler)",
-           "built": f"SQP derivatives: compiled C, built now in {sqp.get('compile_s', 0):.1f} s ({sqp.get('path')})",
-           "cached": f"SQP derivatives: compiled C, from this machine's cache ({sqp.get('path')})"}[sqp["state"]],
-          flush=True)
+    print(describe_sqp_libraries(sqp), flush=True)
     if plan["fleet"] is not None:
         try:
             micro_source = bench_fleet(plan["fleet"], tmp, domain, report)

@@ -315,6 +315,10 @@ def main(argv=None) -> int:
     code, failures, t0 = 0, [], time.monotonic()
     try:
         if todo:
+            # every graph's compiled derivatives before the first mission (uav_agent.sqp_code):
+            # otherwise the first missions of each would fly on the VM beside a compiler
+            from uav_agent.mpc import build_sqp_libraries, describe_sqp_libraries
+            print(describe_sqp_libraries(build_sqp_libraries([p for _, _, p in todo], a.workers)), flush=True)
             _, failures = run_missions(todo, plan, a, out, n_done)
     except Stop as exc:
         code = 128 + int(exc.args[0])

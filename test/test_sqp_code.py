@@ -125,3 +125,14 @@ def test_a_broken_library_or_an_unwritable_cache_leaves_the_virtual_machine(tmp_
     monkeypatch.setattr(mpc, "_LIBRARIES", {})
     assert mpc.MpcPlanner(p, "numba", "auto").sqp_code == "vm"
     assert not mpc.sqp_library(p).build_in_background()
+
+
+def test_a_campaign_builds_each_graph_once_and_says_so(compiled_cache, monkeypatch):
+    monkeypatch.setenv("FLEET_SQP_CODEGEN", "auto")
+    info = mpc.build_sqp_libraries([MissionParams(config=c, seed=s) for c in "ABCD" for s in (1, 2)])
+    # A-D differ in weights the solve takes as parameters: one graph, compiled by the fixture
+    assert (info["state"], info["graphs"], info["built"]) == ("cached", 1, 0)
+    assert mpc.describe_sqp_libraries(info) == (f"SQP derivatives: compiled C for 1 graph(s), from this "
+                                                f"machine's cache ({compiled_cache})")
+    monkeypatch.setenv("FLEET_SQP_CODEGEN", "off")
+    assert mpc.build_sqp_libraries([MissionParams()]) == {"state": "off"}

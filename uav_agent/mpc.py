@@ -28,6 +28,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -240,6 +241,48 @@ def _library(key: MissionParams, solver):
         cc = sqp_code.compiler()
         _LIBRARIES[key] = None if cc is None else sqp_code.Library(solver, cc)
     return _LIBRARIES[key]
+
+
+def build_sqp_libraries(params, workers: int = 2) -> dict:
+    """Compile now the missing libraries of the graphs of missions ``params`` (uav_agent.sqp_code),
+    ``workers`` compilers at a time, so that every planner after this finds them (a campaign's or a
+    benchmark's set-up).  Returns what was done: ``state`` (``off``, ``no C compiler``, ``built``
+    or ``cached``; ``failed`` with the compiler's ``error``), ``graphs``, ``built``, ``compile_s``
+    (wall) and ``paths``."""
+    import concurrent.futures
+    if sqp_codegen_choice() == "off":
+        return {"state": "off"}
+    libs = {}
+    for p in params:
+        lib = sqp_library(p)
+        if lib is None:
+            return {"state": "no C compiler"}
+        libs[lib.path] = lib
+    missing = [lib for lib in libs.values() if not lib.ready()]
+    t0 = time.perf_counter()
+    try:
+        with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as ex:
+            list(ex.map(lambda lib: lib.build_now(), missing))
+    except RuntimeError as exc:
+        return {"state": "failed", "error": str(exc)}
+    return {"state": "built" if missing else "cached", "graphs": len(libs), "built": len(missing),
+            "compile_s": time.perf_counter() - t0, "paths": sorted(str(path) for path in libs)}
+
+
+def describe_sqp_libraries(info: dict) -> str:
+    """One line for what :func:`build_sqp_libraries` did."""
+    state = info["state"]
+    if state == "off":
+        return "SQP derivatives: CasADi VM ($FLEET_SQP_CODEGEN=off)"
+    if state == "no C compiler":
+        return "SQP derivatives: CasADi VM (no C compiler)"
+    if state == "failed":
+        return f"SQP derivatives: CasADi VM (the compiler failed: {' '.join(info['error'].split())[:200]})"
+    where = str(Path(info["paths"][0]).parent) if info["paths"] else ""
+    if state == "built":
+        return (f"SQP derivatives: compiled C for {info['graphs']} graph(s), {info['built']} built now in "
+                f"{info['compile_s']:.1f} s ({where})")
+    return f"SQP derivatives: compiled C for {info['graphs']} graph(s), from this machine's cache ({where})"
 
 
 def sqp_library(p: MissionParams):
