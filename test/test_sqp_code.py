@@ -53,17 +53,22 @@ def test_a_planner_with_the_compiled_derivatives_plans_exactly_as_on_the_vm(comp
     assert refined >= 10                      # the local solve did the work being compared
 
 
-def _toy_solver():
+def _toy_library():
+    """A Library of a two-variable problem, quick to compile, handed its Hessian as mpc does."""
     x, q = ca.SX.sym("x", 2), ca.SX.sym("q")
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g")
     nlp = {"x": x, "p": q, "f": (x[0] - q) ** 2 + ca.sin(x[1]) ** 2, "g": x[0] + x[1]}
-    return ca.nlpsol("toy", "sqpmethod", nlp, {"print_header": False, "print_iteration": False,
-                                                "print_status": False, "print_time": False, "qpsol": "qpoases",
-                                                "qpsol_options": {"printLevel": "none"}})
+    hess = ca.Function("hess_lag", [x, q, lam_f, lam_g], [lam_f * ca.hessian(nlp["f"], x)[0]],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    opts = {"print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
+            "qpsol": "qpoases", "qpsol_options": {"printLevel": "none"}, "hess_lag": hess}
+    return sqp_code.Library(sqp_code.fingerprint(nlp, hess), sqp_code.compiler(),
+                            lambda: ca.nlpsol("toy", "sqpmethod", nlp, opts))
 
 
 def test_a_missing_library_is_built_in_the_background_once(tmp_path, monkeypatch):
     monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path))
-    lib = sqp_code.Library(_toy_solver(), sqp_code.compiler())
+    lib = _toy_library()
     assert lib.path.parent == tmp_path and not lib.ready()
     assert lib.build_in_background()
     assert not lib.build_in_background()              # the first build holds the lock
@@ -80,7 +85,7 @@ def test_a_missing_library_is_built_in_the_background_once(tmp_path, monkeypatch
 
 def test_a_stale_lock_does_not_block_the_build_for_ever(tmp_path, monkeypatch):
     monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path))
-    lib = sqp_code.Library(_toy_solver(), sqp_code.compiler())
+    lib = _toy_library()
     lock = lib.path.with_suffix(".lock")
     lock.touch()
     assert not lib.build_in_background()              # a build under way (a fresh lock)
@@ -132,6 +137,8 @@ def test_a_campaign_builds_each_graph_once_and_says_so(compiled_cache, monkeypat
     info = mpc.build_sqp_libraries([MissionParams(config=c, seed=s) for c in "ABCD" for s in (1, 2)])
     # A-D differ in weights the solve takes as parameters: one graph, compiled by the fixture
     assert (info["state"], info["graphs"], info["built"]) == ("cached", 1, 0)
+    assert mpc.sqp_library(MissionParams(config="A")).path == mpc.sqp_library(MissionParams()).path
+    assert mpc.sqp_library(MissionParams(config="E")).path != mpc.sqp_library(MissionParams()).path
     assert mpc.describe_sqp_libraries(info) == (f"SQP derivatives: compiled C for 1 graph(s), from this "
                                                 f"machine's cache ({compiled_cache})")
     monkeypatch.setenv("FLEET_SQP_CODEGEN", "off")

@@ -211,19 +211,16 @@ def local_solver(p: MissionParams, compiled: bool = False):
     """
     key = _graph_key(p)
     nlp, opts, local_objective, objective_hessian = _local_graph(key)
-    solver = ca.nlpsol("mpc", "sqpmethod", nlp, opts)
-    code = "vm"
-    if compiled:
-        lib = _library(key, solver)
-        if lib is not None and lib.ready():
-            try:
-                solver = ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()})
-                code = "c"
-            except RuntimeError:          # a library that does not load: the VM, as without one
-                pass
-        elif lib is not None:
-            lib.build_in_background()
-    return solver, local_objective, objective_hessian, code
+    lib = _library(key) if compiled else None
+    if lib is not None and lib.ready():
+        try:
+            return ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()}), local_objective, \
+                objective_hessian, "c"
+        except RuntimeError:              # a library that does not load: the VM, as without one
+            pass
+    elif lib is not None:
+        lib.build_in_background()
+    return ca.nlpsol("mpc", "sqpmethod", nlp, opts), local_objective, objective_hessian, "vm"
 
 
 def _graph_key(p: MissionParams) -> MissionParams:
@@ -236,10 +233,16 @@ def _graph_key(p: MissionParams) -> MissionParams:
 _LIBRARIES: dict = {}
 
 
-def _library(key: MissionParams, solver):
+def _library(key: MissionParams):
     if key not in _LIBRARIES:
         cc = sqp_code.compiler()
-        _LIBRARIES[key] = None if cc is None else sqp_code.Library(solver, cc)
+        nlp, opts, _, _ = _local_graph(key)
+
+        def vm_solver():
+            with _silenced_stdout():
+                return ca.nlpsol("mpc", "sqpmethod", nlp, opts)
+        _LIBRARIES[key] = None if cc is None else sqp_code.Library(
+            sqp_code.fingerprint(nlp, opts["hess_lag"]), cc, vm_solver)
     return _LIBRARIES[key]
 
 
@@ -253,8 +256,8 @@ def build_sqp_libraries(params, workers: int = 2) -> dict:
     if sqp_codegen_choice() == "off":
         return {"state": "off"}
     libs = {}
-    for p in params:
-        lib = sqp_library(p)
+    for key in {_graph_key(p) for p in params}:
+        lib = _library(key)
         if lib is None:
             return {"state": "no C compiler"}
         libs[lib.path] = lib
@@ -288,9 +291,7 @@ def describe_sqp_libraries(info: dict) -> str:
 def sqp_library(p: MissionParams):
     """The compiled library of ``p``'s graph (:class:`uav_agent.sqp_code.Library`, maybe not built
     yet), or None without a C compiler: what a benchmark or a test builds before it measures."""
-    key = _graph_key(p)
-    nlp, opts, _, _ = _local_graph(key)
-    return _library(key, ca.nlpsol("mpc", "sqpmethod", nlp, opts))
+    return _library(_graph_key(p))
 
 
 @functools.lru_cache(maxsize=8)

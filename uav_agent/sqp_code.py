@@ -11,8 +11,8 @@ are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options; its
 constraint evaluation (``nlp_fg``, 10 000 instructions) stays on the VM, since sqpmethod rebuilds
 the objective's derivatives from whatever it is given as the problem.
 
-A library is named by a hash of its source, the CasADi version, the compiler and its flags, and
-kept under :func:`cache_dir`.  Compiling takes about 12 s (``-O1``; ``-O2`` took 26 s for no
+A library is named by a hash of the graph it is generated from (:func:`fingerprint`), the CasADi
+version, the compiler and its flags, and kept under :func:`cache_dir`.  Compiling takes about 12 s (``-O1``; ``-O2`` took 26 s for no
 more speed, ``-O0`` 4 s for 1.5x), so a planner never waits for it: a missing library is built in
 the background by a detached, niced compiler (one per library, under a lock file) and used by
 the planners built after it is in place; until then the VM evaluates, with the same results.
@@ -33,8 +33,9 @@ from pathlib import Path
 import casadi as ca
 
 CACHE_ENV = "FLEET_SQP_CACHE"
-# sqpmethod's names of its derivative functions, with the option that replaces each
-FUNCTIONS = (("nlp_jac_fg", "jac_fg"), ("nlp_hess_l", "hess_lag"))
+# sqpmethod's derivative functions: (its name for one, the option that replaces it, the function's
+# own name, which the generated code exports: uav_agent.mpc names the Hessian it hands over)
+FUNCTIONS = (("nlp_jac_fg", "jac_fg", "nlp_jac_fg"), ("nlp_hess_l", "hess_lag", "hess_lag"))
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
 # aarch64), so that every operation rounds as on the VM
 FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
@@ -57,27 +58,45 @@ def compiler() -> str | None:
     return shutil.which(os.environ.get("CC") or "cc")
 
 
-class Library:
-    """The compiled derivatives of one solver graph: its source, and where it is (to be) built."""
+def fingerprint(nlp: dict, hess_lag: ca.Function) -> str:
+    """What the compiled derivatives of a solve are made from: its objective and constraints (the
+    problem dict of ``casadi.nlpsol``) and the Hessian it is given, serialised (50 ms: a third of
+    generating the C, so a library is found without generating it).  sqpmethod derives
+    ``nlp_jac_fg`` from them by CasADi's own rules, which the CasADi version in the key pins."""
+    fg = ca.Function("fingerprint", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    return hashlib.sha256((fg.serialize() + hess_lag.serialize()).encode()).hexdigest()
 
-    def __init__(self, solver: ca.Function, cc: str):
-        gen = ca.CodeGenerator("fleet_sqp", {"with_header": False})
-        self.names = {}
-        for internal, option in FUNCTIONS:
-            fn = solver.get_function(internal)
-            gen.add(fn)
-            self.names[option] = fn.name()
-        self.source = gen.dump()
+
+class Library:
+    """The compiled derivatives of one solve's graph: where they are (to be) built, and how.
+
+    ``solver`` makes the VM solver whose functions the C is generated from (only when built)."""
+
+    def __init__(self, graph: str, cc: str, solver):
         self.cc = cc
-        digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, self.source]).encode()).hexdigest()
-        self.path = cache_dir() / f"sqp_{digest[:24]}.so"
+        self._solver = solver
+        digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, *(n for f in FUNCTIONS for n in f), graph])
+                                .encode())
+        self.path = cache_dir() / f"sqp_{digest.hexdigest()[:24]}.so"
+
+    def _generate(self) -> str:
+        """The C of the VM solver's derivative functions; RuntimeError when sqpmethod's are not
+        the ones this module hands back through :meth:`options`."""
+        gen = ca.CodeGenerator("fleet_sqp", {"with_header": False})
+        solver = self._solver()
+        for internal, _, name in FUNCTIONS:
+            fn = solver.get_function(internal)
+            if fn.name() != name:
+                raise RuntimeError(f"sqpmethod's {internal} is {fn.name()!r}, not {name!r}")
+            gen.add(fn)
+        return gen.dump()
 
     def ready(self) -> bool:
         return self.path.is_file()
 
     def options(self) -> dict:
         """sqpmethod's options that take the compiled functions (the library must exist)."""
-        return {option: ca.external(name, str(self.path)) for option, name in self.names.items()}
+        return {option: ca.external(name, str(self.path)) for _, option, name in FUNCTIONS}
 
     def _lock(self) -> bool:
         """Take the build lock (False while another live build holds it)."""
@@ -96,8 +115,9 @@ class Library:
         return False
 
     def _command(self) -> tuple[list[str], Path]:
+        source = self._generate()
         src = self.path.with_suffix(f".{os.getpid()}.c")
-        src.write_text(self.source)
+        src.write_text(source)
         tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
         return [self.cc, *FLAGS, "-o", str(tmp), str(src)], src
 
@@ -109,7 +129,7 @@ class Library:
             if self.ready() or not self._lock():
                 return False
             cmd, src = self._command()
-        except OSError:
+        except (OSError, RuntimeError):
             return False
         tmp, lock = cmd[cmd.index("-o") + 1], self.path.with_suffix(".lock")
         # the subshell outlives this process (a node may end first) and is reaped by init;
