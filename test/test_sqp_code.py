@@ -143,3 +143,22 @@ def test_a_campaign_builds_each_graph_once_and_says_so(compiled_cache, monkeypat
                                                 f"machine's cache ({compiled_cache})")
     monkeypatch.setenv("FLEET_SQP_CODEGEN", "off")
     assert mpc.build_sqp_libraries([MissionParams()]) == {"state": "off"}
+
+
+def test_the_background_compiler_runs_in_a_session_of_its_own(tmp_path, monkeypatch):
+    """run_fleet.py stops a node by signalling its process group: a compiler the node started
+    must not be in it (it would die and leave its lock behind)."""
+    real = sqp_code.compiler()
+    seen = tmp_path / "sid"
+    cc = tmp_path / "cc"
+    cc.write_text(f"#!/bin/sh\nps -o sid= -p $$ > {seen}\nexec {real} \"$@\"\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    lib = _toy_library()
+    assert lib.cc == str(cc) and lib.build_in_background()
+    deadline = time.monotonic() + 60.0
+    while not lib.ready() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert lib.ready()
+    assert int(seen.read_text()) != os.getsid(0)

@@ -17,6 +17,11 @@ already explored.  A local solver from one start stalls on those plateaus.  So e
 
 The state bounds of eq. 3 are linear in the inputs (v and omega only change during the Hc
 steps), so they are posed as linear constraints and no prediction ever saturates.
+
+Scoring runs in the numba kernel (uav_agent.kernel) or, with ``FLEET_KERNEL=numpy``, in the
+numpy evaluator above.  The SQP is built once per process and graph (:func:`local_solver`),
+called through CasADi's buffer interface (:class:`SqpCall`), and on the kernel path evaluates
+its derivatives as compiled C once the machine has built them (uav_agent.sqp_code).
 """
 from __future__ import annotations
 
@@ -380,7 +385,7 @@ def _local_graph(p: MissionParams):
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", len(g))
     H = lagrangian_hessian(z, slot, (px, py, v, None, om), p, w, CELL_SLOTS, MAX_NEIGHBOURS)
     objective_hessian = ca.Function("objective_hessian", [z, par], [H])
-    opts["hess_lag"] = ca.Function("hess_lag", [z, par, lam_f, lam_g], [lam_f * H],
+    opts["hess_lag"] = ca.Function(sqp_code.HESS_LAG_NAME, [z, par, lam_f, lam_g], [lam_f * H],
                                    ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     return {"x": z, "p": par, "f": J, "g": ca.vertcat(*g)}, opts, local_objective, objective_hessian
 
@@ -390,8 +395,8 @@ class SqpCall:
 
     ``Function.buffer()`` (CasADi issue #2433) evaluates on numpy memory in place: the keyword
     call converts six arguments to DM and six results back, 0.2 of its 0.77 ms (measured on
-    the quick-start mission's problems, calibration 15 ms), and the buffer returns the same
-    bits.  The box bounds on the input changes are constant; the cumulative-change bounds
+    the quick-start mission's problems, calibration 15 ms), and the buffer returns what the
+    keyword call does (the same bits, from a solver with the same history of solves).  The box bounds on the input changes are constant; the cumulative-change bounds
     (eq. 3) move with the state.
     """
 

@@ -4,16 +4,18 @@ CasADi's SQP (uav_agent.mpc) spends most of a call evaluating its derivative fun
 CasADi's virtual machine: per iteration ``nlp_jac_fg`` (the objective's gradient and the
 constraints' Jacobian, 24 000 instructions) and ``nlp_hess_l`` (the assembled Hessian of
 uav_agent.hessian, 35 000).  The same functions generated as C by ``casadi.CodeGenerator`` and
-compiled with ``-O1`` run 3-4x faster (54 -> 17 us and 84 -> 21 us, measured with calibration
-15 ms) and return the same bits: the generated code performs the virtual machine's operations in
-its order with the same libm, so a solve with them gives the same answer to the last bit.  They
+compiled with ``-O1`` run 3-4x faster (54 -> 17 us and 84 -> 21 us called alone, calibration
+15 ms; within a replayed mission, where each call starts with cold caches, a solve's median fell
+from 1.30 to 1.15 ms) and return the same bits: the generated code performs the virtual machine's
+operations in its order with the same libm, so a solve with them gives the same answer.  They
 are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options; its objective and
 constraint evaluation (``nlp_fg``, 10 000 instructions) stays on the VM, since sqpmethod rebuilds
 the objective's derivatives from whatever it is given as the problem.
 
 A library is named by a hash of the graph it is generated from (:func:`fingerprint`), the CasADi
-version, the compiler and its flags, and kept under :func:`cache_dir`.  Compiling takes about 12 s (``-O1``; ``-O2`` took 26 s for no
-more speed, ``-O0`` 4 s for 1.5x), so a planner never waits for it: a missing library is built in
+version, the compiler and its flags, and kept under :func:`cache_dir`.  Compiling takes about 12 s
+(``-O1``; ``-O2`` took 26 s for no more speed, ``-O0`` 4 s for 1.5x), so a planner never waits for
+it: a missing library is built in
 the background by a detached, niced compiler (one per library, under a lock file) and used by
 the planners built after it is in place; until then the VM evaluates, with the same results.
 
@@ -33,9 +35,11 @@ from pathlib import Path
 import casadi as ca
 
 CACHE_ENV = "FLEET_SQP_CACHE"
+# the name uav_agent.mpc gives the Hessian it hands to sqpmethod
+HESS_LAG_NAME = "hess_lag"
 # sqpmethod's derivative functions: (its name for one, the option that replaces it, the function's
-# own name, which the generated code exports: uav_agent.mpc names the Hessian it hands over)
-FUNCTIONS = (("nlp_jac_fg", "jac_fg", "nlp_jac_fg"), ("nlp_hess_l", "hess_lag", "hess_lag"))
+# own name, which the generated code exports)
+FUNCTIONS = (("nlp_jac_fg", "jac_fg", "nlp_jac_fg"), ("nlp_hess_l", "hess_lag", HESS_LAG_NAME))
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
 # aarch64), so that every operation rounds as on the VM
 FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
@@ -132,12 +136,14 @@ class Library:
         except (OSError, RuntimeError):
             return False
         tmp, lock = cmd[cmd.index("-o") + 1], self.path.with_suffix(".lock")
-        # the subshell outlives this process (a node may end first) and is reaped by init;
-        # the rename makes the library appear whole or not at all
+        # the subshell outlives this process (a node may end first) and is reaped by init; in a
+        # session of its own, since run_fleet.py stops a node by signalling its process group and
+        # a compiler killed there would leave its lock; the rename makes the library appear whole
+        # or not at all
         script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {shlex.quote(tmp)} {shlex.quote(str(self.path))}; "
                   f"rm -f {shlex.quote(tmp)} {shlex.quote(str(src))} {shlex.quote(str(lock))} ) "
                   f"</dev/null >/dev/null 2>&1 &")
-        subprocess.run(["sh", "-c", script], check=False)
+        subprocess.run(["sh", "-c", script], check=False, start_new_session=True)
         return True
 
     def build_now(self) -> float:
