@@ -162,3 +162,22 @@ def test_the_background_compiler_runs_in_a_session_of_its_own(tmp_path, monkeypa
         time.sleep(0.1)
     assert lib.ready()
     assert int(seen.read_text()) != os.getsid(0)
+
+
+def test_a_failing_compiler_is_reported_and_not_rerun_by_every_planner(tmp_path, monkeypatch):
+    cc = tmp_path / "cc"
+    cc.write_text("#!/bin/sh\necho 'cc: out of luck' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    lib = _toy_library()
+    with pytest.raises(RuntimeError, match="failed on the SQP's generated code: cc: out of luck"):
+        lib.build_now()
+    assert not list((tmp_path / "cache").iterdir())                 # no source or output left
+    assert lib.build_in_background()
+    lock = lib.path.with_suffix(".lock")
+    deadline = time.monotonic() + 30.0
+    while len(list((tmp_path / "cache").iterdir())) > 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sorted(f.name for f in (tmp_path / "cache").iterdir()) == [lock.name]   # the lock stays
+    assert not lib.build_in_background() and not lib.ready()       # until it is stale

@@ -128,21 +128,27 @@ class Library:
     def build_in_background(self) -> bool:
         """Start a detached, niced compile unless one is running; False when none was started
         (also when the cache cannot be written: the VM then goes on evaluating)."""
+        lock = self.path.with_suffix(".lock")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             if self.ready() or not self._lock():
                 return False
+        except OSError:
+            return False
+        try:
             cmd, src = self._command()
         except (OSError, RuntimeError):
+            lock.unlink(missing_ok=True)
             return False
-        tmp, lock = cmd[cmd.index("-o") + 1], self.path.with_suffix(".lock")
+        tmp = cmd[cmd.index("-o") + 1]
         # the subshell outlives this process (a node may end first) and is reaped by init; in a
         # session of its own, since run_fleet.py stops a node by signalling its process group and
-        # a compiler killed there would leave its lock; the rename makes the library appear whole
-        # or not at all
-        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {shlex.quote(tmp)} {shlex.quote(str(self.path))}; "
-                  f"rm -f {shlex.quote(tmp)} {shlex.quote(str(src))} {shlex.quote(str(lock))} ) "
-                  f"</dev/null >/dev/null 2>&1 &")
+        # a compiler killed there would leave its lock.  The rename makes the library appear whole
+        # or not at all; a failed compile keeps the lock, so that it is tried again only once the
+        # lock is stale (STALE_LOCK_S), not by every planner
+        q = shlex.quote
+        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {q(tmp)} {q(str(self.path))} && rm -f {q(str(lock))}; "
+                  f"rm -f {q(tmp)} {q(str(src))} ) </dev/null >/dev/null 2>&1 &")
         subprocess.run(["sh", "-c", script], check=False, start_new_session=True)
         return True
 
@@ -153,12 +159,17 @@ class Library:
         if self.ready():
             return 0.0
         cmd, src = self._command()
+        tmp = Path(cmd[cmd.index("-o") + 1])
         t0 = time.perf_counter()
         try:
             done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S)
             if done.returncode != 0:
                 raise RuntimeError(f"{self.cc} failed on the SQP's generated code: {done.stderr.strip()[:300]}")
-            os.replace(cmd[cmd.index("-o") + 1], self.path)
+            os.replace(tmp, self.path)
+        except subprocess.TimeoutExpired as exc:
+            raise RuntimeError(f"{self.cc} took more than {COMPILE_TIMEOUT_S:.0f} s on the SQP's generated code") \
+                from exc
         finally:
             src.unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
         return time.perf_counter() - t0
