@@ -245,15 +245,16 @@ def micro_child(mission_dir: str, variants: tuple = MICRO_VARIANTS) -> dict:
         plans[st["vehicle"]] = {int(k): np.array(xy) for k, xy in st["plans"]}
     n_ticks = min(int(summary["ticks"]), p.n_ticks)
     hp = p.hp_steps
-    cores = {name: AgentCore(p, 0, kernel=k, codegen=c) for name, k, c in variants}
-    if cores.get("numba") is not None and cores["numba"].planner.sqp_code != "c":
-        variants = tuple(v for v in variants if v[0] != "numba-vm")      # the same as "numba"
-    kernels = tuple(v[0] for v in variants)
-    out = {k: {"solve_ms": [], "solve_cpu_ms": [], "commands_reproduced": 0, "sqp_code": cores[k].planner.sqp_code}
-           for k in kernels}
     solved, worst = 0, 0.0
     for i in range(p.n_vehicles):
         cores = {name: AgentCore(p, i, kernel=k, codegen=c) for name, k, c in variants}
+        if i == 0:
+            if "numba" in cores and cores["numba"].planner.sqp_code != "c":
+                variants = tuple(v for v in variants if v[0] != "numba-vm")      # the same as "numba"
+                cores.pop("numba-vm", None)
+            kernels = tuple(v[0] for v in variants)
+            out = {k: {"solve_ms": [], "solve_cpu_ms": [], "commands_reproduced": 0,
+                       "sqp_code": cores[k].planner.sqp_code} for k in kernels}
         start = np.array([state[(0, j)][:2] for j in live[0]])
         for core in cores.values():
             core.set_fleet_start(start, exits)

@@ -396,8 +396,9 @@ class SqpCall:
     ``Function.buffer()`` (CasADi issue #2433) evaluates on numpy memory in place: the keyword
     call converts six arguments to DM and six results back, 0.2 of its 0.77 ms (measured on
     the quick-start mission's problems, calibration 15 ms), and the buffer returns what the
-    keyword call does (the same bits, from a solver with the same history of solves).  The box bounds on the input changes are constant; the cumulative-change bounds
-    (eq. 3) move with the state.
+    keyword call does (the same bits, from a solver with the same history of solves).  The box
+    bounds on the input changes are constant; the cumulative-change bounds (eq. 3) move with the
+    state.
     """
 
     def __init__(self, solver, p: MissionParams):
