@@ -34,7 +34,7 @@ _GX = np.ascontiguousarray(GL3_X, dtype=np.float64)
 _GW = np.ascontiguousarray(GL3_W, dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rollout(state, u, hp, dt, gx, gw, px, py, vv, ps, om):
     """fleet_core.dynamics.rollout for every candidate, into the (C, Hp) outputs."""
     ncand, hc = u.shape[0], u.shape[1]
@@ -80,7 +80,7 @@ def _rollout(state, u, hp, dt, gx, gw, px, py, vv, ps, om):
 _COS_SQRT = np.array([(-math.pi ** 2) ** k / math.factorial(2 * k) for k in range(16, -1, -1)])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _f_expl_of_x(x, coef):
     """f_expl (fleet_core.grid) at distance r_max sqrt(x), 0 <= x < 1: 0.5 (1 + cos(pi sqrt(x)))."""
     acc = coef[0]
@@ -89,7 +89,7 @@ def _f_expl_of_x(x, coef):
     return 0.5 * (1.0 + acc)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gain(px, py, k_end, grid, d, r_max, lo, hi, reach, out):
     """Eq. 7's gain per candidate (costs.exploration_gain), over each candidate's own window
     of cells; cells are summed in row-major order, as the numpy path's bincount does.
@@ -134,9 +134,9 @@ def _gain(px, py, k_end, grid, d, r_max, lo, hi, reach, out):
                 row = (iy - r0 + dr - reach) * wc + (ix - c0 - reach)
                 yy = dy2[dr]
                 for dc in range(lo[dr], hi[dr] + 1):
-                    val = dx2[dc] + yy
-                    if val < dmin2[row + dc]:
-                        dmin2[row + dc] = val
+                    # min, not a branch: which footprint is nearer is a coin toss the branch
+                    # predictor loses (0.40 -> 0.29 ms a lattice, measured)
+                    dmin2[row + dc] = min(dmin2[row + dc], dx2[dc] + yy)
         m = 0
         for rr in range(wr):
             gr = r0 + rr
@@ -179,7 +179,7 @@ def footprint_rows(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarray,
     return lo, hi, reach
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _score(state, u, hp, dt, gx, gw, mask, others, nomx, nomy, use_nominal, recip,
            d_safe, alpha, beta, barrier_w, barrier_m, w_coll,
            do_expl, k_end, w_expl, grid, d_grid, r_max, lo, hi, reach,
@@ -232,7 +232,7 @@ def _score(state, u, hp, dt, gx, gw, mask, others, nomx, nomy, use_nominal, reci
     return total, coll, expl, mv, mom, mt, mf, track, px, py, vv, ps, om
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _interval(rate, lo, hi, limit, dt):
     """fleet_core.dynamics.feasible_interval for one rate."""
     a = max(-limit, (lo - rate) / dt)
@@ -240,7 +240,7 @@ def _interval(rate, lo, hi, limit, dt):
     return min(a, b), b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lattice(v0, w0, hc, lv, lw, v_min, v_max, dv_max, w_max, dw_max, dt):
     """uav_agent.mpc.candidate_inputs: the same sequences in the same order."""
     per = lv.shape[0] * lw.shape[0]
@@ -269,7 +269,7 @@ def _lattice(v0, w0, hc, lv, lw, v_min, v_max, dv_max, w_max, dw_max, dt):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _project(u, v, w, v_min, v_max, dv_max, w_max, dw_max, dt):
     """uav_agent.mpc.project_feasible."""
     out = u.copy()
@@ -283,7 +283,7 @@ def _project(u, v, w, v_min, v_max, dv_max, w_max, dw_max, dt):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _select_cells(grid, seed_px, seed_py, d, margin, slots, cells):
     """The local solve's cell slots (uav_agent.mpc.MpcPlanner._local_params, same choice and
     layout): every cell below 1 within ``margin`` of the seed path, grouped by its nearest
