@@ -262,6 +262,23 @@ class Problem:
         return self.remaining if self.arrive_in is None else self.arrive_in
 
 
+@dataclass(frozen=True)
+class TickTerms:
+    """The per-problem terms of eq. 8-9 that the lattice's scoring, the local solve's parameters
+    and the refined answer's scoring all use: made once per tick (:func:`tick_terms`)."""
+
+    ref: np.ndarray              # (Hp, 2) p-hat of eq. 9 (reference_path)
+    mask: np.ndarray             # (Hp,) step_mask
+    k_term: int                  # terminal_step, 1..Hp
+    v_home: float | None         # home_speed (E), else None
+
+
+def tick_terms(prob: Problem, p: MissionParams) -> TickTerms:
+    """:class:`TickTerms` of ``prob``."""
+    return TickTerms(reference_path(prob.state, prob.exit_xy, p, prob.arrival_time), step_mask(prob.remaining, p),
+                     terminal_step(prob.remaining, p), home_speed(prob, p))
+
+
 def neighbours_in_reach(state: np.ndarray, others: np.ndarray, p: MissionParams) -> np.ndarray:
     """The rows of ``others`` (J, Hp, 2) that eq. 5 can see from ``state`` over the horizon.
 

@@ -27,8 +27,7 @@ from numba import njit
 from fleet_core.dynamics import GL3_W, GL3_X
 from fleet_core.params import MissionParams
 
-from .costs import Problem, Weights, footprint_offsets, home_speed, reference_path, speed_reference, \
-    step_mask, terminal_step
+from .costs import Problem, TickTerms, Weights, footprint_offsets, speed_reference, tick_terms
 
 _GX = np.ascontiguousarray(GL3_X, dtype=np.float64)
 _GW = np.ascontiguousarray(GL3_W, dtype=np.float64)
@@ -360,19 +359,20 @@ _EMPTY_OTHERS = np.zeros((0, 1, 2))
 _EMPTY_PATH = np.zeros(1)
 
 
-def prepare(prob: Problem, p: MissionParams, w: Weights):
+def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None = None):
     """A scorer for this tick's problem: ``score(u, with_parts)`` is :func:`evaluate` with the
     per-problem set-up (reference path, mask, weights) done once for the lattice and the
-    refined answer."""
+    refined answer; ``terms``: the problem's costs.tick_terms when the caller has them."""
     bal = prob.balance
-    mask = step_mask(prob.remaining, p)
+    terms = tick_terms(prob, p) if terms is None else terms
+    mask = terms.mask
     others = np.ascontiguousarray(prob.others, dtype=np.float64) if prob.others.shape[0] else _EMPTY_OTHERS
     use_nominal = p.reciprocity > 0.0 and prob.nominal is not None
     nomx, nomy = ((np.ascontiguousarray(prob.nominal[:, 0], dtype=np.float64),
                    np.ascontiguousarray(prob.nominal[:, 1], dtype=np.float64)) if use_nominal
                   else (_EMPTY_PATH, _EMPTY_PATH))
     lo, hi, reach = footprint_rows(p.r_max, p.d_grid)
-    ref = reference_path(prob.state, prob.exit_xy, p, prob.arrival_time)
+    ref = terms.ref
     radius = p.exit_ball_radius_m if prob.ball is None else prob.ball
     state = np.ascontiguousarray(prob.state, dtype=np.float64)
     use_track = prob.track is not None and w.track > 0.0
@@ -384,9 +384,9 @@ def prepare(prob: Problem, p: MissionParams, w: Weights):
             p.barrier_weight, p.e_barrier_m, w.coll,
             bal.c_expl > 0.0 and w.expl > 0.0, int(mask.sum()), -w.expl * bal.c_expl,
             np.ascontiguousarray(prob.grid, dtype=np.float64), p.d_grid, p.r_max, lo, hi, reach,
-            speed_reference(bal.c_expl, p, home_speed(prob, p)), w.mv, w.momega,
+            speed_reference(bal.c_expl, p, terms.v_home), w.mv, w.momega,
             np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1]), w.mt * bal.c_mt,
-            terminal_step(prob.remaining, p) - 1, float(prob.exit_xy[0]), float(prob.exit_xy[1]), radius,
+            terms.k_term - 1, float(prob.exit_xy[0]), float(prob.exit_xy[1]), radius,
             prob.pull * w.mf * bal.c_mf, use_track, trackx, tracky, w.track * bal.c_expl)
 
     def score(u: np.ndarray, with_parts: bool = False):

@@ -43,8 +43,8 @@ from fleet_core.dynamics import feasible_interval, rollout
 from fleet_core.grid import cells_per_side, f_expl
 from fleet_core.params import MissionParams
 
-from .costs import Problem, Weights, ball_distance, barrier_penalty, collision_penalty, \
-    effective_path, evaluate, home_speed, reference_path, smooth_norm, speed_reference, step_mask, terminal_step
+from .costs import Problem, TickTerms, Weights, ball_distance, barrier_penalty, collision_penalty, \
+    effective_path, evaluate, smooth_norm, speed_reference, tick_terms
 from . import sqp_code
 from .hessian import lagrangian_hessian
 
@@ -435,8 +435,9 @@ class SqpCall:
         return self._x.copy()
 
 
-def _numpy_scorer(prob: Problem, p: MissionParams, w: Weights):
-    """The reference path's scorer for one problem (uav_agent.kernel.prepare's counterpart)."""
+def _numpy_scorer(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None = None):
+    """The reference path's scorer for one problem (uav_agent.kernel.prepare's counterpart);
+    costs.evaluate makes its own ``terms``, as the oracle it is."""
     return lambda u, with_parts=False: evaluate(u, prob, p, w, with_parts)
 
 
@@ -496,13 +497,15 @@ class MpcPlanner:
         self._prev_u = None
 
     # -- local solve ---------------------------------------------------------------------
-    def _local_params(self, prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray) -> np.ndarray:
+    def _local_params(self, prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray,
+                      terms: TickTerms | None = None) -> np.ndarray:
         p = self.p
         hp = p.hp_steps
-        ref = reference_path(prob.state, prob.exit_xy, p, prob.arrival_time)
+        terms = tick_terms(prob, p) if terms is None else terms
+        ref = terms.ref
         term = np.zeros(hp)
-        term[terminal_step(prob.remaining, p) - 1] = 1.0
-        mask = step_mask(prob.remaining, p)
+        term[terms.k_term - 1] = 1.0
+        mask = terms.mask
         oth = np.full((MAX_NEIGHBOURS, 2 * hp), _FAR)
         nominal = np.zeros((hp, 2)) if prob.nominal is None else np.asarray(prob.nominal, float)
         if prob.others.shape[0]:
@@ -524,7 +527,7 @@ class MpcPlanner:
             self._select_cells(prob.grid, seed_px, seed_py, p, cells)
         b = prob.balance
         ball = p.exit_ball_radius_m if prob.ball is None else prob.ball
-        v_home = home_speed(prob, p)
+        v_home = terms.v_home
         return pack_params(self.layout, {          # matrices column-major (.T), as CasADi reshapes
             "state": prob.state, "exit": prob.exit_xy, "ball": ball, "ref": ref.T,
             "balance": [b.c_expl, b.c_mt, prob.pull * b.c_mf], "v_home": p.v_opt if v_home is None else v_home,
@@ -532,9 +535,9 @@ class MpcPlanner:
             "track": np.zeros((hp, 2)).T if prob.track is None else np.asarray(prob.track, float).T,
             "track_w": 0.0 if prob.track is None else self.w.track * b.c_expl})
 
-    def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py) -> np.ndarray | None:
+    def _refine(self, prob: Problem, u0: np.ndarray, seed_px, seed_py, terms: TickTerms) -> np.ndarray | None:
         p = self.p
-        z = self._sqp(u0, self._local_params(prob, seed_px, seed_py), prob.state)
+        z = self._sqp(u0, self._local_params(prob, seed_px, seed_py, terms), prob.state)
         if z is None or not np.all(np.isfinite(z)):
             return None
         return self._project(z.reshape(p.hc_steps, 2), prob.state, p)
@@ -549,7 +552,8 @@ class MpcPlanner:
         if self._prev_u is not None:
             shifted = np.vstack([self._prev_u[1:], np.zeros((1, 2))])
             cands = np.concatenate([cands, self._project(shifted, prob.state, p)[None]], axis=0)
-        score = self._prepare(prob, p, self.w)
+        terms = tick_terms(prob, p)
+        score = self._prepare(prob, p, self.w, terms)
         costs, parts = score(cands, with_parts=True)
         best = int(np.argmin(costs))
         u_best = cands[best]
@@ -559,7 +563,7 @@ class MpcPlanner:
         fin = {k: v[best:best + 1] for k, v in parts.items()}
         if self._solver is not None:
             try:
-                u_ref = self._refine(prob, u_best, parts["px"][best], parts["py"][best])
+                u_ref = self._refine(prob, u_best, parts["px"][best], parts["py"][best], terms)
             except RuntimeError:
                 u_ref = None
             if u_ref is not None:
