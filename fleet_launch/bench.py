@@ -18,7 +18,11 @@ It prints, and writes as JSON with ``--out``:
    times (median, p95, p99; wall and CPU time of the solving thread) come from the agents'
    ``agent_<i>.json``.  The same mission is then flown in-process
    (``fleet_launch.inprocess.run_inprocess``: the same nodes on one executor, so solves are
-   serialised), in a fresh process whose peak memory is the whole fleet's.
+   serialised), in a fresh process whose peak memory is the whole fleet's, and once more with
+   every agent's answer replayed from that mission instead of solved: the same messages with no
+   planning, so its loop is what the nodes and the middleware cost by themselves.  Printed with
+   them: the loop against the agents' total solve CPU (through run_fleet.py spread over the
+   cores, in-process as it is).
 2. **micro**: ``uav_agent.core.AgentCore`` planning alone on one core (the process pinned to one
    CPU): every vehicle of a recorded mission re-plans every tick from the recorded states, its
    peers' recorded predicted paths of the tick before (rounded to the millimetre in
@@ -161,13 +165,17 @@ def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
 
 # -- children (spawned) ------------------------------------------------------------------------
 
-def inprocess_child(values: dict, out_dir: str, domain: int) -> dict:
+def inprocess_child(values: dict, out_dir: str, domain: int, plans: str = "", replay: bool = False) -> dict:
     """Fly one mission in-process (in a fresh spawned process); times, solves and peak memory.
 
     The loop time runs from the simulator leaving start-up (tick 0 published) to the mission's
     end, seen between executor spins; agent_<i>.json files are written as the nodes would, so
-    the mission can be replayed by :func:`micro_child`.
+    the mission can be replayed by :func:`micro_child`.  With ``plans`` (a file), every answer
+    of ``AgentCore.plan`` is recorded there, or with ``replay`` read back from it instead of
+    solving: the same mission, message for message, with no planning at all, whose loop is what
+    the nodes and the middleware cost by themselves.
     """
+    import pickle
     import resource
     if out_dir:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -176,8 +184,19 @@ def inprocess_child(values: dict, out_dir: str, domain: int) -> dict:
         os.dup2(log.fileno(), 2)
 
     from fleet_core.params import MissionParams
+    from uav_agent.core import AgentCore
     from .inprocess import run_inprocess
     os.environ["ROS_DOMAIN_ID"] = str(domain)
+    answers: dict = pickle.loads(Path(plans).read_bytes()) if replay else {}
+    if plans:
+        solve = AgentCore.plan
+
+        def plan(core, tick, *args, **kwargs):
+            if replay:
+                return answers[(core.vehicle, tick)]
+            answers[(core.vehicle, tick)] = sol = solve(core, tick, *args, **kwargs)
+            return sol
+        AgentCore.plan = plan            # this spawned process only
     p = MissionParams(**values)
     marks: dict[str, float] = {}
 
@@ -195,6 +214,8 @@ def inprocess_child(values: dict, out_dir: str, domain: int) -> dict:
     # a generous wall limit: n = 64 on a slow machine must be measured, not cut short
     s = run_inprocess(p, out_dir, domain_id=domain, wall_timeout_s=3600.0, during=during, inspect=inspect)
     loop = marks["end"] - marks["run"] if "run" in marks and "end" in marks else None
+    if plans and not replay:
+        Path(plans).write_bytes(pickle.dumps(answers))
     return {"ticks": s["ticks"], "interrupted": s["interrupted"], "wall_s": s["wall_s"], "loop_s": loop,
             "solve_ms": s["solve_ms"], "solve_cpu_ms": s["solve_cpu_ms"], "expl_pct": s["expl_pct"],
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -379,9 +400,11 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     s = json.loads(summary_path.read_text())
     wall, cpu = agent_solve_times(fleet_dir)
     loop = loop_seconds_from_log(fleet_dir / "logs" / "fleet_sim.log")
-    inproc = in_child(inprocess_child, {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s,
-                                        "seed": p.seed, "config": p.config}, str(tmp / "fleet_inprocess"),
-                      domain)
+    values = {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "seed": p.seed, "config": p.config}
+    plans = str(tmp / "fleet_inprocess_plans.pickle")
+    inproc = in_child(inprocess_child, values, str(tmp / "fleet_inprocess"), domain, plans)
+    floor = in_child(inprocess_child, values, str(tmp / "fleet_replayed"), domain, plans, True)
+    cores = len(os.sched_getaffinity(0))
     report["fleet"] = {
         "config": p.config, "seed": p.seed, "n_vehicles": p.n_vehicles, "duration_s": p.duration_s,
         "ticks": s["ticks"],
@@ -392,8 +415,18 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         "inprocess": {"wall_s": inproc["wall_s"], "loop_s": inproc["loop_s"],
                       "realtime_factor": p.duration_s / inproc["loop_s"] if inproc["loop_s"] else None,
                       "solve": solve_block(inproc["solve_ms"], inproc["solve_cpu_ms"]),
-                      "peak_rss_mib": inproc["peak_rss_mib"], "ticks": inproc["ticks"]},
+                      "peak_rss_mib": inproc["peak_rss_mib"], "ticks": inproc["ticks"],
+                      "loop_s_answers_replayed": floor["loop_s"]},
+        "cores": cores,
     }
+    # the issue-14 ratios: the loop against the solving it waits for
+    solve_cpu_s = sum(cpu) / 1000.0
+    inproc_cpu_s = sum(inproc["solve_cpu_ms"]) / 1000.0
+    report["fleet"]["ratios"] = {
+        "run_fleet_loop_over_solve_cpu_per_core": loop / (solve_cpu_s / cores) if loop and solve_cpu_s else None,
+        "inprocess_loop_over_solve_cpu": inproc["loop_s"] / inproc_cpu_s if inproc["loop_s"] and inproc_cpu_s else None,
+        "inprocess_replayed_loop_over_solve_cpu": floor["loop_s"] / inproc_cpu_s if floor["loop_s"] and inproc_cpu_s
+        else None}
     r = report["fleet"]["run_fleet"]
     print(f"  run_fleet.py (one process per node): {r['subprocess_wall_s']:.1f} s as a subprocess, "
           f"summary wall_s {r['summary_wall_s']:.1f} s, mission loop {_f(loop, 1)} s "
@@ -408,6 +441,13 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print("  MPC solve time per vehicle-step:")
     print(stats_line("run_fleet.py agents", wall, cpu))
     print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))
+    q = report["fleet"]["ratios"]
+    print(f"  the loop against the agents' total solve CPU ({solve_cpu_s:.2f} s through run_fleet.py, "
+          f"{inproc_cpu_s:.2f} s in-process):")
+    print(f"    run_fleet.py: loop / (solve CPU / {cores} cores) {_f(q['run_fleet_loop_over_solve_cpu_per_core'])}")
+    print(f"    in-process:   loop / solve CPU {_f(q['inprocess_loop_over_solve_cpu'])}; the same mission with "
+          f"every answer replayed (no planning) loops in {_f(floor['loop_s'])} s, "
+          f"{_f(q['inprocess_replayed_loop_over_solve_cpu'])} x the solve CPU by itself")
     return fleet_dir
 
 
