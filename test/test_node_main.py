@@ -1,5 +1,6 @@
 """uav_msgs_py.node_main: a node stuck tearing down the middleware still leaves, with its code."""
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -41,6 +42,40 @@ def test_a_node_stuck_in_teardown_leaves_after_the_grace_with_its_exit_code(ros_
     assert r.returncode == 7, r.stderr
     assert "outputs written" in r.stdout          # on_shutdown ran before the watchdog could fire
     assert took < 15.0                            # not the 60 s the teardown would have taken
+
+
+SLOW_BUILD = """
+import sys, time
+sys.path.insert(0, {root!r})
+import uav_msgs_py.node_main as nm
+
+def build():                                   # a node that takes long to build (an agent's planner)
+    print("building", flush=True)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 30.0:
+        sum(range(10000))
+    print("built", flush=True)
+    return []
+
+sys.exit(nm.run_nodes(build))
+"""
+
+
+@pytest.mark.system
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_while_the_nodes_are_built_ends_the_process_at_once(ros_domain, sig, code):
+    """No tick exists before the nodes are built, so a signal then does not wait for the build
+    (run_fleet.py stopping a fleet whose member died at start-up waited out its 2 s grace)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_BUILD.format(root=str(ROOT))], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout.readline().strip() == "building"
+    proc.send_signal(sig)
+    t0 = time.monotonic()
+    out, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 5.0             # not the 30 s the build would have taken
+    assert proc.returncode == code, err
+    assert "built" not in out and "Traceback" not in err
 
 
 @pytest.mark.ros

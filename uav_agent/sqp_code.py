@@ -140,6 +140,9 @@ class Library:
         except (OSError, RuntimeError):
             lock.unlink(missing_ok=True)
             return False
+        except BaseException:             # a node stopped while it builds (uav_msgs_py.node_main)
+            lock.unlink(missing_ok=True)
+            raise
         tmp = cmd[cmd.index("-o") + 1]
         # the subshell outlives this process (a node may end first) and is reaped by init; in a
         # session of its own, since run_fleet.py stops a node by signalling its process group and

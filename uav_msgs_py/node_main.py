@@ -3,7 +3,10 @@
 SIGINT and SIGTERM only set a flag that the loop checks between spins (rclpy's own
 handlers are off): an exception raised at an arbitrary bytecode could cut a simulator tick
 in half, recorded but not counted, and the partial results written on the way out would
-disagree with themselves.  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
+disagree with themselves.  While the nodes are still being built no tick exists and nothing
+has been written, so a signal then ends the building at once (an agent builds its planner for
+a second or more: run_fleet.py, stopping a fleet whose member died at start-up, would otherwise
+wait out its SIGINT grace).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
 called from a callback (a node sets ``done`` instead), and ExternalShutdownException is
 handled; the node's exit code is returned (128 + signal number when stopped by one).
 """
@@ -41,10 +44,12 @@ def run_nodes(factory, args=None) -> int:
     stays on the executor, inert, until the process ends, since the EventsExecutor cannot take
     a node away with its events still queued (rclpy #1644).
     """
-    stop = {"sig": None}
+    stop = {"sig": None, "building": True}
 
     def on_signal(signum, _frame):
         stop["sig"] = signum
+        if stop["building"]:
+            raise _StoppedWhileBuilding(signum)
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -56,12 +61,15 @@ def run_nodes(factory, args=None) -> int:
         try:
             executor = make_executor()
             nodes = list(factory())
+            stop["building"] = False
         except (ValueError, ParameterException) as exc:   # invalid parameters: one readable line
             print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
             for n in nodes:
                 n.destroy_node()
             nodes = []
             return 2
+        except _StoppedWhileBuilding as stopped:
+            return 128 + stopped.signum
         for n in nodes:
             executor.add_node(n)
         while rclpy.ok() and stop["sig"] is None and not all(n.done for n in nodes):
@@ -89,6 +97,15 @@ def run_nodes(factory, args=None) -> int:
                     n.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class _StoppedWhileBuilding(BaseException):
+    """A signal while the nodes are built (a BaseException, as KeyboardInterrupt: no library
+    handler of Exception swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
 
 
 def make_executor(context=None):
