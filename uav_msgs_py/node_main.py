@@ -69,7 +69,8 @@ def run_nodes(factory, args=None) -> int:
             nodes = []
             return 2
         except _StoppedWhileBuilding as stopped:
-            return 128 + stopped.signum
+            code = 128 + stopped.signum           # what on_shutdown hears, if the build got that far
+            return code
         for n in nodes:
             executor.add_node(n)
         while rclpy.ok() and stop["sig"] is None and not all(n.done for n in nodes):
