@@ -5,7 +5,7 @@ import pytest
 from fleet_core.params import MissionParams
 from uav_agent import kernel
 from uav_agent.core import AgentCore
-from uav_agent.costs import Problem, Weights, evaluate
+from uav_agent.costs import Problem, Weights, evaluate, tick_terms
 from uav_agent.mpc import MpcPlanner, candidate_inputs, project_feasible, select_cells
 from uav_agent.weighting import Balance, balance
 
@@ -74,6 +74,42 @@ def test_kernel_lattice_projection_and_cells_are_the_numpy_ones_exactly():
         np.testing.assert_array_equal(b, a)
         filled += int((a[:, 0] > 0).sum())
     assert filled > 500
+
+
+@pytest.mark.parametrize("config", ["A", "C", "E", "G"])
+def test_the_kernels_tick_terms_are_the_references(config):
+    """kernel.tick_terms (p-hat, the step mask, the terminal step, E's homing speed) against
+    costs.tick_terms, to the bit, with the end inside and beyond the horizon."""
+    p = MissionParams(config=config)
+    homing = 0
+    for prob in _problems(p, 40, seed=ord(config) + 2):
+        a, b = tick_terms(prob, p), kernel.tick_terms(prob, p)
+        np.testing.assert_array_equal(b.ref, a.ref)
+        np.testing.assert_array_equal(b.mask, a.mask)
+        assert (b.k_term, b.v_home) == (a.k_term, a.v_home)
+        homing += a.v_home is not None
+    assert homing == (40 if p.timed_homing else 0)
+
+
+@pytest.mark.parametrize("config", ["C", "E", "G"])
+def test_the_kernel_packs_the_local_solves_parameters_as_the_reference(config):
+    """kernel.local_params against MpcPlanner's numpy reference, to the bit, at the lattice's best
+    seed: neighbours picked and ordered (and E's barrier at the reciprocal position), cells,
+    the ball, the pull, the nominal and tracked paths."""
+    p = MissionParams(config=config, mpc_refine=False)
+    ref, fast = MpcPlanner(p, kernel="numpy"), MpcPlanner(p, kernel="numba")
+    neighbours = cells = 0
+    hp = p.hp_steps
+    for prob in _problems(p, 40, seed=ord(config) + 1):
+        u = candidate_inputs(prob.state, p)
+        costs, parts = evaluate(u, prob, p, ref.w, with_parts=True)
+        b = int(np.argmin(costs))
+        a = ref._local_params(prob, parts["px"][b], parts["py"][b])
+        np.testing.assert_array_equal(fast._local_params(prob, parts["px"][b], parts["py"][b]), a)
+        slot = dict(zip([n for n, _ in ref.layout], np.split(a, np.cumsum([k for _, k in ref.layout])[:-1])))
+        neighbours += int((slot["others"] < 1e3).sum()) // (2 * hp)
+        cells += int((slot["cells"][:10 * hp] > 0).sum())
+    assert neighbours >= 20 and cells > 300, (neighbours, cells)
 
 
 def test_planners_on_either_kernel_give_the_same_commands():

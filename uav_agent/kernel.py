@@ -27,7 +27,7 @@ from numba import njit
 from fleet_core.dynamics import GL3_W, GL3_X
 from fleet_core.params import MissionParams
 
-from .costs import Problem, TickTerms, Weights, footprint_offsets, speed_reference, tick_terms
+from .costs import Problem, TickTerms, Weights, footprint_offsets, speed_reference, terminal_step
 
 _GX = np.ascontiguousarray(GL3_X, dtype=np.float64)
 _GW = np.ascontiguousarray(GL3_W, dtype=np.float64)
@@ -327,6 +327,105 @@ def _select_cells(grid, seed_px, seed_py, d, margin, slots, cells):
             kept[t_near] = min(k + 1, slots)
 
 
+# the local solve's parameter slots this kernel writes, by name (uav_agent.mpc.param_layout gives
+# where each one starts)
+LOCAL_SLOTS = ("state", "exit", "ball", "ref", "balance", "v_home", "term", "mask", "nominal", "others", "cells",
+               "track", "track_w")
+
+
+@njit(cache=True, nogil=True)
+def _local_params(out, offs, state, exit_x, exit_y, ball, refx, refy, c_expl, c_mt, c_mf, v_home, k_term, mask,
+                  has_nominal, effective, nomx, nomy, others, seed_px, seed_py, barrier, recip, near_limit, maxn,
+                  far, grid, d, margin, slots, select, k_end, use_track, trackx, tracky, track_w):
+    """uav_agent.mpc.MpcPlanner._local_params into ``out``: the same values in the same slots
+    (``offs``: where each of LOCAL_SLOTS starts; matrices column-major, as CasADi reshapes)."""
+    hp = mask.shape[0]
+    o_state, o_exit, o_ball, o_ref, o_bal, o_vh, o_term, o_mask = \
+        offs[0], offs[1], offs[2], offs[3], offs[4], offs[5], offs[6], offs[7]
+    o_nom, o_oth, o_cells, o_track, o_tw = offs[8], offs[9], offs[10], offs[11], offs[12]
+    for k in range(5):
+        out[o_state + k] = state[k]
+    out[o_exit], out[o_exit + 1], out[o_ball] = exit_x, exit_y, ball
+    out[o_bal], out[o_bal + 1], out[o_bal + 2], out[o_vh] = c_expl, c_mt, c_mf, v_home
+    for t in range(hp):
+        out[o_ref + t], out[o_ref + hp + t] = refx[t], refy[t]
+        out[o_term + t] = 0.0
+        out[o_mask + t] = mask[t]
+        out[o_nom + t], out[o_nom + hp + t] = (nomx[t], nomy[t]) if has_nominal else (0.0, 0.0)
+        out[o_track + t], out[o_track + hp + t] = (trackx[t], tracky[t]) if use_track else (0.0, 0.0)
+    out[o_term + k_term - 1] = 1.0
+    out[o_tw] = track_w
+    # the nearest neighbours (eq. 5, and E's barrier at the reciprocal position), nearest first
+    for c in range(2 * hp * maxn):
+        out[o_oth + c] = far
+    nj = others.shape[0]
+    if nj > 0:
+        dmin = np.empty(nj)
+        for j in range(nj):
+            m = np.inf
+            for t in range(hp):
+                m = min(m, math.hypot(others[j, t, 0] - seed_px[t], others[j, t, 1] - seed_py[t]))
+            if barrier:
+                for t in range(hp):
+                    ex, ey = seed_px[t], seed_py[t]
+                    if effective:
+                        ex = (1.0 + recip) * seed_px[t] - recip * nomx[t]
+                        ey = (1.0 + recip) * seed_py[t] - recip * nomy[t]
+                    m = min(m, math.hypot(others[j, t, 0] - ex, others[j, t, 1] - ey))
+            dmin[j] = m
+        order = np.argsort(dmin, kind="mergesort")
+        count = 0
+        for q in range(min(nj, maxn)):
+            j = order[q]
+            if not dmin[j] < near_limit:
+                continue
+            for t in range(hp):
+                out[o_oth + t * maxn + count] = others[j, t, 0]
+                out[o_oth + (hp + t) * maxn + count] = others[j, t, 1]
+            count += 1
+    rows = slots * hp
+    cells = np.empty((rows, 3))
+    for r in range(rows):
+        cells[r, 0], cells[r, 1], cells[r, 2] = -far, -far, 1.0
+    if select:
+        _select_cells(grid, seed_px[:k_end], seed_py[:k_end], d, margin, slots, cells)
+    for r in range(rows):
+        out[o_cells + r] = cells[r, 0]
+        out[o_cells + rows + r] = cells[r, 1]
+        out[o_cells + 2 * rows + r] = cells[r, 2]
+    return out
+
+
+def local_params(prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray, terms: TickTerms, p: MissionParams,
+                 w: Weights, offsets: np.ndarray, size: int, slots: int, max_neighbours: int,
+                 far: float) -> np.ndarray:
+    """The local solve's parameter vector (``size`` values; ``offsets``: where each of LOCAL_SLOTS
+    starts), computed by the kernel: uav_agent.mpc.MpcPlanner._local_params's values."""
+    b = prob.balance
+    hp = p.hp_steps
+    has_nominal = prob.nominal is not None
+    nomx, nomy = ((np.ascontiguousarray(prob.nominal[:, 0], dtype=np.float64),
+                   np.ascontiguousarray(prob.nominal[:, 1], dtype=np.float64)) if has_nominal
+                  else (_EMPTY_PATH, _EMPTY_PATH))
+    use_track = prob.track is not None
+    trackx, tracky = ((np.ascontiguousarray(prob.track[:, 0], dtype=np.float64),
+                       np.ascontiguousarray(prob.track[:, 1], dtype=np.float64)) if use_track
+                      else (_EMPTY_PATH, _EMPTY_PATH))
+    others = np.ascontiguousarray(prob.others, dtype=np.float64) if prob.others.shape[0] else _EMPTY_OTHERS
+    return _local_params(
+        np.empty(size), offsets, np.ascontiguousarray(prob.state, dtype=np.float64),
+        float(prob.exit_xy[0]), float(prob.exit_xy[1]),
+        p.exit_ball_radius_m if prob.ball is None else float(prob.ball),
+        np.ascontiguousarray(terms.ref[:, 0]), np.ascontiguousarray(terms.ref[:, 1]),
+        b.c_expl, b.c_mt, prob.pull * b.c_mf, p.v_opt if terms.v_home is None else terms.v_home,
+        terms.k_term, terms.mask, has_nominal, p.reciprocity > 0.0 and has_nominal, nomx, nomy, others,
+        np.ascontiguousarray(seed_px, dtype=np.float64), np.ascontiguousarray(seed_py, dtype=np.float64),
+        p.barrier_weight > 0.0, p.reciprocity, p.d_safe + 2 * p.v_max * p.hc_steps * p.dt_s * hp,
+        max_neighbours, far, np.ascontiguousarray(prob.grid, dtype=np.float64), p.d_grid,
+        p.r_max + 0.5 * p.d_grid, slots, b.c_expl > 0.0, int(terms.mask.sum()), use_track, trackx, tracky,
+        0.0 if prob.track is None else w.track * b.c_expl)
+
+
 def select_cells(grid: np.ndarray, seed_px: np.ndarray, seed_py: np.ndarray, p: MissionParams,
                  cells: np.ndarray) -> None:
     """Fill ``cells`` (slots * Hp, 3), pre-set to the padding, as the numpy path does."""
@@ -357,6 +456,32 @@ def project_feasible(u: np.ndarray, state: np.ndarray, p: MissionParams) -> np.n
 
 _EMPTY_OTHERS = np.zeros((0, 1, 2))
 _EMPTY_PATH = np.zeros(1)
+
+
+@njit(cache=True, nogil=True)
+def _tick_terms(x, y, exit_x, exit_y, remaining, fixed_speed, v_opt, v_min, v_max, dt, k_term, ref, mask):
+    """costs.reference_path (p-hat of eq. 9) into ``ref`` and costs.step_mask into ``mask``, the
+    same operations in the same order; returns the reference speed."""
+    dx, dy = exit_x - x, exit_y - y
+    dist = math.hypot(dx, dy)                 # libm's hypot, as numpy's (not CPython's own)
+    ux, uy = (dx / dist, dy / dist) if dist > 1e-9 else (0.0, 0.0)
+    speed = v_opt if (remaining <= 0.0 or fixed_speed) else min(max(dist / remaining, v_min), v_max)
+    for k in range(ref.shape[0]):
+        s = min(speed * dt * (k + 1), dist)
+        ref[k, 0], ref[k, 1] = x + s * ux, y + s * uy
+        mask[k] = 1.0 if k + 1 <= k_term else 0.0
+    return speed
+
+
+def tick_terms(prob: Problem, p: MissionParams) -> TickTerms:
+    """:func:`uav_agent.costs.tick_terms`, computed by the kernel (the same bits)."""
+    hp = p.hp_steps
+    ref, mask = np.empty((hp, 2)), np.empty(hp)
+    k_term = terminal_step(prob.remaining, p)
+    speed = _tick_terms(float(prob.state[0]), float(prob.state[1]), float(prob.exit_xy[0]), float(prob.exit_xy[1]),
+                        float(prob.arrival_time), p.ref_speed == "v_opt", p.v_opt, p.v_min, p.v_max, p.dt_s, k_term,
+                        ref, mask)
+    return TickTerms(ref, mask, k_term, speed if p.timed_homing else None)
 
 
 def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None = None):

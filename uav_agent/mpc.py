@@ -465,19 +465,28 @@ class MpcPlanner:
         self.p = p
         self.w = Weights.from_params(p)
         self.kernel = kernel_choice() if kernel is None else kernel
+        self.layout = param_layout(p.hp_steps)
+        self._compiled_params = None
         if self.kernel == "numba":
             from . import kernel as compiled
-            self._prepare, self._candidates, self._project, self._select_cells = \
-                compiled.prepare, compiled.candidate_inputs, compiled.project_feasible, compiled.select_cells
+            self._prepare, self._candidates, self._project, self._select_cells, self._tick_terms = \
+                compiled.prepare, compiled.candidate_inputs, compiled.project_feasible, compiled.select_cells, \
+                compiled.tick_terms
+            start, size = {}, 0
+            for name, length in self.layout:
+                start[name], size = size, size + length
+            offsets = np.array([start[name] for name in compiled.LOCAL_SLOTS], dtype=np.int64)
+            self._compiled_params = functools.partial(
+                compiled.local_params, p=p, w=self.w, offsets=offsets, size=size, slots=CELL_SLOTS,
+                max_neighbours=MAX_NEIGHBOURS, far=_FAR)
         elif self.kernel == "numpy":
-            self._prepare, self._candidates, self._project, self._select_cells = \
-                _numpy_scorer, candidate_inputs, project_feasible, select_cells
+            self._prepare, self._candidates, self._project, self._select_cells, self._tick_terms = \
+                _numpy_scorer, candidate_inputs, project_feasible, select_cells, tick_terms
         else:
             raise ValueError(f"kernel {self.kernel!r}: expected numba or numpy")
         self._prev_u: np.ndarray | None = None
         self._solver = None
         self.sqp_code = "none"                 # no local solve (mpc_refine off)
-        self.layout = param_layout(p.hp_steps)
         with _silenced_stdout():
             if p.mpc_refine:
                 self._solver, self.local_objective, self.objective_hessian, self.sqp_code = local_solver(
@@ -499,9 +508,13 @@ class MpcPlanner:
     # -- local solve ---------------------------------------------------------------------
     def _local_params(self, prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray,
                       terms: TickTerms | None = None) -> np.ndarray:
+        """The local solve's parameter vector (param_layout) for the seed path (seed_px, seed_py):
+        the kernel's (uav_agent.kernel.local_params) or, on the numpy path, this reference."""
         p = self.p
         hp = p.hp_steps
         terms = tick_terms(prob, p) if terms is None else terms
+        if self._compiled_params is not None:
+            return self._compiled_params(prob, seed_px, seed_py, terms)
         ref = terms.ref
         term = np.zeros(hp)
         term[terms.k_term - 1] = 1.0
@@ -513,7 +526,7 @@ class MpcPlanner:
             if p.barrier_weight > 0.0:
                 ex, ey = effective_path(seed_px, seed_py, *prob.nominal_xy, p)
                 dmin = np.minimum(dmin, np.hypot(prob.others[:, :, 0] - ex, prob.others[:, :, 1] - ey).min(axis=1))
-            near = np.argsort(dmin)[:MAX_NEIGHBOURS]
+            near = np.argsort(dmin, kind="stable")[:MAX_NEIGHBOURS]      # equal distances: the first listed
             near = near[dmin[near] < p.d_safe + 2 * p.v_max * p.hc_steps * p.dt_s * hp]
             oth[:near.size, :hp] = prob.others[near, :, 0]
             oth[:near.size, hp:] = prob.others[near, :, 1]
@@ -552,7 +565,7 @@ class MpcPlanner:
         if self._prev_u is not None:
             shifted = np.vstack([self._prev_u[1:], np.zeros((1, 2))])
             cands = np.concatenate([cands, self._project(shifted, prob.state, p)[None]], axis=0)
-        terms = tick_terms(prob, p)
+        terms = self._tick_terms(prob, p)
         score = self._prepare(prob, p, self.w, terms)
         costs, parts = score(cands, with_parts=True)
         best = int(np.argmin(costs))
