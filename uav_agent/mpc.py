@@ -475,6 +475,8 @@ class MpcPlanner:
             start, size = {}, 0
             for name, length in self.layout:
                 start[name], size = size, size + length
+            if set(start) != set(compiled.LOCAL_SLOTS):      # every slot written, none left as garbage
+                raise AssertionError(f"the kernel writes {compiled.LOCAL_SLOTS}, the layout has {tuple(start)}")
             offsets = np.array([start[name] for name in compiled.LOCAL_SLOTS], dtype=np.int64)
             self._compiled_params = functools.partial(
                 compiled.local_params, p=p, w=self.w, offsets=offsets, size=size, slots=CELL_SLOTS,
