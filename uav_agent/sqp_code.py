@@ -147,11 +147,12 @@ class Library:
         # the subshell outlives this process (a node may end first) and is reaped by init; in a
         # session of its own, since run_fleet.py stops a node by signalling its process group and
         # a compiler killed there would leave its lock.  The rename makes the library appear whole
-        # or not at all; a failed compile keeps the lock, so that it is tried again only once the
-        # lock is stale (STALE_LOCK_S), not by every planner
+        # or not at all; the lock goes last, once the source is gone too; a failed compile keeps
+        # the lock, so that it is tried again only once the lock is stale (STALE_LOCK_S), not by
+        # every planner
         q = shlex.quote
-        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {q(tmp)} {q(str(self.path))} && rm -f {q(str(lock))}; "
-                  f"rm -f {q(tmp)} {q(str(src))} ) </dev/null >/dev/null 2>&1 &")
+        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {q(tmp)} {q(str(self.path))} && rm -f {q(str(src))} "
+                  f"&& rm -f {q(str(lock))}; rm -f {q(tmp)} {q(str(src))} ) </dev/null >/dev/null 2>&1 &")
         subprocess.run(["sh", "-c", script], check=False, start_new_session=True)
         return True
 
