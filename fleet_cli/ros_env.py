@@ -48,31 +48,31 @@ def single_threaded_blas(env: dict | None = None) -> dict:
     return env
 
 
+def _choice(var: str, allowed: tuple[str, ...]) -> str:
+    """``$var`` (case and spaces ignored), one of ``allowed``, the first when unset; ValueError
+    with one line otherwise."""
+    choice = os.environ.get(var, allowed[0]).strip().lower()
+    if choice not in allowed:
+        raise ValueError(f"{var}={choice!r}: expected {' or '.join(allowed)}")
+    return choice
+
+
 def executor_choice() -> str:
     """``$FLEET_EXECUTOR`` checked: ``events`` (the default: rclpy's EventsExecutor) or
     ``single`` (SingleThreadedExecutor); ValueError otherwise.  Every node process and the
     in-process fleet spin what it says (``uav_msgs_py.node_main.make_executor``)."""
-    choice = os.environ.get(EXECUTOR_ENV, "events").strip().lower()
-    if choice not in ("events", "single"):
-        raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected events or single")
-    return choice
+    return _choice(EXECUTOR_ENV, ("events", "single"))
 
 
 def kernel_choice() -> str:
     """``$FLEET_KERNEL`` checked: ``numba`` (the default: the compiled scoring kernel,
     ``uav_agent.kernel``) or ``numpy`` (the reference evaluator, ``uav_agent.costs.evaluate``);
     ValueError otherwise.  Every agent's MPC scores its candidates with what it says."""
-    choice = os.environ.get(KERNEL_ENV, "numba").strip().lower()
-    if choice not in ("numba", "numpy"):
-        raise ValueError(f"{KERNEL_ENV}={choice!r}: expected numba or numpy")
-    return choice
+    return _choice(KERNEL_ENV, ("numba", "numpy"))
 
 
 def sqp_codegen_choice() -> str:
     """``$FLEET_SQP_CODEGEN`` checked: ``auto`` (the default: with the numba kernel, the SQP's
     derivatives run as compiled C once this machine has built them, ``uav_agent.sqp_code``) or
     ``off`` (CasADi's virtual machine only); ValueError otherwise."""
-    choice = os.environ.get(SQP_CODEGEN_ENV, "auto").strip().lower()
-    if choice not in ("auto", "off"):
-        raise ValueError(f"{SQP_CODEGEN_ENV}={choice!r}: expected auto or off")
-    return choice
+    return _choice(SQP_CODEGEN_ENV, ("auto", "off"))
