@@ -92,10 +92,10 @@ _FAR = 1e4
 def param_layout(hp: int) -> tuple[tuple[str, int], ...]:
     """The local solve's parameter vector, slot by slot: (name, length).
 
-    The one definition that the symbolic graph (:meth:`MpcPlanner._build_solver` takes its
-    slices in this order) and the numbers fed to it (:meth:`MpcPlanner._local_params`, packed
-    by :func:`pack_params`) both follow.  Matrices are stored column-major, as CasADi
-    reshapes them.
+    The one definition that the symbolic graph (:func:`_local_graph` takes its slices in this
+    order) and the numbers fed to it (:meth:`MpcPlanner._local_params`, packed by
+    :func:`pack_params`, or by uav_agent.kernel.local_params at :func:`param_starts`) all
+    follow.  Matrices are stored column-major, as CasADi reshapes them.
     """
     return (("state", 5), ("exit", 2), ("ball", 1), ("ref", 2 * hp),
             ("balance", 3),             # c_expl, c_mt, c_mf (c_mf already carries Problem.pull)
@@ -106,6 +106,14 @@ def param_layout(hp: int) -> tuple[tuple[str, int], ...]:
             ("others", 2 * MAX_NEIGHBOURS * hp), ("cells", 3 * CELL_SLOTS * hp),
             ("track", 2 * hp),          # the coverage plan's points (G)
             ("track_w", 1))             # the tracking term's weight, C_expl included (0 outside G)
+
+
+def param_starts(layout) -> tuple[dict[str, int], int]:
+    """Where each slot of ``layout`` starts in the parameter vector, and the vector's length."""
+    start, size = {}, 0
+    for name, length in layout:
+        start[name], size = size, size + length
+    return start, size
 
 
 def pack_params(layout, values: dict) -> np.ndarray:
@@ -309,10 +317,9 @@ def _local_graph(p: MissionParams):
     hp, hc = p.hp_steps, p.hc_steps
     z = ca.SX.sym("u", 2 * hc)
     layout = param_layout(hp)
-    par = ca.SX.sym("p", sum(size for _, size in layout))
-    slot, i = {}, 0
-    for name, size in layout:
-        slot[name], i = par[i:i + size], i + size
+    start, total = param_starts(layout)
+    par = ca.SX.sym("p", total)
+    slot = {name: par[start[name]:start[name] + size] for name, size in layout}
     st = slot["state"]
     ex = slot["exit"]
     radius = slot["ball"]
@@ -472,9 +479,7 @@ class MpcPlanner:
             self._prepare, self._candidates, self._project, self._select_cells, self._tick_terms = \
                 compiled.prepare, compiled.candidate_inputs, compiled.project_feasible, compiled.select_cells, \
                 compiled.tick_terms
-            start, size = {}, 0
-            for name, length in self.layout:
-                start[name], size = size, size + length
+            start, size = param_starts(self.layout)
             if set(start) != set(compiled.LOCAL_SLOTS):      # every slot written, none left as garbage
                 raise AssertionError(f"the kernel writes {compiled.LOCAL_SLOTS}, the layout has {tuple(start)}")
             offsets = np.array([start[name] for name in compiled.LOCAL_SLOTS], dtype=np.int64)
@@ -514,7 +519,7 @@ class MpcPlanner:
         the kernel's (uav_agent.kernel.local_params) or, on the numpy path, this reference."""
         p = self.p
         hp = p.hp_steps
-        terms = tick_terms(prob, p) if terms is None else terms
+        terms = self._tick_terms(prob, p) if terms is None else terms
         if self._compiled_params is not None:
             return self._compiled_params(prob, seed_px, seed_py, terms)
         ref = terms.ref
