@@ -327,6 +327,23 @@ def _select_cells(grid, seed_px, seed_py, d, margin, slots, cells):
             kept[t_near] = min(k + 1, slots)
 
 
+_EMPTY_OTHERS = np.zeros((0, 1, 2))
+_EMPTY_PATH = np.zeros(1)
+
+
+def _columns(path: np.ndarray | None, used: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A (Hp, 2) path's x and y as contiguous float64 columns, or placeholders when not ``used``."""
+    if not used:
+        return _EMPTY_PATH, _EMPTY_PATH
+    return (np.ascontiguousarray(path[:, 0], dtype=np.float64),
+            np.ascontiguousarray(path[:, 1], dtype=np.float64))
+
+
+def _neighbours(prob: Problem) -> np.ndarray:
+    """``prob.others`` (J, Hp, 2) as contiguous float64, or a placeholder when there are none."""
+    return np.ascontiguousarray(prob.others, dtype=np.float64) if prob.others.shape[0] else _EMPTY_OTHERS
+
+
 # the local solve's parameter slots this kernel writes, by name (uav_agent.mpc.param_layout gives
 # where each one starts)
 LOCAL_SLOTS = ("state", "exit", "ball", "ref", "balance", "v_home", "term", "mask", "nominal", "others", "cells",
@@ -404,14 +421,10 @@ def local_params(prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray, terms:
     b = prob.balance
     hp = p.hp_steps
     has_nominal = prob.nominal is not None
-    nomx, nomy = ((np.ascontiguousarray(prob.nominal[:, 0], dtype=np.float64),
-                   np.ascontiguousarray(prob.nominal[:, 1], dtype=np.float64)) if has_nominal
-                  else (_EMPTY_PATH, _EMPTY_PATH))
+    nomx, nomy = _columns(prob.nominal, has_nominal)
     use_track = prob.track is not None
-    trackx, tracky = ((np.ascontiguousarray(prob.track[:, 0], dtype=np.float64),
-                       np.ascontiguousarray(prob.track[:, 1], dtype=np.float64)) if use_track
-                      else (_EMPTY_PATH, _EMPTY_PATH))
-    others = np.ascontiguousarray(prob.others, dtype=np.float64) if prob.others.shape[0] else _EMPTY_OTHERS
+    trackx, tracky = _columns(prob.track, use_track)
+    others = _neighbours(prob)
     return _local_params(
         np.empty(size), offsets, np.ascontiguousarray(prob.state, dtype=np.float64),
         float(prob.exit_xy[0]), float(prob.exit_xy[1]),
@@ -454,10 +467,6 @@ def project_feasible(u: np.ndarray, state: np.ndarray, p: MissionParams) -> np.n
                     p.v_min, p.v_max, p.dv_max, p.omega_max, p.domega_max, p.dt_s)
 
 
-_EMPTY_OTHERS = np.zeros((0, 1, 2))
-_EMPTY_PATH = np.zeros(1)
-
-
 @njit(cache=True, nogil=True)
 def _tick_terms(x, y, exit_x, exit_y, remaining, fixed_speed, v_opt, v_min, v_max, dt, k_term, ref, mask):
     """costs.reference_path (p-hat of eq. 9) into ``ref`` and costs.step_mask into ``mask``, the
@@ -491,19 +500,15 @@ def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None
     bal = prob.balance
     terms = tick_terms(prob, p) if terms is None else terms
     mask = terms.mask
-    others = np.ascontiguousarray(prob.others, dtype=np.float64) if prob.others.shape[0] else _EMPTY_OTHERS
+    others = _neighbours(prob)
     use_nominal = p.reciprocity > 0.0 and prob.nominal is not None
-    nomx, nomy = ((np.ascontiguousarray(prob.nominal[:, 0], dtype=np.float64),
-                   np.ascontiguousarray(prob.nominal[:, 1], dtype=np.float64)) if use_nominal
-                  else (_EMPTY_PATH, _EMPTY_PATH))
+    nomx, nomy = _columns(prob.nominal, use_nominal)
     lo, hi, reach = footprint_rows(p.r_max, p.d_grid)
     ref = terms.ref
     radius = p.exit_ball_radius_m if prob.ball is None else prob.ball
     state = np.ascontiguousarray(prob.state, dtype=np.float64)
     use_track = prob.track is not None and w.track > 0.0
-    trackx, tracky = ((np.ascontiguousarray(prob.track[:, 0], dtype=np.float64),
-                       np.ascontiguousarray(prob.track[:, 1], dtype=np.float64)) if use_track
-                      else (_EMPTY_PATH, _EMPTY_PATH))
+    trackx, tracky = _columns(prob.track, use_track)
     rest = (p.hp_steps, p.dt_s, _GX, _GW, mask, others, nomx, nomy, use_nominal, p.reciprocity,
             p.d_safe, 6.0 / (p.d_safe - p.d_danger), 0.5 * (p.d_danger + p.d_safe),
             p.barrier_weight, p.e_barrier_m, w.coll,
