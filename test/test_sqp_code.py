@@ -76,7 +76,7 @@ def test_a_missing_library_is_built_in_the_background_once(tmp_path, monkeypatch
     while not lib.ready() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert lib.ready()
-    while lib.path.with_suffix(".lock").exists() and time.monotonic() < deadline:
+    while lib.lock_path.exists() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert sorted(f.name for f in tmp_path.iterdir()) == [lib.path.name]     # no source, temp or lock left
     assert set(lib.options()) == {"jac_fg", "hess_lag"}
@@ -86,7 +86,7 @@ def test_a_missing_library_is_built_in_the_background_once(tmp_path, monkeypatch
 def test_a_stale_lock_does_not_block_the_build_for_ever(tmp_path, monkeypatch):
     monkeypatch.setenv(sqp_code.CACHE_ENV, str(tmp_path))
     lib = _toy_library()
-    lock = lib.path.with_suffix(".lock")
+    lock = lib.lock_path
     lock.touch()
     assert not lib.build_in_background()              # a build under way (a fresh lock)
     old = time.time() - sqp_code.STALE_LOCK_S - 1.0
@@ -175,7 +175,7 @@ def test_a_failing_compiler_is_reported_and_not_rerun_by_every_planner(tmp_path,
         lib.build_now()
     assert not list((tmp_path / "cache").iterdir())                 # no source or output left
     assert lib.build_in_background()
-    lock = lib.path.with_suffix(".lock")
+    lock = lib.lock_path
     deadline = time.monotonic() + 30.0
     while len(list((tmp_path / "cache").iterdir())) > 1 and time.monotonic() < deadline:
         time.sleep(0.05)

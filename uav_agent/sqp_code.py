@@ -102,9 +102,14 @@ class Library:
         """sqpmethod's options that take the compiled functions (the library must exist)."""
         return {option: ca.external(name, str(self.path)) for _, option, name in FUNCTIONS}
 
+    @property
+    def lock_path(self) -> Path:
+        """The build lock: a compile of this library is running (or failed, until stale)."""
+        return self.path.with_suffix(".lock")
+
     def _lock(self) -> bool:
         """Take the build lock (False while another live build holds it)."""
-        lock = self.path.with_suffix(".lock")
+        lock = self.lock_path
         for _ in range(2):
             try:
                 os.close(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
@@ -118,17 +123,19 @@ class Library:
                     pass
         return False
 
-    def _command(self) -> tuple[list[str], Path]:
+    def _command(self) -> tuple[list[str], Path, Path]:
+        """The compiler's command line, the generated source it reads (written now) and the
+        temporary library it writes."""
         source = self._generate()
         src = self.path.with_suffix(f".{os.getpid()}.c")
         src.write_text(source)
         tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
-        return [self.cc, *FLAGS, "-o", str(tmp), str(src)], src
+        return [self.cc, *FLAGS, "-o", str(tmp), str(src)], src, tmp
 
     def build_in_background(self) -> bool:
         """Start a detached, niced compile unless one is running; False when none was started
         (also when the cache cannot be written: the VM then goes on evaluating)."""
-        lock = self.path.with_suffix(".lock")
+        lock = self.lock_path
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             if self.ready() or not self._lock():
@@ -136,14 +143,13 @@ class Library:
         except OSError:
             return False
         try:
-            cmd, src = self._command()
+            cmd, src, tmp = self._command()
         except (OSError, RuntimeError):
             lock.unlink(missing_ok=True)
             return False
         except BaseException:             # a node stopped while it builds (uav_msgs_py.node_main)
             lock.unlink(missing_ok=True)
             raise
-        tmp = cmd[cmd.index("-o") + 1]
         # the subshell outlives this process (a node may end first) and is reaped by init; in a
         # session of its own, since run_fleet.py stops a node by signalling its process group and
         # a compiler killed there would leave its lock.  The rename makes the library appear whole
@@ -151,8 +157,8 @@ class Library:
         # the lock, so that it is tried again only once the lock is stale (STALE_LOCK_S), not by
         # every planner
         q = shlex.quote
-        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {q(tmp)} {q(str(self.path))} && rm -f {q(str(src))} "
-                  f"&& rm -f {q(str(lock))}; rm -f {q(tmp)} {q(str(src))} ) </dev/null >/dev/null 2>&1 &")
+        script = (f"( nice -n 10 {shlex.join(cmd)} && mv -f {q(str(tmp))} {q(str(self.path))} && rm -f {q(str(src))} "
+                  f"&& rm -f {q(str(lock))}; rm -f {q(str(tmp))} {q(str(src))} ) </dev/null >/dev/null 2>&1 &")
         subprocess.run(["sh", "-c", script], check=False, start_new_session=True)
         return True
 
@@ -162,8 +168,7 @@ class Library:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.ready():
             return 0.0
-        cmd, src = self._command()
-        tmp = Path(cmd[cmd.index("-o") + 1])
+        cmd, src, tmp = self._command()
         t0 = time.perf_counter()
         try:
             done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S)
