@@ -476,9 +476,8 @@ class MpcPlanner:
         self._compiled_params = None
         if self.kernel == "numba":
             from . import kernel as compiled
-            self._prepare, self._candidates, self._project, self._select_cells, self._tick_terms = \
-                compiled.prepare, compiled.candidate_inputs, compiled.project_feasible, compiled.select_cells, \
-                compiled.tick_terms
+            self._prepare, self._candidates, self._project, self._tick_terms = \
+                compiled.prepare, compiled.candidate_inputs, compiled.project_feasible, compiled.tick_terms
             start, size = param_starts(self.layout)
             if set(start) != set(compiled.LOCAL_SLOTS):      # every slot written, none left as garbage
                 raise AssertionError(f"the kernel writes {compiled.LOCAL_SLOTS}, the layout has {tuple(start)}")
@@ -487,8 +486,8 @@ class MpcPlanner:
                 compiled.local_params, p=p, w=self.w, offsets=offsets, size=size, slots=CELL_SLOTS,
                 max_neighbours=MAX_NEIGHBOURS, far=_FAR)
         elif self.kernel == "numpy":
-            self._prepare, self._candidates, self._project, self._select_cells, self._tick_terms = \
-                _numpy_scorer, candidate_inputs, project_feasible, select_cells, tick_terms
+            self._prepare, self._candidates, self._project, self._tick_terms = \
+                _numpy_scorer, candidate_inputs, project_feasible, tick_terms
         else:
             raise ValueError(f"kernel {self.kernel!r}: expected numba or numpy")
         self._prev_u: np.ndarray | None = None
@@ -544,7 +543,7 @@ class MpcPlanner:
         if prob.balance.c_expl > 0.0:
             k_end = int(mask.sum())          # steps after T_end explore nothing
             seed_px, seed_py = seed_px[:k_end], seed_py[:k_end]
-            self._select_cells(prob.grid, seed_px, seed_py, p, cells)
+            select_cells(prob.grid, seed_px, seed_py, p, cells)
         b = prob.balance
         ball = p.exit_ball_radius_m if prob.ball is None else prob.ball
         v_home = terms.v_home
