@@ -171,7 +171,7 @@ class Library:
         cmd, src, tmp = self._command()
         t0 = time.perf_counter()
         try:
-            done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S)
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S, check=False)
             if done.returncode != 0:
                 raise RuntimeError(f"{self.cc} failed on the SQP's generated code: {done.stderr.strip()[:300]}")
             os.replace(tmp, self.path)
