@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from fleet_core.dynamics import GL3_W, GL3_X
+from fleet_core.grid import footprint_reach
 from fleet_core.params import MissionParams
 
 from .costs import Problem, TickTerms, Weights, footprint_offsets, speed_reference, terminal_step
@@ -89,17 +90,21 @@ def _f_expl_of_x(x, coef):
 
 
 @njit(cache=True, nogil=True)
-def _gain(px, py, k_end, grid, d, r_max, lo, hi, reach, out):
+def _gain(px, py, k_end, grid, d, r_max, outside, out):
     """Eq. 7's gain per candidate (costs.exploration_gain), over each candidate's own window
     of cells; cells are summed in row-major order, as the numpy path's bincount does.
 
-    The footprint is taken row by row: row offset dr covers the columns lo[dr]..hi[dr]
-    (contiguous, costs.footprint_offsets), so the inner loop runs over adjacent cells."""
+    Each step updates the (2 reach + 1)^2 square around its cell; ``outside`` (footprint_stencil)
+    adds +inf where the square leaves the footprint, so those cells keep their distance.  Being
+    a tuple, ``outside`` makes the square's side part of the function's type, so a constant of
+    its machine code: LLVM unrolls the update, 0.19 -> 0.16 ms a lattice (measured), where
+    per-row bounds known only at run time kept it a loop.
+    """
+    span = len(outside)
+    reach = (span - 1) // 2
     n = grid.shape[0]
     r2 = r_max * r_max
-    span = 2 * reach + 1
     dx2 = np.empty(span)
-    dy2 = np.empty(span)
     ncand = px.shape[0]
     bounds = np.empty((ncand, 4), dtype=np.int64)
     largest = 0
@@ -128,23 +133,22 @@ def _gain(px, py, k_end, grid, d, r_max, lo, hi, reach, out):
             oy = (iy + 0.5) * d - py[c, t]
             for k in range(span):
                 dx2[k] = (ox + (k - reach) * d) ** 2
-                dy2[k] = (oy + (k - reach) * d) ** 2
             for dr in range(span):
                 row = (iy - r0 + dr - reach) * wc + (ix - c0 - reach)
-                yy = dy2[dr]
-                for dc in range(lo[dr], hi[dr] + 1):
+                yy = (oy + (dr - reach) * d) ** 2
+                for dc in range(span):
                     # min, not a branch: which footprint is nearer is a coin toss the branch
                     # predictor loses (0.40 -> 0.29 ms a lattice, measured)
-                    dmin2[row + dc] = min(dmin2[row + dc], dx2[dc] + yy)
+                    dmin2[row + dc] = min(dmin2[row + dc], (dx2[dc] + yy) + outside[dr][dc])
+        # cells off the grid count as explored (g = 1): only the window's part on the grid
         m = 0
-        for rr in range(wr):
+        for rr in range(max(0, -r0), min(wr, n - r0)):
             gr = r0 + rr
-            for cc in range(wc):
+            for cc in range(max(0, -c0), min(wc, n - c0)):
                 q = dmin2[rr * wc + cc]
                 if q >= r2:
                     continue
-                gc = c0 + cc
-                g = grid[gr, gc] if (0 <= gr < n and 0 <= gc < n) else 1.0
+                g = grid[gr, c0 + cc]
                 if g >= 1.0:
                     continue
                 xs[m] = q * inv_r2
@@ -160,28 +164,21 @@ def _gain(px, py, k_end, grid, d, r_max, lo, hi, reach, out):
 
 
 @functools.lru_cache(maxsize=8)
-def footprint_rows(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """costs.footprint_offsets as row spans: for row offset dr (index dr + reach), the columns
-    lo..hi (indices into -reach..reach, so 0..2 reach) it covers; and the reach."""
+def footprint_stencil(r_max: float, d_grid: float) -> tuple:
+    """costs.footprint_offsets as the square around the vehicle's cell, a tuple of its rows:
+    entry [dr + reach][dc + reach] is 0.0 for an offset (dr, dc) of the footprint and +inf for
+    the square's other cells (reach: fleet_core.grid.footprint_reach)."""
     orow, ocol = footprint_offsets(r_max, d_grid)
-    reach = int(np.abs(orow).max())
-    lo = np.full(2 * reach + 1, 2 * reach + 1, dtype=np.int64)
-    hi = np.full(2 * reach + 1, -1, dtype=np.int64)
-    for r, c in zip(orow, ocol):
-        lo[r + reach] = min(lo[r + reach], c + reach)
-        hi[r + reach] = max(hi[r + reach], c + reach)
-    count = sum(int(h - l + 1) for l, h in zip(lo, hi) if h >= l)
-    if count != orow.size:
-        raise AssertionError("footprint rows are not contiguous")      # a footprint is a disc
-    lo.setflags(write=False)
-    hi.setflags(write=False)
-    return lo, hi, reach
+    reach = footprint_reach(r_max, d_grid)
+    outside = np.full((2 * reach + 1, 2 * reach + 1), np.inf)
+    outside[orow + reach, ocol + reach] = 0.0
+    return tuple(tuple(float(v) for v in row) for row in outside)
 
 
 @njit(cache=True, nogil=True)
 def _score(state, u, hp, dt, gx, gw, mask, others, nomx, nomy, use_nominal, recip,
            d_safe, alpha, beta, barrier_w, barrier_m, w_coll,
-           do_expl, k_end, w_expl, grid, d_grid, r_max, lo, hi, reach,
+           do_expl, k_end, w_expl, grid, d_grid, r_max, outside,
            v_ref, w_mv, w_mom, refx, refy, w_mt, k_term, exit_x, exit_y, ball, w_mf,
            use_track, trackx, tracky, w_track):
     ncand = u.shape[0]
@@ -224,7 +221,7 @@ def _score(state, u, hp, dt, gx, gw, mask, others, nomx, nomy, use_nominal, reci
         dx, dy = px[c, k_term] - exit_x, py[c, k_term] - exit_y
         mf[c] = w_mf * max(math.sqrt(dx * dx + dy * dy + 1e-6) - ball, 0.0)
     if do_expl:
-        _gain(px, py, k_end, grid, d_grid, r_max, lo, hi, reach, expl)
+        _gain(px, py, k_end, grid, d_grid, r_max, outside, expl)
         for c in range(ncand):
             expl[c] = w_expl * expl[c]
     total = coll + expl + mv + mom + mt + mf + track
@@ -503,7 +500,7 @@ def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None
     others = _neighbours(prob)
     use_nominal = p.reciprocity > 0.0 and prob.nominal is not None
     nomx, nomy = _columns(prob.nominal, use_nominal)
-    lo, hi, reach = footprint_rows(p.r_max, p.d_grid)
+    outside = footprint_stencil(p.r_max, p.d_grid)
     ref = terms.ref
     radius = p.exit_ball_radius_m if prob.ball is None else prob.ball
     state = np.ascontiguousarray(prob.state, dtype=np.float64)
@@ -513,7 +510,7 @@ def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None
             p.d_safe, 6.0 / (p.d_safe - p.d_danger), 0.5 * (p.d_danger + p.d_safe),
             p.barrier_weight, p.e_barrier_m, w.coll,
             bal.c_expl > 0.0 and w.expl > 0.0, int(mask.sum()), -w.expl * bal.c_expl,
-            np.ascontiguousarray(prob.grid, dtype=np.float64), p.d_grid, p.r_max, lo, hi, reach,
+            np.ascontiguousarray(prob.grid, dtype=np.float64), p.d_grid, p.r_max, outside,
             speed_reference(bal.c_expl, p, terms.v_home), w.mv, w.momega,
             np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1]), w.mt * bal.c_mt,
             terms.k_term - 1, float(prob.exit_xy[0]), float(prob.exit_xy[1]), radius,
