@@ -79,7 +79,7 @@ CASADI = CasadiOps()
 
 # Sizes of the local solve's parameter slots.  Unused slots are padded so they contribute 0.
 CELL_SLOTS = 10
-MAX_NEIGHBOURS = 6
+MAX_NEIGHBOURS = 6             # neighbour slots of a fleet of 7 or more (neighbour_slots)
 # The first SQP iterations make nearly all the gain: on 200 random problems the local solve
 # lowered the summed cost from the lattice's by 1.40 with 10 iterations, 1.31 with 2 and
 # 1.36 with 3.  Stopping at 3 instead of 6 cut the median solve by 12 % and the p95 by 29 %
@@ -89,8 +89,18 @@ MAX_SQP_ITER = 3
 _FAR = 1e4
 
 
-def param_layout(hp: int) -> tuple[tuple[str, int], ...]:
-    """The local solve's parameter vector, slot by slot: (name, length).
+def neighbour_slots(n_vehicles: int) -> int:
+    """The local solve's neighbour slots for a fleet of ``n_vehicles``: MAX_NEIGHBOURS, or the
+    n - 1 peers a smaller fleet has.  A padded slot adds exact zeros to J, its gradient and its
+    Hessian (eq. 5 is 0 beyond d_safe), so the answers are the same bits either way; but each
+    slot costs its share of every derivative evaluation (3 instead of 6 slots: -0.05 of a 0.88
+    ms solve for n = 4, measured).  The graph already depends on n_vehicles (_graph_key)."""
+    return min(MAX_NEIGHBOURS, max(n_vehicles - 1, 1))
+
+
+def param_layout(hp: int, neighbours: int = MAX_NEIGHBOURS) -> tuple[tuple[str, int], ...]:
+    """The local solve's parameter vector, slot by slot: (name, length), with ``neighbours``
+    neighbour slots (:func:`neighbour_slots`).
 
     The one definition that the symbolic graph (:func:`_local_graph` takes its slices in this
     order) and the numbers fed to it (:meth:`MpcPlanner._local_params`, packed by
@@ -103,7 +113,7 @@ def param_layout(hp: int) -> tuple[tuple[str, int], ...]:
             ("term", hp),               # one-hot selector of the Phi_mf step
             ("mask", hp),               # 1 for the steps up to T_end
             ("nominal", 2 * hp),        # what the neighbours predict for us (E)
-            ("others", 2 * MAX_NEIGHBOURS * hp), ("cells", 3 * CELL_SLOTS * hp),
+            ("others", 2 * neighbours * hp), ("cells", 3 * CELL_SLOTS * hp),
             ("track", 2 * hp),          # the coverage plan's points (G)
             ("track_w", 1))             # the tracking term's weight, C_expl included (0 outside G)
 
@@ -316,7 +326,8 @@ def _local_graph(p: MissionParams):
     w = Weights.from_params(p)
     hp, hc = p.hp_steps, p.hc_steps
     z = ca.SX.sym("u", 2 * hc)
-    layout = param_layout(hp)
+    maxn = neighbour_slots(p.n_vehicles)
+    layout = param_layout(hp, maxn)
     start, total = param_starts(layout)
     par = ca.SX.sym("p", total)
     slot = {name: par[start[name]:start[name] + size] for name, size in layout}
@@ -329,7 +340,7 @@ def _local_graph(p: MissionParams):
     term = slot["term"]
     mask = slot["mask"].T
     nom = ca.reshape(slot["nominal"], hp, 2)
-    oth = ca.reshape(slot["others"], MAX_NEIGHBOURS, 2 * hp)
+    oth = ca.reshape(slot["others"], maxn, 2 * hp)
     cells = ca.reshape(slot["cells"], CELL_SLOTS * hp, 3)
     u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
     px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
@@ -339,8 +350,8 @@ def _local_graph(p: MissionParams):
     OM = ca.horzcat(*om)
     # eq. 5 (in E plus the barrier, at the reciprocal distance: costs.effective_path)
     def dist_to_others(X, Y):
-        return ca.sqrt((ca.repmat(X, MAX_NEIGHBOURS, 1) - oth[:, :hp]) ** 2
-                       + (ca.repmat(Y, MAX_NEIGHBOURS, 1) - oth[:, hp:]) ** 2)
+        return ca.sqrt((ca.repmat(X, maxn, 1) - oth[:, :hp]) ** 2
+                       + (ca.repmat(Y, maxn, 1) - oth[:, hp:]) ** 2)
     pen = collision_penalty(dist_to_others(PX, PY), p, CASADI)
     if p.barrier_weight > 0.0:
         pen = pen + barrier_penalty(dist_to_others(*effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)),
@@ -390,7 +401,7 @@ def _local_graph(p: MissionParams):
     # differences between two Hessians grew to 3e-3 in a few commands (measured), while with
     # the same Hessian the kernels' commands are equal
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", len(g))
-    H = lagrangian_hessian(z, slot, (px, py, v, None, om), p, w, CELL_SLOTS, MAX_NEIGHBOURS)
+    H = lagrangian_hessian(z, slot, (px, py, v, None, om), p, w, CELL_SLOTS, maxn)
     objective_hessian = ca.Function("objective_hessian", [z, par], [H])
     opts["hess_lag"] = ca.Function(sqp_code.HESS_LAG_NAME, [z, par, lam_f, lam_g], [lam_f * H],
                                    ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
@@ -472,7 +483,8 @@ class MpcPlanner:
         self.p = p
         self.w = Weights.from_params(p)
         self.kernel = kernel_choice() if kernel is None else kernel
-        self.layout = param_layout(p.hp_steps)
+        self.neighbours = neighbour_slots(p.n_vehicles)
+        self.layout = param_layout(p.hp_steps, self.neighbours)
         self._compiled_params = None
         if self.kernel == "numba":
             from . import kernel as compiled
@@ -484,7 +496,7 @@ class MpcPlanner:
             offsets = np.array([start[name] for name in compiled.LOCAL_SLOTS], dtype=np.int64)
             self._compiled_params = functools.partial(
                 compiled.local_params, p=p, w=self.w, offsets=offsets, size=size, slots=CELL_SLOTS,
-                max_neighbours=MAX_NEIGHBOURS, far=_FAR)
+                max_neighbours=self.neighbours, far=_FAR)
         elif self.kernel == "numpy":
             self._prepare, self._candidates, self._project, self._tick_terms = \
                 _numpy_scorer, candidate_inputs, project_feasible, tick_terms
@@ -525,14 +537,14 @@ class MpcPlanner:
         term = np.zeros(hp)
         term[terms.k_term - 1] = 1.0
         mask = terms.mask
-        oth = np.full((MAX_NEIGHBOURS, 2 * hp), _FAR)
+        oth = np.full((self.neighbours, 2 * hp), _FAR)
         nominal = np.zeros((hp, 2)) if prob.nominal is None else np.asarray(prob.nominal, float)
         if prob.others.shape[0]:
             dmin = np.hypot(prob.others[:, :, 0] - seed_px, prob.others[:, :, 1] - seed_py).min(axis=1)
             if p.barrier_weight > 0.0:
                 ex, ey = effective_path(seed_px, seed_py, *prob.nominal_xy, p)
                 dmin = np.minimum(dmin, np.hypot(prob.others[:, :, 0] - ex, prob.others[:, :, 1] - ey).min(axis=1))
-            near = np.argsort(dmin, kind="stable")[:MAX_NEIGHBOURS]      # equal distances: the first listed
+            near = np.argsort(dmin, kind="stable")[:self.neighbours]     # equal distances: the first listed
             near = near[dmin[near] < p.d_safe + 2 * p.v_max * p.hc_steps * p.dt_s * hp]
             oth[:near.size, :hp] = prob.others[near, :, 0]
             oth[:near.size, hp:] = prob.others[near, :, 1]
