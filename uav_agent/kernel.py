@@ -176,11 +176,10 @@ def footprint_stencil(r_max: float, d_grid: float) -> tuple:
 
 
 @njit(cache=True, nogil=True)
-def _score(state, u, hp, dt, gx, gw, mask, others, nomx, nomy, use_nominal, recip,
-           d_safe, alpha, beta, barrier_w, barrier_m, w_coll,
-           do_expl, k_end, w_expl, grid, d_grid, r_max, outside,
-           v_ref, w_mv, w_mom, refx, refy, w_mt, k_term, exit_x, exit_y, ball, w_mf,
-           use_track, trackx, tracky, w_track):
+def _score(state, u, mask, others, nomx, nomy, use_nominal, do_expl, k_end, w_expl, grid, v_ref,
+           refx, refy, w_mt, k_term, exit_x, exit_y, ball, w_mf, use_track, trackx, tracky, w_track,
+           hp, dt, gx, gw, recip, d_safe, alpha, beta, barrier_w, barrier_m, w_coll, d_grid, r_max, outside,
+           w_mv, w_mom):
     ncand = u.shape[0]
     px, py = np.empty((ncand, hp)), np.empty((ncand, hp))
     vv, ps, om = np.empty((ncand, hp)), np.empty((ncand, hp)), np.empty((ncand, hp))
@@ -237,11 +236,26 @@ def _interval(rate, lo, hi, limit, dt):
 
 
 @njit(cache=True, nogil=True)
-def _lattice(v0, w0, hc, lv, lw, v_min, v_max, dv_max, w_max, dw_max, dt):
-    """uav_agent.mpc.candidate_inputs: the same sequences in the same order."""
+def _project(u, v, w, v_min, v_max, dv_max, w_max, dw_max, dt):
+    """uav_agent.mpc.project_feasible."""
+    out = u.copy()
+    for k in range(out.shape[0]):
+        av, bv = _interval(v, v_min, v_max, dv_max, dt)
+        aw, bw = _interval(w, -w_max, w_max, dw_max, dt)
+        out[k, 0] = min(max(out[k, 0], av), bv)
+        out[k, 1] = min(max(out[k, 1], aw), bw)
+        v += out[k, 0] * dt
+        w += out[k, 1] * dt
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _lattice(v0, w0, hc, lv, lw, v_min, v_max, dv_max, w_max, dw_max, dt, prev, with_prev):
+    """uav_agent.mpc.candidates: the same sequences in the same order; with ``with_prev``, the
+    last row is ``prev`` shifted by one step and projected (mpc.project_feasible)."""
     per = lv.shape[0] * lw.shape[0]
     total = per ** hc
-    out = np.empty((total, hc, 2))
+    out = np.empty((total + (1 if with_prev else 0), hc, 2))
     v = np.empty(total)
     w = np.empty(total)
     v[0], w[0] = v0, w0
@@ -262,20 +276,10 @@ def _lattice(v0, w0, hc, lv, lw, v_min, v_max, dv_max, w_max, dw_max, dt):
                     out[r, k, 0], out[r, k, 1] = uv, uw
                     v[r], w[r] = vs + uv * dt, ws + uw * dt
         count *= per
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _project(u, v, w, v_min, v_max, dv_max, w_max, dw_max, dt):
-    """uav_agent.mpc.project_feasible."""
-    out = u.copy()
-    for k in range(out.shape[0]):
-        av, bv = _interval(v, v_min, v_max, dv_max, dt)
-        aw, bw = _interval(w, -w_max, w_max, dw_max, dt)
-        out[k, 0] = min(max(out[k, 0], av), bv)
-        out[k, 1] = min(max(out[k, 1], aw), bw)
-        v += out[k, 0] * dt
-        w += out[k, 1] * dt
+    if with_prev:
+        shifted = np.zeros((hc, 2))
+        shifted[:hc - 1] = prev[1:]
+        out[total] = _project(shifted, v0, w0, v_min, v_max, dv_max, w_max, dw_max, dt)
     return out
 
 
@@ -452,10 +456,20 @@ def _levels(count: int) -> np.ndarray:
     return out
 
 
+_NO_PREV = np.zeros((1, 2))
+
+
 def candidate_inputs(state: np.ndarray, p: MissionParams) -> np.ndarray:
     """:func:`uav_agent.mpc.candidate_inputs`, computed by the kernel."""
+    return candidates(state, p, None)
+
+
+def candidates(state: np.ndarray, p: MissionParams, prev_u: np.ndarray | None) -> np.ndarray:
+    """:func:`uav_agent.mpc.candidates`, computed by the kernel."""
+    prev = _NO_PREV if prev_u is None else np.ascontiguousarray(prev_u, dtype=np.float64)
     return _lattice(float(state[2]), float(state[4]), p.hc_steps, _levels(p.mpc_levels_v),
-                    _levels(p.mpc_levels_omega), p.v_min, p.v_max, p.dv_max, p.omega_max, p.domega_max, p.dt_s)
+                    _levels(p.mpc_levels_omega), p.v_min, p.v_max, p.dv_max, p.omega_max, p.domega_max, p.dt_s,
+                    prev, prev_u is not None)
 
 
 def project_feasible(u: np.ndarray, state: np.ndarray, p: MissionParams) -> np.ndarray:
@@ -490,6 +504,14 @@ def tick_terms(prob: Problem, p: MissionParams) -> TickTerms:
     return TickTerms(ref, mask, k_term, speed if p.timed_homing else None)
 
 
+@functools.lru_cache(maxsize=16)
+def _constants(p: MissionParams, w: Weights) -> tuple:
+    """The arguments of :func:`_score` that only the mission's parameters set, in its order."""
+    return (p.hp_steps, p.dt_s, _GX, _GW, p.reciprocity, p.d_safe, 6.0 / (p.d_safe - p.d_danger),
+            0.5 * (p.d_danger + p.d_safe), p.barrier_weight, p.e_barrier_m, w.coll, p.d_grid, p.r_max,
+            footprint_stencil(p.r_max, p.d_grid), w.mv, w.momega)
+
+
 def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None = None):
     """A scorer for this tick's problem: ``score(u, with_parts)`` is :func:`evaluate` with the
     per-problem set-up (reference path, mask, weights) done once for the lattice and the
@@ -497,24 +519,20 @@ def prepare(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None
     bal = prob.balance
     terms = tick_terms(prob, p) if terms is None else terms
     mask = terms.mask
-    others = _neighbours(prob)
     use_nominal = p.reciprocity > 0.0 and prob.nominal is not None
     nomx, nomy = _columns(prob.nominal, use_nominal)
-    outside = footprint_stencil(p.r_max, p.d_grid)
     ref = terms.ref
-    radius = p.exit_ball_radius_m if prob.ball is None else prob.ball
-    state = np.ascontiguousarray(prob.state, dtype=np.float64)
     use_track = prob.track is not None and w.track > 0.0
     trackx, tracky = _columns(prob.track, use_track)
-    rest = (p.hp_steps, p.dt_s, _GX, _GW, mask, others, nomx, nomy, use_nominal, p.reciprocity,
-            p.d_safe, 6.0 / (p.d_safe - p.d_danger), 0.5 * (p.d_danger + p.d_safe),
-            p.barrier_weight, p.e_barrier_m, w.coll,
+    state = np.ascontiguousarray(prob.state, dtype=np.float64)
+    rest = (mask, _neighbours(prob), nomx, nomy, use_nominal,
             bal.c_expl > 0.0 and w.expl > 0.0, int(mask.sum()), -w.expl * bal.c_expl,
-            np.ascontiguousarray(prob.grid, dtype=np.float64), p.d_grid, p.r_max, outside,
-            speed_reference(bal.c_expl, p, terms.v_home), w.mv, w.momega,
+            np.ascontiguousarray(prob.grid, dtype=np.float64),
+            speed_reference(bal.c_expl, p, terms.v_home),
             np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1]), w.mt * bal.c_mt,
-            terms.k_term - 1, float(prob.exit_xy[0]), float(prob.exit_xy[1]), radius,
-            prob.pull * w.mf * bal.c_mf, use_track, trackx, tracky, w.track * bal.c_expl)
+            terms.k_term - 1, float(prob.exit_xy[0]), float(prob.exit_xy[1]),
+            p.exit_ball_radius_m if prob.ball is None else prob.ball,
+            prob.pull * w.mf * bal.c_mf, use_track, trackx, tracky, w.track * bal.c_expl) + _constants(p, w)
 
     def score(u: np.ndarray, with_parts: bool = False):
         out = _score(state, np.ascontiguousarray(u, dtype=np.float64), *rest)

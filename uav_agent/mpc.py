@@ -161,6 +161,17 @@ def candidate_inputs(state: np.ndarray, p: MissionParams) -> np.ndarray:
     return seqs
 
 
+def candidates(state: np.ndarray, p: MissionParams, prev_u: np.ndarray | None) -> np.ndarray:
+    """A tick's candidates: the coarse lattice (:func:`candidate_inputs`) and, once there is a
+    previous answer ``prev_u`` (Hc, 2), that answer shifted by one step (the last input 0) and
+    projected into the feasible set (:func:`project_feasible`), last."""
+    cands = candidate_inputs(state, p)
+    if prev_u is None:
+        return cands
+    shifted = np.vstack([prev_u[1:], np.zeros((1, 2))])
+    return np.concatenate([cands, project_feasible(shifted, state, p)[None]], axis=0)
+
+
 def project_feasible(u: np.ndarray, state: np.ndarray, p: MissionParams) -> np.ndarray:
     """Clip one sequence (Hc, 2) step by step into the feasible set of eq. 3."""
     out = np.array(u, dtype=float)
@@ -489,7 +500,7 @@ class MpcPlanner:
         if self.kernel == "numba":
             from . import kernel as compiled
             self._prepare, self._candidates, self._project, self._tick_terms = \
-                compiled.prepare, compiled.candidate_inputs, compiled.project_feasible, compiled.tick_terms
+                compiled.prepare, compiled.candidates, compiled.project_feasible, compiled.tick_terms
             start, size = param_starts(self.layout)
             if set(start) != set(compiled.LOCAL_SLOTS):      # every slot written, none left as garbage
                 raise AssertionError(f"the kernel writes {compiled.LOCAL_SLOTS}, the layout has {tuple(start)}")
@@ -499,7 +510,7 @@ class MpcPlanner:
                 max_neighbours=self.neighbours, far=_FAR)
         elif self.kernel == "numpy":
             self._prepare, self._candidates, self._project, self._tick_terms = \
-                _numpy_scorer, candidate_inputs, project_feasible, tick_terms
+                _numpy_scorer, candidates, project_feasible, tick_terms
         else:
             raise ValueError(f"kernel {self.kernel!r}: expected numba or numpy")
         self._prev_u: np.ndarray | None = None
@@ -579,10 +590,7 @@ class MpcPlanner:
         t0 = time.perf_counter()
         c0 = time.thread_time()
         p = self.p
-        cands = self._candidates(prob.state, p)
-        if self._prev_u is not None:
-            shifted = np.vstack([self._prev_u[1:], np.zeros((1, 2))])
-            cands = np.concatenate([cands, self._project(shifted, prob.state, p)[None]], axis=0)
+        cands = self._candidates(prob.state, p, self._prev_u)
         terms = self._tick_terms(prob, p)
         score = self._prepare(prob, p, self.w, terms)
         costs, parts = score(cands, with_parts=True)
@@ -591,7 +599,7 @@ class MpcPlanner:
         coarse = float(costs[best])
         cost = coarse
         refined = False
-        fin = {k: v[best:best + 1] for k, v in parts.items()}
+        fin, row = parts, best                  # the answer's parts: row ``row`` of ``fin``
         if self._solver is not None:
             try:
                 u_ref = self._refine(prob, u_best, parts["px"][best], parts["py"][best], terms)
@@ -600,12 +608,12 @@ class MpcPlanner:
             if u_ref is not None:
                 c_ref, parts_ref = score(u_ref[None], with_parts=True)
                 if float(c_ref[0]) < cost - 1e-12:
-                    u_best, cost, refined, fin = u_ref, float(c_ref[0]), True, parts_ref
+                    u_best, cost, refined, fin, row = u_ref, float(c_ref[0]), True, parts_ref, 0
         self._prev_u = u_best
-        states = np.zeros((p.hp_steps + 1, 5))
+        states = np.empty((p.hp_steps + 1, 5))
         states[0] = prob.state
         for j, key in enumerate(("px", "py", "v", "psi", "omega")):
-            states[1:, j] = fin[key][0]
-        parts_out = {k: float(fin[k][0]) for k in ("coll", "expl", "mv", "momega", "mt", "mf", "track")}
+            states[1:, j] = fin[key][row]
+        parts_out = {k: float(fin[k][row]) for k in ("coll", "expl", "mv", "momega", "mt", "mf", "track")}
         return Solution(u_best, states, cost, coarse, refined,
                         1000.0 * (time.perf_counter() - t0), 1000.0 * (time.thread_time() - c0), parts_out)
