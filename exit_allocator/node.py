@@ -42,12 +42,13 @@ class ExitAllocator(FleetNode):
         self.last_round = -1
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
-        self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
+        # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
+        self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)
         for i in range(n):
             self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row, qos.LATCHED_READER)
             if self.p.round_ticks:
                 self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
-                                         qos.RELIABLE)
+                                         qos.RELIABLE, raw=True)
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
         self.join_departures(n, me=(codec.ALLOCATOR, 0))
         self.start_diagnostics(topics.ALLOCATOR_NODE)
@@ -61,7 +62,7 @@ class ExitAllocator(FleetNode):
         self.exits, self.capacities = exits, caps
         self._try_solve()
 
-    def _on_status(self, msg: Int32MultiArray) -> None:
+    def _on_status(self, msg: bytes) -> None:
         got = self.follow_status(msg, self.p.n_vehicles, self.p.n_ticks)
         if got is None:
             return
@@ -75,7 +76,7 @@ class ExitAllocator(FleetNode):
             self._free_lost_exits()
             self._try_solve()
 
-    def _on_odom(self, vehicle: int, msg: Odometry) -> None:
+    def _on_odom(self, vehicle: int, msg: bytes) -> None:
         got = self.decode(f"odom{vehicle}", f"odometry of uav_{vehicle}", codec.decode_odom, msg, vehicle, self.p.dt_s)
         if got is None:
             return

@@ -72,8 +72,9 @@ class FleetSim(FleetNode):
         self.initial_pub = self.create_publisher(Float64MultiArray, topics.INITIAL_STATES, qos.LATCHED)
         self.map_pub = self.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
         self.odom_pubs = [self.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)]
+        # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
         self.cmd_subs = [self.create_subscription(AccelStamped, topics.cmd_accel(i),
-                                                  lambda m, i=i: self._on_cmd(i, m), qos.RELIABLE)
+                                                  lambda m, i=i: self._on_cmd(i, m), qos.RELIABLE, raw=True)
                          for i in range(n)]
         self.assign_sub = self.create_subscription(Int32MultiArray, topics.ASSIGNMENT,
                                                    self._on_assignment, qos.LATCHED_READER)
@@ -138,9 +139,9 @@ class FleetSim(FleetNode):
         stamp = codec.tick_to_stamp(w.tick, dt)
         self.clock_pub.publish(ClockMsg(clock=stamp))
         for i in w.live_ids():
-            self.odom_pubs[i].publish(codec.encode_odom(i, w.tick, w.states[i], dt))
+            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
         phase = codec.ENDED if w.finished else codec.RUNNING
-        self.status_pub.publish(codec.encode_status(w.tick, phase, w.live_ids()))
+        self.status_pub.publish(codec.encode_status_cdr(w.tick, phase, w.live_ids()))
         self._tick_wall = time.monotonic()
         self.heard_tick(w.tick)            # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
@@ -162,7 +163,7 @@ class FleetSim(FleetNode):
         """The latest assignment received (None before the first)."""
         return self.assignments[max(self.assignments)] if self.assignments else None
 
-    def _on_cmd(self, vehicle: int, msg: AccelStamped) -> None:
+    def _on_cmd(self, vehicle: int, msg: bytes) -> None:
         """A tick's commands arrive together: take every one already queued, then try the tick
         (FleetNode.drain: one executor wake-up for the burst, not one per vehicle)."""
         self._take_cmd(vehicle, msg)
@@ -170,7 +171,7 @@ class FleetSim(FleetNode):
             self.drain(sub, lambda m, j=j: self._take_cmd(j, m))
         self._try_advance()
 
-    def _take_cmd(self, vehicle: int, msg: AccelStamped) -> None:
+    def _take_cmd(self, vehicle: int, msg: bytes) -> None:
         got = self.decode(f"cmd{vehicle}", f"command for uav_{vehicle}", codec.decode_cmd, msg, vehicle, self.p.dt_s)
         if got is None:
             return
@@ -304,7 +305,7 @@ class FleetSim(FleetNode):
             return
         self.phase = "done"
         if not self.world.finished or interrupted:
-            self.status_pub.publish(codec.encode_status(self.world.tick, codec.ABORTED, self.world.live_ids()))
+            self.status_pub.publish(codec.encode_status_cdr(self.world.tick, codec.ABORTED, self.world.live_ids()))
         # the final status tells every node to leave: make sure it is delivered first
         self.status_pub.wait_for_all_acked(Duration(seconds=2.0))
         self.write_outputs(interrupted)

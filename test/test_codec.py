@@ -123,3 +123,53 @@ def test_departures_round_trip_and_validation():
     for bad in ([0, 3, 0], [1, 1, 0], [5, 0, 0], [0, 0], [0, 0, 0, 0], [0, -1, 0], [0, 0, 999]):
         with pytest.raises(codec.MessageError):
             codec.decode_departure(Int32MultiArray(data=bad), 3)
+
+
+
+# --- the per-tick topics as serialized bytes (uav_msgs_py.cdr; test_cdr holds them to rclpy's) ---
+_STATE = np.array([12.5, 40.0, 0.65, -2.5, 0.2])
+_XY = np.column_stack([np.arange(22.0) + 0.125, np.arange(22.0) * 2.0])
+_CASES = ((codec.encode_odom, codec.encode_odom_cdr, codec.decode_odom, (3, 17, _STATE, 1.0), (3, 1.0)),
+          (codec.encode_cmd, codec.encode_cmd_cdr, codec.decode_cmd, (1, 4, np.array([0.05, -0.1]), 1.0), (1, 1.0)),
+          (codec.encode_status, codec.encode_status_cdr, codec.decode_status, (7, codec.ENDED, [2, 0]), (4,)),
+          (codec.encode_coop_update, codec.encode_coop_update_cdr, codec.decode_coop_update,
+           (2, 50, _XY, np.array([3, 1000]), np.array([0.1234567890123, 1.0])), (4, 22, 1024)))
+
+
+def test_the_bytes_of_a_per_tick_message_decode_as_the_message_does():
+    for encode, encode_cdr, decode, args, dec_args in _CASES:
+        want = decode(encode(*args), *dec_args)
+        got = decode(encode_cdr(*args), *dec_args)
+        assert len(got) == len(want)
+        for a, b in zip(got, want):
+            assert np.array_equal(a, b) and type(a) is type(b)
+
+
+def test_malformed_bytes_raise_message_error_and_other_representations_say_so():
+    """Truncated, inconsistent or random payloads raise MessageError (the node logs and drops
+    them), never anything else; a payload in another representation raises OtherRepresentation
+    (fleet_node.decode_payload has rclpy read it)."""
+    rng = np.random.default_rng(0)
+    for encode, encode_cdr, decode, args, dec_args in _CASES:
+        raw = encode_cdr(*args)
+        bad = [raw[:cut] for cut in range(0, len(raw) - 1, 3)]                      # truncated
+        bad += [raw[:4] + b"\xff\xff\xff\x7f" + raw[8:]]                            # a huge first count
+        bad += [raw[:4] + bytes(rng.integers(0, 256, size=len(raw) - 4, dtype=np.uint8)) for _ in range(30)]
+        refused = 0
+        for payload in bad:
+            try:
+                decode(payload, *dec_args)
+            except codec.MessageError:
+                refused += 1
+        assert refused >= len(bad) - 3            # random bytes may, rarely, spell a valid message
+        with pytest.raises(codec.OtherRepresentation):
+            decode(b"\x00\x00\x00\x00" + raw[4:], *dec_args)      # big-endian CDR
+        with pytest.raises(codec.OtherRepresentation):
+            decode(b"", *dec_args)
+    odom = codec.encode_odom_cdr(3, 17, _STATE, 1.0)
+    with pytest.raises(codec.MessageError, match="NUL"):
+        codec.decode_odom(odom[:19] + b"X" + odom[20:], 3, 1.0)          # frame_id "map" loses its NUL
+    with pytest.raises(codec.MessageError, match="child frame"):
+        codec.decode_odom(odom, 2, 1.0)
+    with pytest.raises(codec.MessageError, match="non-finite"):
+        codec.decode_odom(codec.encode_odom_cdr(3, 17, np.array([math.nan, 0, 0, 0, 0]), 1.0), 3, 1.0)

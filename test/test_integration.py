@@ -138,11 +138,11 @@ def test_the_compiled_sqp_flies_the_mission_of_the_virtual_machine(ros_domain, t
     """Agents whose SQP derivatives run as compiled C (uav_agent.sqp_code) fly the mission of
     agents on CasADi's virtual machine, byte for byte, and say which they used."""
     import json
-    p = MissionParams(config="C", n_vehicles=3, duration_s=60.0, seed=4)
+    p = MissionParams(config="C", n_vehicles=4, duration_s=60.0, seed=4)      # the fixture's graph
     for code in ("auto", "off"):
         monkeypatch.setenv("FLEET_SQP_CODEGEN", code)
         s = run_inprocess(p, out_dir=str(tmp_path / code), domain_id=ros_domain)
         assert s["ticks"] == 60 and not s["interrupted"]
-        used = {json.loads((tmp_path / code / f"agent_{i}.json").read_text())["sqp_code"] for i in range(3)}
+        used = {json.loads((tmp_path / code / f"agent_{i}.json").read_text())["sqp_code"] for i in range(4)}
         assert used == {"c" if code == "auto" else "vm"}
     assert (tmp_path / "auto" / "trajectories.csv").read_text() == (tmp_path / "off" / "trajectories.csv").read_text()

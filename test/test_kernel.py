@@ -171,3 +171,19 @@ def test_assembled_hessian_equals_casadis_automatic_one(config):
             h = np.array(planner.objective_hessian(point, values))
             worst = max(worst, float(np.abs(a - h).max() / max(1.0, np.abs(a).max())))
     assert near >= 5 and worst < 1e-12, (near, worst)
+
+
+@pytest.mark.parametrize("config", ["C", "E"])
+def test_a_fleet_of_four_solves_with_three_neighbour_slots_as_with_six(config):
+    """mpc.neighbour_slots: a fleet of 4 gives the local solve 3 neighbour slots, one of 7 the full
+    6; on problems with up to 3 neighbours both planners give the same bits (a padded slot adds
+    exact zeros to J and its derivatives), the local solve included."""
+    small, full = MissionParams(config=config, n_vehicles=4), MissionParams(config=config, n_vehicles=7)
+    a, b = MpcPlanner(small, kernel="numba", codegen="off"), MpcPlanner(full, kernel="numba", codegen="off")
+    assert (a.neighbours, b.neighbours) == (3, 6)
+    refined = 0
+    for prob in _problems(small, 30, seed=11):
+        sa, sb = a.solve(prob), b.solve(prob)
+        assert np.array_equal(sa.u, sb.u) and np.array_equal(sa.states, sb.states) and sa.cost == sb.cost
+        refined += sa.refined
+    assert refined >= 5

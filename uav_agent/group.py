@@ -48,7 +48,7 @@ class CoopHub:
         # rclpy's own create_subscription: not the host node's guarded one, which would fall
         # silent with the host
         self.sub = Node.create_subscription(host, Float64MultiArray, topics.COOP, self._on_update,
-                                            qos.fleet_reliable(p.n_vehicles))
+                                            qos.fleet_reliable(p.n_vehicles), raw=True)
         self._take = [a._guarded(a.take_update) for a in agents]
         self._solve = [a._guarded(a._try_solve) for a in agents]
 

@@ -79,22 +79,23 @@ class UavAgent(FleetNode):
         self.coop_pub = self.create_publisher(Float64MultiArray, topics.COOP, qos.fleet_reliable(n))
         # latched: an allocator that (re)starts late still finds every agent's latest row
         self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.LATCHED)
-        self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE)
-        self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE)
+        # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
+        self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE, raw=True)
+        self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         self.create_subscription(Int32MultiArray, topics.ASSIGNMENT, self._on_assignment, qos.LATCHED_READER)
         # the peers' start, for tick 0 (before any of their plans exists)
         self.create_subscription(Float64MultiArray, topics.INITIAL_STATES, self._on_initial_states,
                                  qos.LATCHED_READER)
         self.coop_sub = None if shared_coop else self.create_subscription(
-            Float64MultiArray, topics.COOP, self._on_updates, qos.fleet_reliable(n))
+            Float64MultiArray, topics.COOP, self._on_updates, qos.fleet_reliable(n), raw=True)
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
         self.join_departures(n, me=(codec.AGENT, vid))
         self.start_diagnostics(f"uav_{vid}")
 
     # -- inputs --------------------------------------------------------------------------
-    def _on_odom(self, vehicle: int, msg: Odometry) -> None:
+    def _on_odom(self, vehicle: int, msg: bytes) -> None:
         got = self.decode(f"odom{vehicle}", f"odometry of uav_{vehicle}", codec.decode_odom, msg, vehicle, self.p.dt_s)
         if got is None:
             return
@@ -110,7 +111,7 @@ class UavAgent(FleetNode):
             self.own[tick] = state
         self._try_solve()
 
-    def _on_status(self, msg: Int32MultiArray) -> None:
+    def _on_status(self, msg: bytes) -> None:
         got = self.decode("status", "status", codec.decode_status, msg, self.p.n_vehicles)
         if got is None:
             return
@@ -156,13 +157,13 @@ class UavAgent(FleetNode):
         self.peer_states = {j: got[j] for j in range(self.p.n_vehicles) if j != self.i}
         self._try_solve()
 
-    def _on_updates(self, msg: Float64MultiArray) -> None:
+    def _on_updates(self, msg: bytes) -> None:
         """The peers' updates of a tick arrive together: take them all, then try the tick."""
         self._take_update(msg)
         self.drain(self.coop_sub, self._take_update)
         self._try_solve()
 
-    def _take_update(self, msg: Float64MultiArray) -> None:
+    def _take_update(self, msg: bytes) -> None:
         got = self.decode("update", "cooperation update", codec.decode_coop_update,
                           msg, self.p.n_vehicles, self.p.hp_steps + 1, self.core.grid.n_cells)
         if got is not None:
@@ -276,7 +277,7 @@ class UavAgent(FleetNode):
         target, shared, loiter = self._target(k, state, live)
         sol = self.core.plan(k, state, others_arr, target, shared, loiter)
         dt = self.p.dt_s
-        self.coop_pub.publish(codec.encode_coop_update(self.i, k, sol.states[:, :2], *delta))
+        self.coop_pub.publish(codec.encode_coop_update_cdr(self.i, k, sol.states[:, :2], *delta))
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         # full precision (what the peers received), so that a replay gets exactly their inputs
@@ -284,7 +285,7 @@ class UavAgent(FleetNode):
         self._cpu_last = time.process_time()
         if self._cpu_first is None:
             self._cpu_first = self._cpu_last
-        self.cmd_pub.publish(codec.encode_cmd(self.i, k, sol.u[0], dt))
+        self.cmd_pub.publish(codec.encode_cmd_cdr(self.i, k, sol.u[0], dt))
         self.next_tick = k + 1
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]

@@ -28,6 +28,12 @@ message.  Encodings of the multi-array topics (all indices 0-based):
   status as a shell gives it (128 + n for signal n; 0 for a clean leave).
 
 Times are sim time: tick k is stamped ``k * dt``.
+
+The four per-tick topics (odometry, command, status, cooperation update) also travel as
+serialized bytes (:mod:`uav_msgs_py.cdr`): their ``encode_*_cdr`` write the bytes of the
+message their ``encode_*`` builds, and their ``decode_*`` take either the message or the bytes
+a ``raw=True`` subscription delivers (bytes in another representation raise
+:class:`OtherRepresentation`, which ``uav_msgs_py.fleet_node.decode_payload`` resolves).
 """
 from __future__ import annotations
 
@@ -41,7 +47,7 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray, MultiArrayDimension
 
 from fleet_core.dynamics import yaw_quaternion
 
-from . import topics
+from . import cdr, topics
 
 RUNNING, ENDED, ABORTED = 0, 1, 2
 AGENT, SIMULATOR, ALLOCATOR = 0, 1, 2
@@ -53,17 +59,49 @@ class MessageError(ValueError):
     """A message that fails validation; the receiving node drops it."""
 
 
+class OtherRepresentation(MessageError):
+    """Bytes in a representation uav_msgs_py.cdr does not read (big-endian CDR, XCDR2: another
+    participant may send one); ``msg_type`` is what they should hold.  The node layer
+    (uav_msgs_py.fleet_node.decode_payload) then has rclpy deserialise them and decodes the
+    message."""
+
+    def __init__(self, msg_type):
+        super().__init__(f"a {msg_type.__name__} payload in a representation other than little-endian CDR")
+        self.msg_type = msg_type
+
+
+def _read(reader, buf: bytes, msg_type, *args):
+    """``reader(buf, *args)`` of uav_msgs_py.cdr; MessageError for a malformed payload,
+    OtherRepresentation for one this module does not read."""
+    try:
+        got = reader(buf, *args)
+    except cdr.CdrError as exc:
+        raise MessageError(f"malformed {msg_type.__name__} payload: {exc}") from exc
+    if got is None:
+        raise OtherRepresentation(msg_type)
+    return got
+
+
 # --- time ---------------------------------------------------------------------------------
-def tick_to_stamp(tick: int, dt: float) -> Time:
+def _stamp_of(tick: int, dt: float) -> tuple[int, int]:
     ns = int(round(tick * dt * _NS))
-    return Time(sec=ns // _NS, nanosec=ns % _NS)
+    return ns // _NS, ns % _NS
+
+
+def tick_to_stamp(tick: int, dt: float) -> Time:
+    sec, nanosec = _stamp_of(tick, dt)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def stamp_to_tick(stamp: Time, dt: float) -> int:
-    ns = int(stamp.sec) * _NS + int(stamp.nanosec)
+    return _tick_of(stamp.sec, stamp.nanosec, dt)
+
+
+def _tick_of(sec: int, nanosec: int, dt: float) -> int:
+    ns = int(sec) * _NS + int(nanosec)
     tick = int(round(ns / (dt * _NS)))
     if tick < 0 or abs(tick * dt * _NS - ns) > 1000:
-        raise MessageError(f"stamp {stamp.sec}.{stamp.nanosec:09d} is not a tick of dt={dt}")
+        raise MessageError(f"stamp {sec}.{nanosec:09d} is not a tick of dt={dt}")
     return tick
 
 
@@ -75,7 +113,11 @@ def _finite(values, what: str) -> np.ndarray:
 
 
 def yaw_of(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return _yaw(q.x, q.y, q.z, q.w)
+
+
+def _yaw(x: float, y: float, z: float, w: float) -> float:
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def _set_yaw(q, yaw: float) -> None:
@@ -97,17 +139,34 @@ def encode_odom(vehicle: int, tick: int, state: np.ndarray, dt: float) -> Odomet
     return msg
 
 
-def decode_odom(msg: Odometry, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
-    if msg.child_frame_id != topics.base_frame(vehicle):
-        raise MessageError(f"odometry child frame {msg.child_frame_id!r} is not "
-                           f"{topics.base_frame(vehicle)!r}")
+def encode_odom_cdr(vehicle: int, tick: int, state: np.ndarray, dt: float) -> bytes:
+    """:func:`encode_odom`'s message as its serialized bytes."""
+    return cdr.write_odometry(*_stamp_of(tick, dt), topics.MAP_FRAME, topics.base_frame(vehicle),
+                              (float(state[0]), float(state[1])), yaw_quaternion(float(state[3])),
+                              float(state[2]), float(state[4]))
+
+
+def decode_odom(msg: Odometry | bytes, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
+    if isinstance(msg, bytes):
+        sec, nanosec, _, child, v = _read(cdr.read_odometry, msg, Odometry)
+        twist = cdr.odometry_twist(v)
+        return _odom(child, sec, nanosec, [v[0], v[1], twist[0], v[3], v[4], v[5], v[6], twist[5]], vehicle, dt)
     q = msg.pose.pose.orientation
-    vals = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, msg.twist.twist.linear.x,
-                    q.x, q.y, q.z, q.w, msg.twist.twist.angular.z], "odometry")
-    if abs(float(np.dot(vals[3:7], vals[3:7])) - 1.0) > 1e-3:
+    return _odom(msg.child_frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec,
+                 [msg.pose.pose.position.x, msg.pose.pose.position.y, msg.twist.twist.linear.x,
+                  q.x, q.y, q.z, q.w, msg.twist.twist.angular.z], vehicle, dt)
+
+
+def _odom(child: str, sec: int, nanosec: int, values: list, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
+    """decode_odom's checks on (x, y, v, qx, qy, qz, qw, omega), however they were read."""
+    if child != topics.base_frame(vehicle):
+        raise MessageError(f"odometry child frame {child!r} is not {topics.base_frame(vehicle)!r}")
+    vals = _finite(values, "odometry")
+    # in Python floats: a forged huge quaternion gives inf, not numpy's overflow warning
+    if abs(sum(float(c) * float(c) for c in vals[3:7]) - 1.0) > 1e-3:
         raise MessageError("odometry orientation is not a unit quaternion")
-    state = np.array([vals[0], vals[1], vals[2], yaw_of(q), vals[7]])
-    return stamp_to_tick(msg.header.stamp, dt), state
+    state = np.array([vals[0], vals[1], vals[2], _yaw(*(float(c) for c in vals[3:7])), vals[7]])
+    return _tick_of(sec, nanosec, dt), state
 
 
 def encode_cmd(vehicle: int, tick: int, u: np.ndarray, dt: float) -> AccelStamped:
@@ -120,11 +179,23 @@ def encode_cmd(vehicle: int, tick: int, u: np.ndarray, dt: float) -> AccelStampe
     return msg
 
 
-def decode_cmd(msg: AccelStamped, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
-    if msg.header.frame_id != topics.base_frame(vehicle):
-        raise MessageError(f"command frame {msg.header.frame_id!r} is not {topics.base_frame(vehicle)!r}")
-    u = _finite([msg.accel.linear.x, msg.accel.angular.z], "command")
-    return stamp_to_tick(msg.header.stamp, dt), u
+def encode_cmd_cdr(vehicle: int, tick: int, u: np.ndarray, dt: float) -> bytes:
+    """:func:`encode_cmd`'s message as its serialized bytes."""
+    return cdr.write_accel_stamped(*_stamp_of(tick, dt), topics.base_frame(vehicle), float(u[0]), float(u[1]))
+
+
+def decode_cmd(msg: AccelStamped | bytes, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
+    if isinstance(msg, bytes):
+        sec, nanosec, frame, accel = _read(cdr.read_accel_stamped, msg, AccelStamped)
+        return _cmd(frame, sec, nanosec, [accel[0], accel[5]], vehicle, dt)
+    return _cmd(msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec,
+                [msg.accel.linear.x, msg.accel.angular.z], vehicle, dt)
+
+
+def _cmd(frame: str, sec: int, nanosec: int, values: list, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
+    if frame != topics.base_frame(vehicle):
+        raise MessageError(f"command frame {frame!r} is not {topics.base_frame(vehicle)!r}")
+    return _tick_of(sec, nanosec, dt), _finite(values, "command")
 
 
 # --- predicted trajectory -----------------------------------------------------------------
@@ -176,27 +247,47 @@ def _ids(values, what: str, upper: int) -> np.ndarray:
     return _whole(_finite(values, what), what, upper)
 
 
-def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray,
-                       levels: np.ndarray) -> Float64MultiArray:
-    """A vehicle's tick share: predicted positions (s, 2), current first, and its grid delta."""
-    msg = Float64MultiArray()
+def _coop_parts(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray, levels: np.ndarray):
+    """A cooperation update's layout (label, size, stride) and data, for either encoding."""
     xy = np.asarray(plan_xy, dtype=float)
     n = len(idx)
-    msg.layout.dim = [MultiArrayDimension(label="plan_xy", size=2 * len(xy), stride=2 * len(xy)),
-                      MultiArrayDimension(label="cells_index_level", size=2 * n, stride=2 * n)]
-    msg.layout.data_offset = 3
     cells = np.empty(2 * n)
     cells[0::2] = idx
     cells[1::2] = levels
-    msg.data = np.concatenate([[vehicle, tick, len(xy)], xy[:, 0], xy[:, 1], cells]).tolist()
+    dims = [("plan_xy", 2 * len(xy), 2 * len(xy)), ("cells_index_level", 2 * n, 2 * n)]
+    return dims, np.concatenate([[vehicle, tick, len(xy)], xy[:, 0], xy[:, 1], cells])
+
+
+def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray,
+                       levels: np.ndarray) -> Float64MultiArray:
+    """A vehicle's tick share: predicted positions (s, 2), current first, and its grid delta."""
+    dims, data = _coop_parts(vehicle, tick, plan_xy, idx, levels)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
+    msg.layout.data_offset = 3
+    msg.data = data.tolist()
     return msg
+
+
+def encode_coop_update_cdr(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray,
+                           levels: np.ndarray) -> bytes:
+    """:func:`encode_coop_update`'s message as its serialized bytes."""
+    dims, data = _coop_parts(vehicle, tick, plan_xy, idx, levels)
+    return cdr.write_multiarray(dims, 3, data)
+
+
+def _multiarray_data(msg, dtype: str, msg_type) -> np.ndarray:
+    """The data of a multi-array message or of its serialized bytes."""
+    if isinstance(msg, bytes):
+        return _read(cdr.read_multiarray, msg, msg_type, dtype)
+    return np.asarray(msg.data, dtype=float if dtype == "f8" else np.int64)
 
 
 def _whole_in(x: float, upper: int) -> bool:
     return 0.0 <= x < upper and x == math.floor(x)
 
 
-def decode_coop_update(msg: Float64MultiArray, n_vehicles: int, steps: int, n_cells: int):
+def decode_coop_update(msg: Float64MultiArray | bytes, n_vehicles: int, steps: int, n_cells: int):
     """(vehicle, tick, plan_xy (steps, 2), idx, levels) of a cooperation update.
 
     Every agent decodes every peer's update each tick (n - 1 of them), so the checks are one
@@ -204,7 +295,7 @@ def decode_coop_update(msg: Float64MultiArray, n_vehicles: int, steps: int, n_ce
     rather than one call per field: 0.1 ms per message was the largest share of the fleet-size
     dependent cost in a profile of a 32-vehicle in-process mission.
     """
-    data = np.asarray(msg.data, dtype=float)
+    data = _multiarray_data(msg, "f8", Float64MultiArray)
     head = 3 + 2 * steps
     if data.size < head or (data.size - head) % 2 or data.size > head + 2 * n_cells:
         raise MessageError(f"cooperation update of {data.size} numbers is malformed "
@@ -297,17 +388,32 @@ def decode_states(msg: Float64MultiArray, n_vehicles: int) -> np.ndarray:
     return data.reshape(n_vehicles, 5)
 
 
+def _status_parts(tick: int, phase: int, live: list[int]) -> tuple[list, list[int]]:
+    return [("live", len(live), len(live))], [int(tick), int(phase)] + [int(i) for i in live]
+
+
 def encode_status(tick: int, phase: int, live: list[int]) -> Int32MultiArray:
+    dims, data = _status_parts(tick, phase, live)
     msg = Int32MultiArray()
-    _layout(msg, [("live", len(live))], 2)
-    msg.data = [int(tick), int(phase)] + [int(i) for i in live]
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
+    msg.layout.data_offset = 2
+    msg.data = data
     return msg
 
 
-def decode_status(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, list[int]]:
+def encode_status_cdr(tick: int, phase: int, live: list[int]) -> bytes:
+    """:func:`encode_status`'s message as its serialized bytes."""
+    dims, data = _status_parts(tick, phase, live)
+    return cdr.write_multiarray(dims, 2, np.array(data, dtype="<i4"))
+
+
+def decode_status(msg: Int32MultiArray | bytes, n_vehicles: int) -> tuple[int, int, list[int]]:
     # a handful of ints every tick for every node: plain Python checks them in a tenth of the time
     # numpy's array set-up takes (116 against about 10 us a message, measured)
-    data = [int(x) for x in msg.data]
+    if isinstance(msg, bytes):
+        data = _multiarray_data(msg, "i4", Int32MultiArray).tolist()
+    else:
+        data = [int(x) for x in msg.data]
     if len(data) < 2 or len(data) > 2 + n_vehicles:
         raise MessageError(f"status of {len(data)} numbers is malformed")
     tick, phase, live = data[0], data[1], data[2:]

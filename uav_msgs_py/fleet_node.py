@@ -13,6 +13,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 
 from std_msgs.msg import Int32MultiArray
 
@@ -31,6 +32,20 @@ def _refuse_sim_time(params) -> SetParametersResult:
             return SetParametersResult(successful=False, reason="use_sim_time stays false on fleet nodes: "
                                        "their times are the validated tick stamps of the fleet's messages")
     return SetParametersResult(successful=True)
+
+
+def decode_payload(fn, msg, *args):
+    """``fn(msg, *args)``, a decoder of uav_msgs_py.codec; for the bytes of a raw subscription in a
+    representation the codec does not read (codec.OtherRepresentation), the message rclpy
+    deserialises from them, decoded.  MessageError when either fails."""
+    try:
+        return fn(msg, *args)
+    except codec.OtherRepresentation as other:
+        try:
+            typed = deserialize_message(msg, other.msg_type)
+        except Exception as exc:          # noqa: BLE001 - whatever the type support raises on bad bytes
+            raise codec.MessageError(f"{other}, not deserialisable: {exc}") from exc
+        return fn(typed, *args)
 
 
 class FleetNode(Node):
@@ -92,9 +107,10 @@ class FleetNode(Node):
             self.get_logger().warning(text)
 
     def decode(self, key: str, what: str, fn, *args):
-        """``fn(*args)``, or None after a rate-limited warning if the message is malformed."""
+        """``fn(*args)`` (:func:`decode_payload`), or None after a rate-limited warning if the
+        message is malformed."""
         try:
-            return fn(*args)
+            return decode_payload(fn, *args)
         except codec.MessageError as exc:
             self.dropped += 1
             self.warn(key, f"dropped {what}: {exc}")

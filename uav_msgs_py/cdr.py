@@ -1,0 +1,248 @@
+"""The fleet's per-tick messages as CDR bytes, read and written without rclpy message objects.
+
+Every tick the simulator sends each vehicle its ``nav_msgs/Odometry`` and everyone the status
+(``std_msgs/Int32MultiArray``), each agent sends its command (``geometry_msgs/AccelStamped``)
+and its cooperation update (``std_msgs/Float64MultiArray``, read by every other agent).
+Through rclpy each of them is built as a tree of Python objects on one side and taken apart
+on the other: an Odometry costs 23 us to build, 20 us to convert for the middleware and 64 us
+to turn back into objects on arrival (measured, calibration 14 ms), about 1.3 ms of every
+tick of a 4-vehicle fleet in one process.  The nodes publish these topics as serialized bytes
+(``Publisher.publish(bytes)``) and subscribe with ``raw=True``; this module writes and reads
+those bytes directly (``struct`` and ``numpy.frombuffer``), a few microseconds a message.
+
+The bytes are what rmw_fastrtps_cpp writes for the same message: plain CDR (XCDR1), little
+endian, after the 4-byte encapsulation header ``00 01 00 00``; each primitive aligned to its
+size counted from the end of that header, a string as a uint32 length (the NUL included),
+the characters and the NUL, a sequence as a uint32 count and its elements.  Padding is
+written as zeros (Fast CDR leaves whatever was in memory).  So every other subscriber
+(``ros2 topic echo``, a recorder, RViz) reads them as the standard messages they are, and
+``test/test_codec.py`` holds each writer to rclpy's ``serialize_message`` of
+``uav_msgs_py.codec``'s message encoders, which stay the readable reference.
+
+Reading returns None for a payload in another representation (big endian, XCDR2: a
+participant other than ours may send one), and the caller falls back to rclpy's own
+``deserialize_message``; a truncated or inconsistent payload raises
+:class:`~uav_msgs_py.codec.MessageError`-compatible :class:`CdrError`.
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+_LE = b"\x00\x01"                      # CDR_LE representation identifier
+_HEADER = b"\x00\x01\x00\x00"
+_START = 4                             # alignment counts from the end of the header
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_DIM_SIZES = struct.Struct("<II")
+MAX_DIMS = 16                          # a multi-array layout with more is refused
+
+
+class CdrError(ValueError):
+    """A payload that is not a well-formed message of the expected type."""
+
+
+def is_plain_le(buf: bytes) -> bool:
+    """Whether ``buf`` carries plain little-endian CDR, the representation this module reads."""
+    return len(buf) >= _START and buf[:2] == _LE
+
+
+class _Reader:
+    """Sequential reads from one payload, with CDR alignment and bounds checks."""
+
+    __slots__ = ("buf", "pos")
+
+    def __init__(self, buf: bytes):
+        self.buf = buf
+        self.pos = _START
+
+    def _align(self, n: int) -> None:
+        self.pos += (-(self.pos - _START)) % n
+
+    def _need(self, n: int) -> None:
+        if self.pos + n > len(self.buf):
+            raise CdrError(f"payload of {len(self.buf)} bytes ends early")
+
+    def u32(self) -> int:
+        self._align(4)
+        self._need(4)
+        (v,) = _U32.unpack_from(self.buf, self.pos)
+        self.pos += 4
+        return v
+
+    def stamp(self) -> tuple[int, int]:
+        self._align(4)
+        self._need(8)
+        sec, nanosec = _STAMP.unpack_from(self.buf, self.pos)
+        self.pos += 8
+        return sec, nanosec
+
+    def string(self) -> str:
+        n = self.u32()
+        if n < 1:
+            raise CdrError("a string without its terminating NUL")
+        self._need(n)
+        raw = self.buf[self.pos:self.pos + n]
+        self.pos += n
+        if raw[-1] != 0:
+            raise CdrError("a string without its terminating NUL")
+        try:
+            return raw[:-1].decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise CdrError("a string that is not UTF-8") from exc
+
+    def array(self, dtype: np.dtype, count: int) -> np.ndarray:
+        """``count`` values of ``dtype``, aligned to their size; a copy (the payload is read-only)."""
+        size = dtype.itemsize
+        self._align(size)
+        self._need(count * size)
+        out = np.frombuffer(self.buf, dtype=dtype, count=count, offset=self.pos).copy()
+        self.pos += count * size
+        return out
+
+    def sequence(self, dtype: np.dtype) -> np.ndarray:
+        count = self.u32()
+        if count * dtype.itemsize > len(self.buf):
+            raise CdrError(f"a sequence of {count} values in {len(self.buf)} bytes")
+        return self.array(dtype, count)
+
+    def layout(self) -> None:
+        """A std_msgs/MultiArrayLayout, skipped: the fleet's decoders check the data alone."""
+        dims = self.u32()
+        if dims > MAX_DIMS:
+            raise CdrError(f"a multi-array layout of {dims} dimensions")
+        for _ in range(dims):
+            self.string()
+            self._align(4)
+            self._need(8)
+            self.pos += 8
+        self.u32()                       # data_offset
+
+
+class _Writer:
+    """A payload built in order, padded as CDR aligns."""
+
+    __slots__ = ("parts", "pos")
+
+    def __init__(self):
+        self.parts = [_HEADER]
+        self.pos = 0                     # bytes after the header
+
+    def _align(self, n: int) -> None:
+        pad = (-self.pos) % n
+        if pad:
+            self.parts.append(b"\x00" * pad)
+            self.pos += pad
+
+    def raw(self, data: bytes) -> None:
+        self.parts.append(data)
+        self.pos += len(data)
+
+    def u32(self, v: int) -> None:
+        self._align(4)
+        self.raw(_U32.pack(v))
+
+    def stamp(self, sec: int, nanosec: int) -> None:
+        self._align(4)
+        self.raw(_STAMP.pack(sec, nanosec))
+
+    def string(self, s: str) -> None:
+        data = s.encode("utf-8") + b"\x00"
+        self.u32(len(data))
+        self.raw(data)
+
+    def array(self, values: np.ndarray) -> None:
+        self._align(values.dtype.itemsize)
+        self.raw(values.tobytes())
+
+    def sequence(self, values: np.ndarray) -> None:
+        self.u32(values.size)
+        self.array(values)
+
+    def layout(self, dims: list[tuple[str, int, int]], data_offset: int) -> None:
+        self.u32(len(dims))
+        for label, size, stride in dims:
+            self.string(label)
+            self._align(4)
+            self.raw(_DIM_SIZES.pack(size, stride))
+        self.u32(data_offset)
+
+    def bytes(self) -> bytes:
+        return b"".join(self.parts)
+
+
+_F64 = np.dtype("<f8")
+_I32 = np.dtype("<i4")
+# nav_msgs/Odometry after its two frames: pose (position xyz, orientation xyzw), its 6 x 6
+# covariance, twist (linear xyz, angular xyz), its covariance
+_ODOM_VALUES = 7 + 36 + 6 + 36
+_TWIST_AT = 7 + 36
+
+
+def read_odometry(buf: bytes) -> tuple[int, int, str, str, np.ndarray] | None:
+    """(sec, nanosec, frame_id, child_frame_id, the 85 float64 after them) of an Odometry, or
+    None for a representation other than plain little-endian CDR."""
+    if not is_plain_le(buf):
+        return None
+    r = _Reader(buf)
+    sec, nanosec = r.stamp()
+    frame, child = r.string(), r.string()
+    return sec, nanosec, frame, child, r.array(_F64, _ODOM_VALUES)
+
+
+def write_odometry(sec: int, nanosec: int, frame: str, child: str, position_xy, quaternion_xyzw,
+                   linear_x: float, angular_z: float) -> bytes:
+    """An Odometry with a planar pose and twist, zero covariances."""
+    values = np.zeros(_ODOM_VALUES)
+    values[0], values[1] = position_xy
+    values[3:7] = quaternion_xyzw
+    values[_TWIST_AT] = linear_x
+    values[_TWIST_AT + 5] = angular_z
+    w = _Writer()
+    w.stamp(sec, nanosec)
+    w.string(frame)
+    w.string(child)
+    w.array(values)
+    return w.bytes()
+
+
+def odometry_twist(values: np.ndarray) -> np.ndarray:
+    """The twist (linear xyz, angular xyz) among :func:`read_odometry`'s values."""
+    return values[_TWIST_AT:_TWIST_AT + 6]
+
+
+def read_accel_stamped(buf: bytes) -> tuple[int, int, str, np.ndarray] | None:
+    """(sec, nanosec, frame_id, accel (linear xyz, angular xyz)) of an AccelStamped, or None
+    for another representation."""
+    if not is_plain_le(buf):
+        return None
+    r = _Reader(buf)
+    sec, nanosec = r.stamp()
+    return sec, nanosec, r.string(), r.array(_F64, 6)
+
+
+def write_accel_stamped(sec: int, nanosec: int, frame: str, linear_x: float, angular_z: float) -> bytes:
+    w = _Writer()
+    w.stamp(sec, nanosec)
+    w.string(frame)
+    w.array(np.array([linear_x, 0.0, 0.0, 0.0, 0.0, angular_z]))
+    return w.bytes()
+
+
+def read_multiarray(buf: bytes, dtype: str) -> np.ndarray | None:
+    """The data of a Float64MultiArray (``dtype`` ``f8``) or Int32MultiArray (``i4``), or None
+    for another representation."""
+    if not is_plain_le(buf):
+        return None
+    r = _Reader(buf)
+    r.layout()
+    return r.sequence(_F64 if dtype == "f8" else _I32)
+
+
+def write_multiarray(dims: list[tuple[str, int, int]], data_offset: int, data: np.ndarray) -> bytes:
+    """A multi-array: ``dims`` as (label, size, stride), ``data`` float64 or int32."""
+    w = _Writer()
+    w.layout(dims, data_offset)
+    w.sequence(data)
+    return w.bytes()
