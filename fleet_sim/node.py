@@ -39,6 +39,8 @@ from .scenario import make_scenario
 from .world import FleetWorld
 
 MAP_EVERY_TICKS = 10
+# once the graph shows the whole fleet: how long a fleet spread over participants gets for the
+# endpoints to be matched (FleetSim._fleet_in_this_participant: none for one participant)
 SETTLE_S = 0.3
 
 
@@ -129,6 +131,17 @@ class FleetSim(FleetNode):
         need(topics.STATUS, agents | alloc | extra)
         need(topics.CLOCK, extra)
         return sorted(missing)
+
+    def _fleet_in_this_participant(self) -> bool:
+        """Whether every reader of the status shares this node's DDS participant (the in-process
+        fleet: one process, one context).  The start-up checks read the ROS graph, which can show
+        a remote reader before its endpoints are matched, hence SETTLE_S; endpoints of one
+        participant are matched as they are created, so such a fleet starts at once (0.3 s of a
+        3 s Table 3 mission)."""
+        mine = {bytes(e.endpoint_gid)[:12] for e in self.get_publishers_info_by_topic(topics.STATUS)
+                if e.node_name == topics.SIM_NODE}
+        readers = self.get_subscriptions_info_by_topic(topics.STATUS)
+        return len(mine) == 1 and all(bytes(e.endpoint_gid)[:12] in mine for e in readers)
 
     def _publish_map(self) -> None:
         self.map_pub.publish(codec.encode_map(self.world.grid.G, self.p.d_grid,
@@ -235,7 +248,7 @@ class FleetSim(FleetNode):
                 return
             if self._ready_since is None:
                 self._ready_since = now
-            if now - self._ready_since >= SETTLE_S:
+            if now - self._ready_since >= SETTLE_S or self._fleet_in_this_participant():
                 self.phase = "running"
                 self._t_run = now
                 self.get_logger().info("fleet ready: tick 0")
