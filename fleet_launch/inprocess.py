@@ -5,7 +5,10 @@ only in deployment: the same nodes, parameters and topics (messages still go thr
 middleware), the executor the node processes spin (``uav_msgs_py.node_main.make_executor``:
 rclpy's EventsExecutor unless ``$FLEET_EXECUTOR=single``), and the same way out (each node's
 ``on_shutdown``, as ``run_node`` calls it); but one process and one ROS context, so the
-agents' solves are serialised instead of running on separate processes (and cores).
+agents' solves are serialised instead of running on separate processes (and cores), and, as
+in a ``uav_agent.group`` process, the agents read the cooperation updates through one shared
+reader (``uav_agent.group.CoopHub``: each update taken and decoded once instead of once per
+agent; the missions are byte-identical either way).
 """
 from __future__ import annotations
 
@@ -51,7 +54,7 @@ class Fleet:
     """
 
     def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = "",
-                 shared_coop: bool = False):
+                 shared_coop: bool = True):
         self.p, self.ctx = p, ctx
         self.executor = make_executor(context=ctx)
         self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
@@ -81,9 +84,15 @@ class Fleet:
         return self.allocator
 
     def _kill(self, node, role: int, index: int) -> None:
+        hub = self.coop_hub.sub if self.coop_hub is not None else None
         for entity in [*node.subscriptions, *node.timers]:
-            entity.callback = _ignore
-        self.executor.remove_node(node)
+            if entity is not hub:         # the shared reader serves the live agents too
+                entity.callback = _ignore
+        if hub is None or hub not in node.subscriptions:
+            self.executor.remove_node(node)
+        if role == codec.AGENT:
+            # what the shared reader hands a failed agent of a group, it ignores (FleetNode._guarded)
+            node.done, node.exit_code = True, KILLED_STATUS
         self.dead.append(node)
         self._departures.publish(codec.encode_departure(role, index, KILLED_STATUS))
 
@@ -109,7 +118,7 @@ def _ignore(*_args) -> None:
 def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = None,
                   wall_timeout_s: float = 600.0, inspect: Callable | None = None,
                   during: Callable | None = None, extra_nodes: Callable | None = None,
-                  wait_for_nodes: str = "", shared_coop: bool = False) -> dict:
+                  wait_for_nodes: str = "", shared_coop: bool = True) -> dict:
     """Fly mission ``p``; returns the simulator's summary plus ``wall_s`` and solve times.
 
     With ``out_dir`` the nodes write what they write under run_fleet.py: the simulator
@@ -119,7 +128,8 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     listener); ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
     ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder);
     ``shared_coop``: the agents read the cooperation updates through one shared reader, as the
-    agents of one ``uav_agent.group`` process do.
+    agents of one ``uav_agent.group`` process do (the default; False: a reader per agent, as
+    separate agent processes have).
     Past ``wall_timeout_s`` the mission is stopped the way a signal stops a node process
     (``on_shutdown``, which writes the partial results marked interrupted).
     """

@@ -51,6 +51,26 @@ def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path, run_inprocess
 
 
 @pytest.mark.ros
+def test_the_agent_holding_the_shared_reader_dies_and_the_others_still_read_their_peers(
+        ros_domain, tmp_path, run_inprocess):
+    """In-process the agents share one reader of the cooperation updates, held by agent 0's node.
+    Agent 0 killed at tick 10: the reader goes on for the others, and the mission is the one
+    flown with a reader per agent, byte for byte."""
+    def kill_0_at_10(fleet):
+        if fleet.tick == 10 and not fleet.dead:
+            fleet.kill_agent(0)
+
+    p = MissionParams(config="C", duration_s=40.0, seed=3, **FAST)
+    runs = {}
+    for shared in (True, False):
+        out = tmp_path / str(shared)
+        s = run_inprocess(p, out_dir=str(out), domain_id=ros_domain, during=kill_0_at_10, shared_coop=shared)
+        assert s["ticks"] == 40 and s["lost_vehicles"] == [{"vehicle": 0, "tick": 10}]
+        runs[shared] = (out / "trajectories.csv").read_text()
+    assert runs[True] == runs[False]
+
+
+@pytest.mark.ros
 def test_a_mission_with_no_live_vehicle_left_ends_at_once(ros_domain, tmp_path, run_inprocess):
     """Every agent gone at tick 5: the simulator does not tick on alone; it ends the mission at
     once, interrupted, with exit status 5."""

@@ -120,7 +120,7 @@ def test_a_shared_reader_gives_every_agent_the_same_map_and_plans(ros_domain, tm
         seen["next_tick"] = [a.next_tick for a in agents]
 
     p = MissionParams(config="D", n_vehicles=4, duration_s=40.0, seed=7, realloc_period_s=10.0)
-    run_inprocess(p, out_dir=str(tmp_path / "own"), domain_id=ros_domain)
+    run_inprocess(p, out_dir=str(tmp_path / "own"), domain_id=ros_domain, shared_coop=False)
     run_inprocess(p, out_dir=str(tmp_path / "shared"), domain_id=ros_domain, inspect=grab, shared_coop=True)
     assert (tmp_path / "shared" / "trajectories.csv").read_text() == (tmp_path / "own" / "trajectories.csv").read_text()
     cols = read_trajectories(tmp_path / "shared" / "trajectories.csv")
