@@ -16,7 +16,12 @@ It prints, and writes as JSON with ``--out``:
    resident memory) and CPU time, the last values before each exits, per node (named from its
    command line: fleet_sim, exit_allocator, uav_agent_<i>).  The per-vehicle-step MPC solve
    times (median, p95, p99; wall and CPU time of the solving thread) come from the agents'
-   ``agent_<i>.json``.  The same mission is then flown in-process
+   ``agent_<i>.json``; the mission is flown a second time through run_fleet.py with
+   ``FLEET_KERNEL=numpy`` (every agent on the numpy reference path), and the two kernels' solve
+   times are printed side by side with the ratio of their CPU medians: what a vehicle's solve
+   costs inside a mission, its caches shared with rclpy, Fast DDS and the other processes (its
+   plans differ from the kernel's mission by round-off, README "Speed").  The same mission is
+   then flown in-process
    (``fleet_launch.inprocess.run_inprocess``: the same nodes on one executor, so solves are
    serialised), in a fresh process whose peak memory is the whole fleet's, and once more with
    every agent's answer replayed from that mission instead of solved: the same messages with no
@@ -400,6 +405,12 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     s = json.loads(summary_path.read_text())
     wall, cpu = agent_solve_times(fleet_dir)
     loop = loop_seconds_from_log(fleet_dir / "logs" / "fleet_sim.log")
+    # the same mission with the agents on the numpy reference path: what a vehicle's solve costs
+    # in a mission either way (caches shared with rclpy, Fast DDS and the other processes)
+    ref = run_fleet_measured(p, tmp / "fleet_numpy", domain, env_extra={"FLEET_KERNEL": "numpy"})
+    if ref["exit_code"] != 0:
+        raise RuntimeError(f"run_fleet.py with FLEET_KERNEL=numpy exited {ref['exit_code']}; see {tmp}")
+    ref_wall, ref_cpu = agent_solve_times(tmp / "fleet_numpy")
     values = {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "seed": p.seed, "config": p.config}
     plans = str(tmp / "fleet_inprocess_plans.pickle")
     inproc = in_child(inprocess_child, values, str(tmp / "fleet_inprocess"), domain, plans)
@@ -412,6 +423,9 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
                       "loop_s": loop, "realtime_factor": p.duration_s / loop if loop else None,
                       "solve": solve_block(wall, cpu), "nodes": m["nodes"],
                       "orchestrator_peak_rss_mib": m["orchestrator_peak_rss_mib"]},
+        "run_fleet_numpy": {"solve": solve_block(ref_wall, ref_cpu),
+                            "kernels": sorted({json.loads(a.read_text())["kernel"]
+                                               for a in (tmp / "fleet_numpy").glob("agent_*.json")})},
         "inprocess": {"wall_s": inproc["wall_s"], "loop_s": inproc["loop_s"],
                       "realtime_factor": p.duration_s / inproc["loop_s"] if inproc["loop_s"] else None,
                       "solve": solve_block(inproc["solve_ms"], inproc["solve_cpu_ms"]),
@@ -426,7 +440,9 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         "run_fleet_loop_over_solve_cpu_per_core": loop / (solve_cpu_s / cores) if loop and solve_cpu_s else None,
         "inprocess_loop_over_solve_cpu": inproc["loop_s"] / inproc_cpu_s if inproc["loop_s"] and inproc_cpu_s else None,
         "inprocess_replayed_loop_over_solve_cpu": floor["loop_s"] / inproc_cpu_s if floor["loop_s"] and inproc_cpu_s
-        else None}
+        else None,
+        "run_fleet_cpu_median_numpy_over_kernel": percentiles(ref_cpu)["median"] / percentiles(cpu)["median"]
+        if cpu and ref_cpu else None}
     r = report["fleet"]["run_fleet"]
     print(f"  run_fleet.py (one process per node): {r['subprocess_wall_s']:.1f} s as a subprocess, "
           f"summary wall_s {r['summary_wall_s']:.1f} s, mission loop {_f(loop, 1)} s "
@@ -440,8 +456,10 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"    {'(orchestrator)':16s} {_f(m['orchestrator_peak_rss_mib'], 0):>6} MiB")
     print("  MPC solve time per vehicle-step:")
     print(stats_line("run_fleet.py agents", wall, cpu))
+    print(stats_line("  the same, FLEET_KERNEL=numpy", ref_wall, ref_cpu))
     print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))
     q = report["fleet"]["ratios"]
+    print(f"  CPU median numpy / kernel through run_fleet.py: {_f(q['run_fleet_cpu_median_numpy_over_kernel'])}x")
     print(f"  the loop against the agents' total solve CPU ({solve_cpu_s:.2f} s through run_fleet.py, "
           f"{inproc_cpu_s:.2f} s in-process):")
     print(f"    run_fleet.py: loop / (solve CPU / {cores} cores) {_f(q['run_fleet_loop_over_solve_cpu_per_core'])}")

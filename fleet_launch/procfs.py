@@ -69,13 +69,14 @@ def children_of(pid: int) -> list[int]:
     return kids
 
 
-def run_fleet_measured(p, out_dir: Path, domain: int, extra: tuple[str, ...] = ()) -> dict:
-    """run_fleet.py as a subprocess, timed, its children's peak memory and CPU polled."""
+def run_fleet_measured(p, out_dir: Path, domain: int, extra: tuple[str, ...] = (), env_extra: dict | None = None) -> dict:
+    """run_fleet.py as a subprocess, timed, its children's peak memory and CPU polled;
+    ``env_extra``: variables set for it and its nodes (``FLEET_KERNEL``)."""
     cmd = [sys.executable, "-m", "fleet_launch.run_fleet", "--n", str(p.n_vehicles),
            "--duration", repr(p.duration_s), "--seed", str(p.seed), "--config", p.config,
            "--exits", str(p.n_exits), "--set", f"field_size_m={p.field_size_m!r}",
            "--quiet", "--out", str(out_dir), *extra]
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), **(env_extra or {}))
     nodes: dict[int, dict] = {}
     log = open(out_dir.parent / f"{out_dir.name}_run_fleet.out", "w")
     t0 = time.monotonic()

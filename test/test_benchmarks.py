@@ -208,7 +208,9 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     assert set(rf["nodes"]) == {"fleet_sim", "exit_allocator", "uav_agent_0", "uav_agent_1"}
     for name, node in rf["nodes"].items():
         assert 30.0 < node["peak_rss_mib"] < 2000.0 and node["cpu_s"] > 0.1, name
-    for block in (rf["solve"], fleet["inprocess"]["solve"]):
+    assert fleet["run_fleet_numpy"]["kernels"] == ["numpy"]            # the reference path's mission
+    assert fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel"] > 0
+    for block in (rf["solve"], fleet["run_fleet_numpy"]["solve"], fleet["inprocess"]["solve"]):
         assert block["vehicle_steps"] == 2 * 10
         assert 0 < block["cpu_ms"]["median"] <= block["cpu_ms"]["p95"] <= block["cpu_ms"]["p99"]
     assert [row["n"] for row in rep["scaling"]] == [2, 4]
