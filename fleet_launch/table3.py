@@ -132,8 +132,10 @@ def plan_campaign(a) -> dict:
 # -- workers ---------------------------------------------------------------------------------
 
 def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bool, timeout: float,
-                parent_pid: int) -> None:
-    """Fly missions from ``tasks`` on ROS domain ``domain`` until a None; report on ``results``."""
+                parent_pid: int, ready) -> None:
+    """Fly missions from ``tasks`` on ROS domain ``domain`` until a None; report on ``results``.
+    The first mission waits for ``ready`` (an Event: the campaign's compiled SQP derivatives are
+    in place), the imports do not."""
     os.setsid()            # a terminal's Ctrl-C reaches only the campaign process, which stops us
     if not die_with_parent(parent_pid):
         return
@@ -144,6 +146,7 @@ def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bo
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     from fleet_core.params import MissionParams
     from .inprocess import run_inprocess
+    ready.wait()
     while True:
         task = tasks.get()
         if task is None:
@@ -171,11 +174,13 @@ class Stop(Exception):
     pass
 
 
-def run_missions(todo: list, plan: dict, a, out: Path, n_done: int) -> tuple[int, list[str]]:
-    """Fly ``todo`` on the workers; returns (missions finished here, failure lines)."""
+def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None) -> tuple[int, list[str]]:
+    """Fly ``todo`` on the workers; returns (missions finished here, failure lines).  ``prepare()``
+    runs while the workers start (their imports take a second), before any mission."""
     import multiprocessing as mp
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
+    ready = ctx.Event()
     n_workers = min(a.workers, len(todo))
     for c, s, p in todo:
         tasks.put((c, s, {**plan["overrides"], "config": c, "seed": s}))
@@ -185,12 +190,19 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int) -> tuple[int
     def start(w: int):
         proc = ctx.Process(target=worker_main, name=f"table3-worker-{w}",
                            args=(w, plan["base"] + w, tasks, results, str(out), a.keep_runs,
-                                 a.mission_timeout, os.getpid()))
+                                 a.mission_timeout, os.getpid(), ready))
         proc.start()
         return proc
 
     procs = {w: start(w) for w in range(n_workers)}
     inflight: dict[int, tuple | None] = {w: None for w in procs}
+    try:
+        if prepare is not None:
+            prepare()
+        ready.set()
+    except BaseException:
+        stop_workers(list(procs.values()))
+        raise
     bar = Progress(n_done + len(todo), n_done, unit="mission", desc="table3")
     finished, here, failures = 0, 0, []
 
@@ -318,8 +330,10 @@ def main(argv=None) -> int:
             # every graph's compiled derivatives before the first mission (uav_agent.sqp_code):
             # otherwise the first missions of each would fly on the VM beside a compiler
             from uav_agent.mpc import build_sqp_libraries, describe_sqp_libraries
-            print(describe_sqp_libraries(build_sqp_libraries([p for _, _, p in todo], a.workers)), flush=True)
-            _, failures = run_missions(todo, plan, a, out, n_done)
+
+            def prepare():
+                print(describe_sqp_libraries(build_sqp_libraries([p for _, _, p in todo], a.workers)), flush=True)
+            _, failures = run_missions(todo, plan, a, out, n_done, prepare)
     except Stop as exc:
         code = 128 + int(exc.args[0])
     finally:
