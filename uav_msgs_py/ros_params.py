@@ -29,7 +29,6 @@ def declare_mission_params(node: Node) -> MissionParams:
     rclpy enforces the ranges; MissionParams checks the relations between parameters and
     raises ValueError naming the offending values.
     """
-    values = {}
-    for f in fields(MissionParams):
-        values[f.name] = node.declare_parameter(f.name, f.default, descriptor(f.name)).value
-    return MissionParams(**values)
+    # one call for all: one /parameter_events message per node instead of one per parameter
+    declared = node.declare_parameters("", [(f.name, f.default, descriptor(f.name)) for f in fields(MissionParams)])
+    return MissionParams(**{prm.name: prm.value for prm in declared})
