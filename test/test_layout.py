@@ -22,7 +22,7 @@ LAYER = {pkg: k for k, pkgs in enumerate(LAYERS) for pkg in pkgs}
 PURE = ["fleet_core", "fleet_cli", "fleet_results", "fleet_viz.markers", "fleet_record.bag",
         "fleet_inspect.fmt", "uav_agent.costs", "uav_agent.weighting", "uav_agent.mpc", "uav_agent.lawnmower",
         "uav_agent.core", "uav_agent.cost_to_go", "exit_allocator.assignment", "fleet_sim.world",
-        "fleet_sim.scenario", "fleet_sim.records", "uav_msgs_py.codec", "uav_msgs_py.topics",
+        "fleet_sim.scenario", "fleet_sim.records", "uav_msgs_py.codec", "uav_msgs_py.cdr", "uav_msgs_py.topics",
         "uav_msgs_py.types", "fleet_launch.mission_args", "fleet_launch.progress"]
 
 
