@@ -180,6 +180,18 @@ class Stranger:
             self.pubs["row"][i].publish(codec.encode_cost_row(i, 0, np.array([math.nan] * n)))
             self.pubs["row"][i].publish(codec.encode_cost_row(77, 0, np.ones(n)))
             self.pubs["row"][i].publish(codec.encode_cost_row(i, future, np.ones(n)))
+        # bytes no typed publisher sends, on the topics the fleet reads raw (uav_msgs_py.cdr): empty,
+        # a header alone, real payloads cut short, random bytes after a valid header
+        rng = np.random.default_rng(k)
+        real = {"odom": codec.encode_odom_cdr(0, 1, np.ones(5), 1.0), "cmd": codec.encode_cmd_cdr(0, 1, np.ones(2), 1.0),
+                "update": codec.encode_coop_update_cdr(0, 1, np.ones((22, 2)), np.array([1]), np.array([0.5])),
+                "status": codec.encode_status_cdr(1, codec.RUNNING, list(range(n)))}
+        for topic, good in real.items():
+            junk = [b"", good[:4], good[:len(good) // 2], good[:4] + bytes(rng.integers(0, 256, 60, dtype=np.uint8))]
+            targets = [self.status] if topic == "status" else [self.pubs[topic][i] for i in range(n)]
+            for pub in targets:
+                for raw in junk:
+                    pub.publish(raw)
         self.status.publish(Int32MultiArray(data=[1, 7]))
         self.status.publish(codec.encode_status(future, codec.ENDED, list(range(n))))
         if k > 10:                       # replays of real messages from the first ticks
@@ -214,10 +226,16 @@ class Stranger:
 @pytest.mark.ros
 def test_malformed_traffic_changes_nothing(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="D", n_vehicles=3, duration_s=25.0, seed=4, realloc_period_s=10.0)
+    seen = {}
+
+    def grab(sim, alloc, agents):
+        seen["dropped"] = [sim.dropped, alloc.dropped] + [a.dropped for a in agents]
+
     clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
     noisy = run_inprocess(p, out_dir=str(tmp_path / "noisy"), domain_id=ros_domain,
-                          extra_nodes=lambda ctx: [Stranger(ctx, 3).node])
+                          extra_nodes=lambda ctx: [Stranger(ctx, 3).node], inspect=grab)
     assert noisy["ticks"] == clean["ticks"] == 25 and not noisy["interrupted"]
+    assert min(seen["dropped"]) > 0, seen                 # every node heard the garbage, and dropped it
     assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
         (tmp_path / "clean" / "trajectories.csv").read_text()
 
