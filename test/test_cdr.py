@@ -1,14 +1,13 @@
 """uav_msgs_py.cdr against rclpy's own serialisation: the bytes the fleet writes for its
 per-tick topics are the standard messages (any subscriber reads them), and bytes in another
 representation are still decoded (uav_msgs_py.fleet_node.decode_payload)."""
-import struct
-
 import numpy as np
 import pytest
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from fleet_core.dynamics import yaw_quaternion
 from uav_msgs_py import codec
 
 pytestmark = pytest.mark.ros
@@ -47,14 +46,39 @@ def test_cdr_writers_give_the_messages_of_the_encoders(case):
             assert np.array_equal(a, b)
 
 
+def test_big_endian_writers_give_the_messages_rclpy_reads():
+    """The cdr writers in big-endian order (what another platform's participant sends) write the
+    message rclpy reads from them, and it decodes as the little-endian bytes do."""
+    from rclpy.serialization import deserialize_message
+
+    from uav_msgs_py import cdr
+    st = np.array([12.5, 40.0, 0.65, -2.5, 0.2])
+    msg = codec.encode_odom(3, 17, st, 1.0)
+    odom = cdr.write_odometry(17, 0, "map", "uav_3/base_link", (st[0], st[1]), yaw_quaternion(st[3]),
+                              st[2], st[4], order=">")
+    assert deserialize_message(odom, Odometry) == msg
+    cmd = cdr.write_accel_stamped(4, 0, "uav_1/base_link", 0.05, -0.1, order=">")
+    assert deserialize_message(cmd, AccelStamped) == codec.encode_cmd(1, 4, np.array([0.05, -0.1]), 1.0)
+    status = cdr.write_multiarray([("live", 2, 2)], 2, np.array([7, 0, 2, 0], dtype=np.int32), order=">")
+    assert deserialize_message(status, Int32MultiArray) == codec.encode_status(7, codec.RUNNING, [2, 0])
+    xy = np.column_stack([np.arange(22.0), np.arange(22.0) * 0.5])
+    data = np.concatenate([[2, 50, 22], xy[:, 0], xy[:, 1], [3, 0.25]])
+    update = cdr.write_multiarray([("plan_xy", 44, 44), ("cells_index_level", 2, 2)], 3, data, order=">")
+    assert deserialize_message(update, Float64MultiArray) == codec.encode_coop_update(
+        2, 50, xy, np.array([3]), np.array([0.25]))
+    for a, b in zip(codec.decode_coop_update(update, 4, 22, 961),
+                    codec.decode_coop_update(codec.encode_coop_update_cdr(2, 50, xy, np.array([3]), np.array([0.25])),
+                                             4, 22, 961)):
+        assert np.array_equal(a, b)
+
+
 def test_bytes_in_another_representation_are_decoded_through_rclpy():
-    """A big-endian status (what another platform's participant may send): the codec cannot read
-    it, decode_payload has rclpy deserialise it; garbage in that representation is a MessageError."""
+    """An XCDR2 status (what another vendor's participant may send): the codec does not read it,
+    decode_payload has rclpy deserialise it; garbage in that representation is a MessageError."""
     from uav_msgs_py.fleet_node import decode_payload
-    big_endian = (b"\x00\x00\x00\x00" + struct.pack(">I", 1) + struct.pack(">I", 5) + b"live\x00" + b"\x00" * 3
-                  + struct.pack(">III", 2, 2, 2) + struct.pack(">I", 4) + struct.pack(">iiii", 7, 0, 3, 1))
+    xcdr2 = b"\x00\x07\x00\x00" + codec.encode_status_cdr(7, codec.RUNNING, [3, 1])[4:]
     with pytest.raises(codec.OtherRepresentation):
-        codec.decode_status(big_endian, 4)
-    assert decode_payload(codec.decode_status, big_endian, 4) == (7, codec.RUNNING, [1, 3])
+        codec.decode_status(xcdr2, 4)
+    assert decode_payload(codec.decode_status, xcdr2, 4) == (7, codec.RUNNING, [1, 3])
     with pytest.raises(codec.MessageError):
-        decode_payload(codec.decode_status, b"\x00\x00\x00\x00\xff", 4)
+        decode_payload(codec.decode_status, b"\x00\x06\x00\x00\xff", 4)

@@ -5,6 +5,7 @@ import pytest
 from builtin_interfaces.msg import Time
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from fleet_core.dynamics import yaw_quaternion
 from uav_msgs_py import codec
 
 pytestmark = pytest.mark.unit
@@ -145,6 +146,20 @@ def test_the_bytes_of_a_per_tick_message_decode_as_the_message_does():
             assert np.array_equal(a, b) and type(a) is type(b)
 
 
+def test_big_endian_bytes_decode_as_the_little_endian_ones():
+    """Another platform's participant may send big-endian CDR: the same values come out."""
+    from uav_msgs_py import cdr
+    st = _STATE
+    odom = cdr.write_odometry(17, 0, "map", "uav_3/base_link", (st[0], st[1]), yaw_quaternion(st[3]),
+                              st[2], st[4], order=">")
+    assert odom[:2] == b"\x00\x00"
+    want = codec.decode_odom(codec.encode_odom_cdr(3, 17, st, 1.0), 3, 1.0)
+    got = codec.decode_odom(odom, 3, 1.0)
+    assert got[0] == want[0] and np.array_equal(got[1], want[1])
+    status = cdr.write_multiarray([("live", 2, 2)], 2, np.array([7, 0, 2, 0], dtype=np.int32), order=">")
+    assert codec.decode_status(status, 4) == (7, codec.RUNNING, [0, 2])
+
+
 def test_malformed_bytes_raise_message_error_and_other_representations_say_so():
     """Truncated, inconsistent or random payloads raise MessageError (the node logs and drops
     them), never anything else; a payload in another representation raises OtherRepresentation
@@ -163,7 +178,7 @@ def test_malformed_bytes_raise_message_error_and_other_representations_say_so():
                 refused += 1
         assert refused >= len(bad) - 3            # random bytes may, rarely, spell a valid message
         with pytest.raises(codec.OtherRepresentation):
-            decode(b"\x00\x00\x00\x00" + raw[4:], *dec_args)      # big-endian CDR
+            decode(b"\x00\x07\x00\x00" + raw[4:], *dec_args)      # XCDR2
         with pytest.raises(codec.OtherRepresentation):
             decode(b"", *dec_args)
     odom = codec.encode_odom_cdr(3, 17, _STATE, 1.0)

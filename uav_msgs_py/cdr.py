@@ -11,7 +11,8 @@ tick of a 4-vehicle fleet in one process.  The nodes publish these topics as ser
 those bytes directly (``struct`` and ``numpy.frombuffer``), a few microseconds a message.
 
 The bytes are what rmw_fastrtps_cpp writes for the same message: plain CDR (XCDR1), little
-endian, after the 4-byte encapsulation header ``00 01 00 00``; each primitive aligned to its
+endian, after the 4-byte encapsulation header ``00 01 00 00`` (big-endian CDR, header
+``00 00``, is read too); each primitive aligned to its
 size counted from the end of that header, a string as a uint32 length (the NUL included),
 the characters and the NUL, a sequence as a uint32 count and its elements.  Padding is
 written as zeros (Fast CDR leaves whatever was in memory).  So every other subscriber
@@ -19,10 +20,9 @@ written as zeros (Fast CDR leaves whatever was in memory).  So every other subsc
 ``test/test_codec.py`` holds each writer to rclpy's ``serialize_message`` of
 ``uav_msgs_py.codec``'s message encoders, which stay the readable reference.
 
-Reading returns None for a payload in another representation (big endian, XCDR2: a
+Reading returns None for a payload in another representation (XCDR2, parameter lists: a
 participant other than ours may send one), and the caller falls back to rclpy's own
-``deserialize_message``; a truncated or inconsistent payload raises
-:class:`~uav_msgs_py.codec.MessageError`-compatible :class:`CdrError`.
+``deserialize_message``; a truncated or inconsistent payload raises :class:`CdrError`.
 """
 from __future__ import annotations
 
@@ -30,12 +30,12 @@ import struct
 
 import numpy as np
 
-_LE = b"\x00\x01"                      # CDR_LE representation identifier
-_HEADER = b"\x00\x01\x00\x00"
+# representation identifier -> byte order: CDR_LE, CDR_BE
+_ORDER = {b"\x00\x01": "<", b"\x00\x00": ">"}
 _START = 4                             # alignment counts from the end of the header
-_U32 = struct.Struct("<I")
-_STAMP = struct.Struct("<iI")
-_DIM_SIZES = struct.Struct("<II")
+_U32 = {o: struct.Struct(o + "I") for o in "<>"}
+_STAMP = {o: struct.Struct(o + "iI") for o in "<>"}
+_DIM_SIZES = {o: struct.Struct(o + "II") for o in "<>"}
 MAX_DIMS = 16                          # a multi-array layout with more is refused
 
 
@@ -43,19 +43,20 @@ class CdrError(ValueError):
     """A payload that is not a well-formed message of the expected type."""
 
 
-def is_plain_le(buf: bytes) -> bool:
-    """Whether ``buf`` carries plain little-endian CDR, the representation this module reads."""
-    return len(buf) >= _START and buf[:2] == _LE
+def byte_order(buf: bytes) -> str | None:
+    """``<`` or ``>`` for a payload in plain CDR (the representations this module reads), else None."""
+    return _ORDER.get(buf[:2]) if len(buf) >= _START else None
 
 
 class _Reader:
     """Sequential reads from one payload, with CDR alignment and bounds checks."""
 
-    __slots__ = ("buf", "pos")
+    __slots__ = ("buf", "order", "pos")
 
-    def __init__(self, buf: bytes):
+    def __init__(self, buf: bytes, order: str):
         self.buf = buf
         self.pos = _START
+        self.order = order
 
     def _align(self, n: int) -> None:
         self.pos += (-(self.pos - _START)) % n
@@ -67,14 +68,14 @@ class _Reader:
     def u32(self) -> int:
         self._align(4)
         self._need(4)
-        (v,) = _U32.unpack_from(self.buf, self.pos)
+        (v,) = _U32[self.order].unpack_from(self.buf, self.pos)
         self.pos += 4
         return v
 
     def stamp(self) -> tuple[int, int]:
         self._align(4)
         self._need(8)
-        sec, nanosec = _STAMP.unpack_from(self.buf, self.pos)
+        sec, nanosec = _STAMP[self.order].unpack_from(self.buf, self.pos)
         self.pos += 8
         return sec, nanosec
 
@@ -93,13 +94,14 @@ class _Reader:
             raise CdrError("a string that is not UTF-8") from exc
 
     def array(self, dtype: np.dtype, count: int) -> np.ndarray:
-        """``count`` values of ``dtype``, aligned to their size; a copy (the payload is read-only)."""
+        """``count`` values of ``dtype``, aligned to their size, in native byte order; a copy
+        (the payload is read-only)."""
         size = dtype.itemsize
         self._align(size)
         self._need(count * size)
-        out = np.frombuffer(self.buf, dtype=dtype, count=count, offset=self.pos).copy()
+        out = np.frombuffer(self.buf, dtype=dtype.newbyteorder(self.order), count=count, offset=self.pos)
         self.pos += count * size
-        return out
+        return out.astype(dtype)
 
     def sequence(self, dtype: np.dtype) -> np.ndarray:
         count = self.u32()
@@ -123,10 +125,11 @@ class _Reader:
 class _Writer:
     """A payload built in order, padded as CDR aligns."""
 
-    __slots__ = ("parts", "pos")
+    __slots__ = ("order", "parts", "pos")
 
-    def __init__(self):
-        self.parts = [_HEADER]
+    def __init__(self, order: str = "<"):
+        self.order = order
+        self.parts = [(b"\x00\x01" if order == "<" else b"\x00\x00") + b"\x00\x00"]
         self.pos = 0                     # bytes after the header
 
     def _align(self, n: int) -> None:
@@ -141,11 +144,11 @@ class _Writer:
 
     def u32(self, v: int) -> None:
         self._align(4)
-        self.raw(_U32.pack(v))
+        self.raw(_U32[self.order].pack(v))
 
     def stamp(self, sec: int, nanosec: int) -> None:
         self._align(4)
-        self.raw(_STAMP.pack(sec, nanosec))
+        self.raw(_STAMP[self.order].pack(sec, nanosec))
 
     def string(self, s: str) -> None:
         data = s.encode("utf-8") + b"\x00"
@@ -154,7 +157,7 @@ class _Writer:
 
     def array(self, values: np.ndarray) -> None:
         self._align(values.dtype.itemsize)
-        self.raw(values.tobytes())
+        self.raw(values.astype(values.dtype.newbyteorder(self.order)).tobytes())
 
     def sequence(self, values: np.ndarray) -> None:
         self.u32(values.size)
@@ -165,7 +168,7 @@ class _Writer:
         for label, size, stride in dims:
             self.string(label)
             self._align(4)
-            self.raw(_DIM_SIZES.pack(size, stride))
+            self.raw(_DIM_SIZES[self.order].pack(size, stride))
         self.u32(data_offset)
 
     def bytes(self) -> bytes:
@@ -182,24 +185,26 @@ _TWIST_AT = 7 + 36
 
 def read_odometry(buf: bytes) -> tuple[int, int, str, str, np.ndarray] | None:
     """(sec, nanosec, frame_id, child_frame_id, the 85 float64 after them) of an Odometry, or
-    None for a representation other than plain little-endian CDR."""
-    if not is_plain_le(buf):
+    None for a representation other than plain CDR."""
+    order = byte_order(buf)
+    if order is None:
         return None
-    r = _Reader(buf)
+    r = _Reader(buf, order)
     sec, nanosec = r.stamp()
     frame, child = r.string(), r.string()
     return sec, nanosec, frame, child, r.array(_F64, _ODOM_VALUES)
 
 
 def write_odometry(sec: int, nanosec: int, frame: str, child: str, position_xy, quaternion_xyzw,
-                   linear_x: float, angular_z: float) -> bytes:
-    """An Odometry with a planar pose and twist, zero covariances."""
+                   linear_x: float, angular_z: float, order: str = "<") -> bytes:
+    """An Odometry with a planar pose and twist, zero covariances (``order``: ``<`` little
+    endian, as the fleet sends, or ``>``)."""
     values = np.zeros(_ODOM_VALUES)
     values[0], values[1] = position_xy
     values[3:7] = quaternion_xyzw
     values[_TWIST_AT] = linear_x
     values[_TWIST_AT + 5] = angular_z
-    w = _Writer()
+    w = _Writer(order)
     w.stamp(sec, nanosec)
     w.string(frame)
     w.string(child)
@@ -215,15 +220,17 @@ def odometry_twist(values: np.ndarray) -> np.ndarray:
 def read_accel_stamped(buf: bytes) -> tuple[int, int, str, np.ndarray] | None:
     """(sec, nanosec, frame_id, accel (linear xyz, angular xyz)) of an AccelStamped, or None
     for another representation."""
-    if not is_plain_le(buf):
+    order = byte_order(buf)
+    if order is None:
         return None
-    r = _Reader(buf)
+    r = _Reader(buf, order)
     sec, nanosec = r.stamp()
     return sec, nanosec, r.string(), r.array(_F64, 6)
 
 
-def write_accel_stamped(sec: int, nanosec: int, frame: str, linear_x: float, angular_z: float) -> bytes:
-    w = _Writer()
+def write_accel_stamped(sec: int, nanosec: int, frame: str, linear_x: float, angular_z: float,
+                        order: str = "<") -> bytes:
+    w = _Writer(order)
     w.stamp(sec, nanosec)
     w.string(frame)
     w.array(np.array([linear_x, 0.0, 0.0, 0.0, 0.0, angular_z]))
@@ -233,16 +240,18 @@ def write_accel_stamped(sec: int, nanosec: int, frame: str, linear_x: float, ang
 def read_multiarray(buf: bytes, dtype: str) -> np.ndarray | None:
     """The data of a Float64MultiArray (``dtype`` ``f8``) or Int32MultiArray (``i4``), or None
     for another representation."""
-    if not is_plain_le(buf):
+    order = byte_order(buf)
+    if order is None:
         return None
-    r = _Reader(buf)
+    r = _Reader(buf, order)
     r.layout()
     return r.sequence(_F64 if dtype == "f8" else _I32)
 
 
-def write_multiarray(dims: list[tuple[str, int, int]], data_offset: int, data: np.ndarray) -> bytes:
+def write_multiarray(dims: list[tuple[str, int, int]], data_offset: int, data: np.ndarray,
+                     order: str = "<") -> bytes:
     """A multi-array: ``dims`` as (label, size, stride), ``data`` float64 or int32."""
-    w = _Writer()
+    w = _Writer(order)
     w.layout(dims, data_offset)
     w.sequence(data)
     return w.bytes()

@@ -60,8 +60,8 @@ class MessageError(ValueError):
 
 
 class OtherRepresentation(MessageError):
-    """Bytes in a representation uav_msgs_py.cdr does not read (big-endian CDR, XCDR2: another
-    participant may send one); ``msg_type`` is what they should hold.  The node layer
+    """Bytes in a representation uav_msgs_py.cdr does not read (XCDR2, parameter lists: another
+    vendor's participant may send one); ``msg_type`` is what they should hold.  The node layer
     (uav_msgs_py.fleet_node.decode_payload) then has rclpy deserialise them and decodes the
     message."""
 
