@@ -66,7 +66,7 @@ class OtherRepresentation(MessageError):
     message."""
 
     def __init__(self, msg_type):
-        super().__init__(f"a {msg_type.__name__} payload in a representation other than little-endian CDR")
+        super().__init__(f"a {msg_type.__name__} payload in a representation other than plain CDR")
         self.msg_type = msg_type
 
 
@@ -226,14 +226,24 @@ def decode_path(msg: Path, dt: float, length: int) -> tuple[int, np.ndarray]:
 
 
 # --- multi-array helpers ------------------------------------------------------------------
-def _layout(msg, dims: list[tuple[str, int]], offset: int) -> None:
+def _strided(dims: list[tuple[str, int]]) -> list[tuple[str, int, int]]:
+    """Row-major (label, size, stride) of a multi-array's dimensions (label, size)."""
     stride = 1
     out = []
     for label, size in reversed(dims):
         stride *= size
-        out.append(MultiArrayDimension(label=label, size=size, stride=stride))
-    msg.layout.dim = list(reversed(out))
+        out.append((label, size, stride))
+    return list(reversed(out))
+
+
+def _set_layout(msg, dims: list[tuple[str, int, int]], offset: int) -> None:
+    """``msg.layout`` from (label, size, stride) triples, the form uav_msgs_py.cdr writes too."""
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
     msg.layout.data_offset = offset
+
+
+def _layout(msg, dims: list[tuple[str, int]], offset: int) -> None:
+    _set_layout(msg, _strided(dims), offset)
 
 
 def _whole(arr: np.ndarray, what: str, upper: int) -> np.ndarray:
@@ -263,8 +273,7 @@ def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.nda
     """A vehicle's tick share: predicted positions (s, 2), current first, and its grid delta."""
     dims, data = _coop_parts(vehicle, tick, plan_xy, idx, levels)
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
-    msg.layout.data_offset = 3
+    _set_layout(msg, dims, 3)
     msg.data = data.tolist()
     return msg
 
@@ -389,14 +398,13 @@ def decode_states(msg: Float64MultiArray, n_vehicles: int) -> np.ndarray:
 
 
 def _status_parts(tick: int, phase: int, live: list[int]) -> tuple[list, list[int]]:
-    return [("live", len(live), len(live))], [int(tick), int(phase)] + [int(i) for i in live]
+    return _strided([("live", len(live))]), [int(tick), int(phase)] + [int(i) for i in live]
 
 
 def encode_status(tick: int, phase: int, live: list[int]) -> Int32MultiArray:
     dims, data = _status_parts(tick, phase, live)
     msg = Int32MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
-    msg.layout.data_offset = 2
+    _set_layout(msg, dims, 2)
     msg.data = data
     return msg
 
