@@ -4,21 +4,22 @@ Every tick the simulator sends each vehicle its ``nav_msgs/Odometry`` and everyo
 (``std_msgs/Int32MultiArray``), each agent sends its command (``geometry_msgs/AccelStamped``)
 and its cooperation update (``std_msgs/Float64MultiArray``, read by every other agent).
 Through rclpy each of them is built as a tree of Python objects on one side and taken apart
-on the other: an Odometry costs 23 us to build, 20 us to convert for the middleware and 64 us
-to turn back into objects on arrival (measured, calibration 14 ms), about 1.3 ms of every
-tick of a 4-vehicle fleet in one process.  The nodes publish these topics as serialized bytes
-(``Publisher.publish(bytes)``) and subscribe with ``raw=True``; this module writes and reads
-those bytes directly (``struct`` and ``numpy.frombuffer``), a few microseconds a message.
+on the other: an Odometry costs 14-23 us to build, 10-20 us to convert for the middleware and
+37-64 us to turn back into objects on arrival (measured, calibration 13-14 ms).  The nodes
+publish these topics as serialized bytes (``Publisher.publish(bytes)``) and subscribe with
+``raw=True``; this module writes and reads those bytes directly (``struct`` and
+``numpy.frombuffer``): an Odometry in 4 us and back in 11 us, and the in-process mission with
+every answer replayed loops in 0.73 s instead of 1.03 s.
 
 The bytes are what rmw_fastrtps_cpp writes for the same message: plain CDR (XCDR1), little
 endian, after the 4-byte encapsulation header ``00 01 00 00`` (big-endian CDR, header
-``00 00``, is read too); each primitive aligned to its
-size counted from the end of that header, a string as a uint32 length (the NUL included),
-the characters and the NUL, a sequence as a uint32 count and its elements.  Padding is
+``00 00``, is read too); each primitive aligned to its size counted from the end of that
+header, a string as a uint32 length (the NUL included), the characters and the NUL, a
+sequence as a uint32 count and its elements.  Padding is
 written as zeros (Fast CDR leaves whatever was in memory).  So every other subscriber
 (``ros2 topic echo``, a recorder, RViz) reads them as the standard messages they are, and
-``test/test_codec.py`` holds each writer to rclpy's ``serialize_message`` of
-``uav_msgs_py.codec``'s message encoders, which stay the readable reference.
+``test/test_cdr.py`` holds each writer to what rclpy makes of ``uav_msgs_py.codec``'s message
+encoders, which stay the readable reference.
 
 Reading returns None for a payload in another representation (XCDR2, parameter lists: a
 participant other than ours may send one), and the caller falls back to rclpy's own
@@ -104,10 +105,7 @@ class _Reader:
         return out.astype(dtype)
 
     def sequence(self, dtype: np.dtype) -> np.ndarray:
-        count = self.u32()
-        if count * dtype.itemsize > len(self.buf):
-            raise CdrError(f"a sequence of {count} values in {len(self.buf)} bytes")
-        return self.array(dtype, count)
+        return self.array(dtype, self.u32())          # array checks the count against the bytes left
 
     def layout(self) -> None:
         """A std_msgs/MultiArrayLayout, skipped: the fleet's decoders check the data alone."""
