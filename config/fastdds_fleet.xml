@@ -11,8 +11,24 @@
   readers answer a heartbeat at once.  Nothing else changes: ROS QoS (reliability, durability,
   history, depth) still comes from the nodes (uav_msgs_py.qos) and overrides what a profile
   would set for it, so the topics keep the contracts that rosbag2 and the stock ros2 tools see.
+
+  Participants announce themselves every 0.5 s instead of every 3 s.  The fleet's processes
+  start together and take a second or two of CPU each to import and build their planners, so
+  some participant's first announcements reach ports where nobody listens yet; it was then
+  found only at its next periodic announcement, and the quick start's fleet stood ready after
+  4.8-5.0 s instead of 3.3-3.7 s (measured).  Six participants announcing twice a second are
+  a few hundred bytes a second.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="fleet_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="fleet_writer" is_default_profile="true">
     <times>
       <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>

@@ -121,8 +121,10 @@ def run_case(case: str, a, hosts: TwoHosts, domain: int, tmp: Path, ref_csv: Pat
     t0 = time.monotonic()
     sim = _run_fleet(hosts.exec_prefix(hosts.a), [*split, "--only", "sim,allocator"], out, domain,
                      tmp / f"{case}_sim_host.log")
-    agents = _run_fleet(hosts.exec_prefix(hosts.b), [*split, "--only", "agents"], tmp / f"{case}_agents", domain,
-                        tmp / f"{case}_agents_host.log")
+    # the pause and kill cases stop one vehicle's computer: one process per vehicle for them
+    own = ["--agents-per-process", "1"] if case in ("pause", "kill") else []
+    agents = _run_fleet(hosts.exec_prefix(hosts.b), [*split, "--only", "agents", *own], tmp / f"{case}_agents",
+                        domain, tmp / f"{case}_agents_host.log")
     fault: dict = {}
     echo = None
     try:

@@ -16,6 +16,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -76,7 +77,7 @@ def parse_args(argv):
                          "without multicast; sets ROS_STATIC_PEERS")
     ap.add_argument("--agents-per-process", default="auto", metavar="K",
                     help="uav_agent nodes per OS process (one participant each process; default auto: "
-                         "ceil(agents / (4 x CPUs)), 1 for up to 8 agents on 2 CPUs)")
+                         "ceil(agents / CPUs), one agent process per CPU: 2 for 4 agents on 2 CPUs)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar (there is none either when stderr is not a terminal)")
     return ap.parse_args(argv)
 
@@ -86,7 +87,39 @@ def percentile_stats(values: list[float]) -> dict:
     return {k: v for k, v in percentiles(values).items() if k != "p99"}
 
 
-def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_code) -> dict | None:
+class EarlyPlot:
+    """mission.png drawn in a thread while the other nodes leave (about 0.8 s of matplotlib,
+    measured, that no longer adds to the mission's wall time).  Started only once the simulator
+    has exited with its summary written: the figure reads the summary's fixed fields and the
+    trajectories, which are complete by then; the summary's later rewrite (finalise) replaces
+    the file atomically.  An error is raised where the plot would have run (``join``)."""
+
+    def __init__(self, out: Path):
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(out,), name="mission_plot", daemon=True)
+        self._thread.start()
+
+    def _run(self, out: Path) -> None:
+        try:
+            plot_mission(out)
+        except BaseException as exc:          # handed to join, in the main thread
+            self.error = exc
+
+    def join(self) -> None:
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
+
+    @staticmethod
+    def start_if_ready(out: Path, sim_code) -> "EarlyPlot | None":
+        csv_path = out / "trajectories.csv"
+        if sim_code == 0 and (out / "summary.json").exists() and csv_path.exists() and csv_path.stat().st_size > 100:
+            return EarlyPlot(out)
+        return None
+
+
+def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_code,
+             plot: bool = True) -> dict | None:
     path = out / "summary.json"
     csv_path = out / "trajectories.csv"
     if path.exists():
@@ -103,7 +136,7 @@ def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_co
     summary["interrupted"] = bool(summary.get("interrupted") or interrupted)
     summary["sim_exit_code"] = sim_code
     write_json(summary, path)
-    if csv_path.stat().st_size > 100:
+    if plot and csv_path.stat().st_size > 100:
         plot_mission(out)
     return summary
 
@@ -136,12 +169,31 @@ def print_summary(s: dict, out: Path, p: MissionParams) -> None:
     print(f"output   {out}")
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask, which a container or taskset can
+    narrow), else the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def agents_per_process(text: str, n_agents: int, cpus: int | None = None) -> int:
-    """``--agents-per-process``: a whole number >= 1, or ``auto``: ceil(n / (4 x CPUs)), so that a
-    small fleet keeps one process per vehicle and a large one does not outnumber the cores by
-    much (every process is a DDS participant and about 150 MB)."""
+    """``--agents-per-process``: a whole number >= 1, or ``auto``: ceil(n / CPUs), one agent
+    process per CPU (``usable_cpus``).
+
+    Why one per CPU: a solve takes about 1 ms, so what a tick costs beyond it is mostly each
+    process's share of the middleware (waking for and taking every peer's update, publishing,
+    Fast DDS's threads), paid once per process for all its agents (uav_agent.group.CoopHub).
+    Measured on 2 CPUs, the mission loop was shortest with two agent processes at every size
+    tried: 4 agents 1.68-2.49 s with K = 2 against 1.99-2.83 (K = 1) and 2.21-2.83 (K = 4);
+    8 agents 1.32 s (K = 4) against 1.61-1.72 (K = 2) and 1.71-1.87 (K = 8); 16 and 32 alike.
+    Fewer processes also start sooner (each imports numba, CasADi and rclpy) and hold less
+    memory; an agent process that dies takes its K vehicles with it (--agents-per-process 1
+    gives each vehicle its own process, as each UAV has its own computer).
+    """
     if text.strip().lower() == "auto":
-        return max(1, math.ceil(n_agents / (4 * (cpus or os.cpu_count() or 1))))
+        return max(1, math.ceil(n_agents / (cpus or usable_cpus())))
     try:
         k = int(text)
     except ValueError:
@@ -246,6 +298,7 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     sim_code = None
     launcher = None
+    plotter = None
     try:
         pf = a.params_file
         sim = None
@@ -288,6 +341,8 @@ def main(argv=None) -> int:
                       started=seen_all and sim is None)
         wall = time.monotonic() - t0
         sim_code = sim.poll() if sim is not None else 0
+        if stop["sig"] is None and sim is not None:
+            plotter = EarlyPlot.start_if_ready(out, sim_code)
         if stop["sig"] is None:
             # the others see the final status and leave on their own; after a simulator failure
             # they notice its silence within sim_timeout_s
@@ -315,7 +370,9 @@ def main(argv=None) -> int:
             return 128 + int(stop["sig"])
         return 0 if all(c == 0 for c in codes.values()) else 1
     interrupted = stop["sig"] is not None or sim_code != 0
-    summary = finalise(out, p, wall, interrupted, sim_code)
+    summary = finalise(out, p, wall, interrupted, sim_code, plot=plotter is None)
+    if plotter is not None:
+        plotter.join()
     if summary is None:
         return fail(prog, f"the simulator wrote no summary (exit code {sim_code}); see {logs / 'fleet_sim.log'}", 1)
     print_summary(summary, out, p)

@@ -15,6 +15,13 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 # builds planners of a dozen graphs, and 12 s of compiler per graph would compete with missions
 # whose timeouts are a second; test_sqp_code builds and checks the compiled path itself
 os.environ.setdefault("FLEET_SQP_CODEGEN", "off")
+# this process's own participants (in-process fleets, strangers, listeners) load the Fast DDS
+# profile run_fleet.py gives its children, unless the user named one: a participant announcing
+# itself every 3 s (Fast DDS's default) can stay unknown to a fleet for the whole of a short mission
+from fleet_launch.supervise import FASTDDS_PROFILE, PROFILE_ENVS  # noqa: E402
+
+if not any(os.environ.get(k) for k in PROFILE_ENVS):
+    os.environ[PROFILE_ENVS[0]] = str(FASTDDS_PROFILE)
 
 _counter = itertools.count()
 TIERS = ("unit", "ros", "system")

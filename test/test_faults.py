@@ -291,7 +291,7 @@ def _wait_for_ticks(out: Path, ticks: int, timeout: float = 60.0) -> None:
 @pytest.mark.system
 def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain, sig, code):
     out = tmp_path / "m"
-    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
+    proc = _start(["--n", "3", "--agents-per-process", "1", "--out", str(out)], tmp_path, ros_domain)
     _wait_for_ticks(out, 3 * 5)
     children = _children(proc.pid)
     assert len(children) == 5                             # simulator, allocator, 3 agents
@@ -314,7 +314,7 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     """run_fleet.py sees its child die and says so on /fleet/departures: the agents and the
     allocator leave at once, not after sim_timeout_s (45 s) of silence."""
     out = tmp_path / "m"
-    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
+    proc = _start(["--n", "3", "--agents-per-process", "1", "--out", str(out)], tmp_path, ros_domain)
     _wait_for_ticks(out, 3 * 5)
     children = _children(proc.pid)
     assert len(children) == 5
@@ -398,8 +398,11 @@ def test_a_stranger_cannot_kill_or_change_the_node_processes(tmp_path, ros_domai
     assert noisy.returncode == 0, err
     assert stranger.stranger.k > 20                              # it was there the whole time
     logs = tmp_path / "noisy" / "logs"
-    for name in ("fleet_sim", "exit_allocator", "uav_agent_0", "uav_agent_1", "uav_agent_2"):
-        text = (logs / f"{name}.log").read_text()
+    # one log per node process, however the agents are grouped (--agents-per-process auto)
+    names = sorted(x.name for x in logs.glob("*.log"))
+    assert {"fleet_sim.log", "exit_allocator.log"} <= set(names) and len(names) >= 3, names
+    for name in names:
+        text = (logs / name).read_text()
         assert "Traceback" not in text and "ValueError" not in text, name
     assert "dropped departure" in (logs / "fleet_sim.log").read_text()
     assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
@@ -421,7 +424,8 @@ def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
 def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
     """An agent process stopped for 4 s (SIGSTOP) and continued: the virtual time waits, nobody
     is declared lost, the trajectories are those of the undisturbed run."""
-    mission = ["--n", "3", "--duration", "30", "--seed", "8", "--config", "D"]
+    # one process per vehicle: the pause stops one vehicle's computer, not a group of them
+    mission = ["--n", "3", "--duration", "30", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
     ref = _start([*mission, "--out", str(tmp_path / "ref")], tmp_path, ros_domain)
     ref.communicate(timeout=120)
     out = tmp_path / "m"
@@ -443,7 +447,8 @@ def test_a_killed_agent_is_declared_lost_at_once(tmp_path, ros_domain):
     """SIGKILL: run_fleet.py sees its child exit and says so; the simulator declares the vehicle
     lost within 2 s (not after partition_timeout_s) and the others finish at their exits."""
     out = tmp_path / "m"
-    proc = _start(["--n", "3", "--duration", "150", "--seed", "2", "--out", str(out)], tmp_path, ros_domain)
+    proc = _start(["--n", "3", "--duration", "150", "--seed", "2", "--agents-per-process", "1", "--out", str(out)],
+                  tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 2)
     _wait_for_ticks(out, 3 * 10)
     os.kill(pid, signal.SIGKILL)
@@ -463,7 +468,7 @@ def test_a_child_dead_at_start_up_stops_the_fleet_with_status_3(tmp_path, ros_do
     """An agent killed while the fleet starts: run_fleet.py stops the others and exits 3 within
     2 s, with one line naming it and its exit status."""
     out = tmp_path / "m"
-    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
+    proc = _start(["--n", "3", "--agents-per-process", "1", "--out", str(out)], tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 1)
     children = _children(proc.pid)
     os.kill(pid, signal.SIGKILL)

@@ -186,8 +186,11 @@ def test_link_bench_refuses_unknown_cases_in_one_line(cli):
 @pytest.mark.unit
 def test_agents_per_process_and_the_participant_ceiling(cli, tmp_path):
     from fleet_cli.args import parse_ids
-    assert run_fleet.agents_per_process("auto", 4, cpus=2) == 1
-    assert run_fleet.agents_per_process("auto", 64, cpus=2) == 8
+    # auto: one agent process per CPU
+    assert run_fleet.agents_per_process("auto", 4, cpus=2) == 2
+    assert run_fleet.agents_per_process("auto", 5, cpus=2) == 3
+    assert run_fleet.agents_per_process("auto", 64, cpus=2) == 32
+    assert run_fleet.agents_per_process("auto", 3, cpus=8) == 1
     assert run_fleet.agents_per_process("3", 64) == 3
     assert run_fleet.agent_groups([0, 1, 2, 3, 4], 2) == [[0, 1], [2, 3], [4]]
     assert parse_ids("0,2,5-6") == [0, 2, 5, 6] and parse_ids("3") == [3]
