@@ -205,9 +205,10 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
         raise
     bar = Progress(n_done + len(todo), n_done, unit="mission", desc="table3")
     finished, here, failures = 0, 0, []
+    plotting = None
 
     def handle(msg) -> None:
-        nonlocal finished, here
+        nonlocal finished, here, plotting
         kind, w, c, s, info = msg
         if kind == "start":
             inflight[w] = (c, s)
@@ -220,6 +221,9 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
             failures.append(f"{c} seed {s}: {info}")
             bar.note(f"failed: {c} seed {s}: {info} (see {out / 'logs' / f'worker_{w}.log'})")
         bar.step(done=kind == "done")
+        if plotting is None and len(todo) - finished < n_workers:
+            # a worker is out of missions and its core idle: the figure's imports go there
+            plotting = campaign.import_plotting_in_background()
 
     try:
         while finished < len(todo):

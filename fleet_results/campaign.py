@@ -28,6 +28,7 @@ import functools
 import json
 import math
 import os
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -266,6 +267,20 @@ def write_missions_csv(records: Iterable[Mapping[str, Any]], path: str | os.Path
             w.writerow(["" if r.get(k) is None else r.get(k) for k in CSV_FIELDS])
             n += 1
     return n
+
+
+def import_plotting_in_background() -> threading.Thread:
+    """Import matplotlib (Agg) and pyplot in a daemon thread: a campaign's parent does it once a
+    worker has run out of missions, so the 0.4-0.6 s import (measured) overlaps the last missions
+    instead of following them.  :func:`plot_campaign`'s own import then finds the modules loaded
+    (or waits on Python's import lock for the thread to finish them)."""
+    def load() -> None:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401
+    thread = threading.Thread(target=load, name="import_matplotlib", daemon=True)
+    thread.start()
+    return thread
 
 
 def plot_campaign(records: Sequence[Mapping[str, Any]], configs: Sequence[str], path: str | os.PathLike,
