@@ -7,7 +7,7 @@
 It prints, and writes as JSON with ``--out``:
 
 1. **fleet** (``--skip-fleet`` leaves it out): one ``--duration`` s (300), ``--n`` (4) vehicle
-   mission through ``scripts/run_fleet.py --quiet`` (each node its own process, over DDS), run as
+   mission through ``scripts/run_fleet.py --quiet`` (node processes over DDS, the agents grouped as by default), run as
    a subprocess and timed from outside (interpreter start-up, node start-up and discovery, the
    mission, stopping, the figure).  Also reported: the summary's ``wall_s`` (from the first
    node's launch to the simulator's exit, so it includes node start-up and discovery) and the
@@ -36,9 +36,9 @@ It prints, and writes as JSON with ``--out``:
    first mission of the scaling sweep.  Solve times there are free of the other nodes'
    contention (but not of other users of the machine: the CPU time is the robust figure).
 3. **scaling** (``--skip-scaling``; ``--scaling-mode`` picks one or both kinds).  Through
-   ``run_fleet.py`` (one process per node, as on a real fleet): each agent process's CPU time per
-   tick once running (all its threads: rclpy, DDS and the solve, from ``agent_<i>.json``), what
-   one vehicle's computer pays per step, and the real-time factor; the n agents share this
+   ``run_fleet.py`` (its own processes, the agents grouped by ``--agents-per-process auto``): each
+   agent process's CPU time per tick once running (all its threads: rclpy, DDS and the solve,
+   from ``agent_<i>.json``) divided by its agents, what one vehicle costs per step, and the real-time factor; the n agents share this
    machine's cores, so the real-time factor falls with n while the per-vehicle cost should not.
    In-process (one executor for the whole fleet): missions of n = ``--sizes`` vehicles (4, 8, 16,
    32, 64) with n exits on a field of side 78 sqrt(n / 4) m (the paper's density, 4 vehicles on
@@ -105,8 +105,8 @@ def parse_args(argv):
     ap.add_argument("--scaling-duration", type=float, default=60.0,
                     help="mission time of each scaling mission in s (default 60)")
     ap.add_argument("--scaling-mode", choices=("both", "processes", "inprocess"), default="both",
-                    help="scaling missions through run_fleet.py (one process per node: what each vehicle "
-                         "pays), in-process (one executor for the whole fleet), or both (default)")
+                    help="scaling missions through run_fleet.py (node processes, agents grouped as "
+                         "run_fleet.py does by default), in-process (one executor for the whole fleet), or both (default)")
     ap.add_argument("--skip-fleet", action="store_true", help="no run_fleet / in-process fleet mission")
     ap.add_argument("--skip-scaling", action="store_true", help="no scaling sweep")
     ap.add_argument("--skip-micro", action="store_true", help="no single-core planning microbenchmark")
@@ -444,7 +444,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         "run_fleet_cpu_median_numpy_over_kernel": percentiles(ref_cpu)["median"] / percentiles(cpu)["median"]
         if cpu and ref_cpu else None}
     r = report["fleet"]["run_fleet"]
-    print(f"  run_fleet.py (one process per node): {r['subprocess_wall_s']:.1f} s as a subprocess, "
+    print(f"  run_fleet.py (node processes):      {r['subprocess_wall_s']:.1f} s as a subprocess, "
           f"summary wall_s {r['summary_wall_s']:.1f} s, mission loop {_f(loop, 1)} s "
           f"(real-time factor {_f(r['realtime_factor'], 1)})")
     print(f"  in-process (one executor):           wall_s {inproc['wall_s']:.1f} s, mission loop "

@@ -1,4 +1,5 @@
-"""Fly one mission: the simulator, the exit allocator and n agents, each its own OS process.
+"""Fly one mission: the simulator, the exit allocator and n agents in OS processes of their own
+(the agents ``--agents-per-process`` to a process, one process per CPU by default).
 
     python scripts/run_fleet.py --n 4 --seed 1 --config C --out runs/demo
     fleet-run --n 4 --seed 1 --config C --out runs/demo        # the same, as an entry point
@@ -102,7 +103,7 @@ class EarlyPlot:
     def _run(self, out: Path) -> None:
         try:
             plot_mission(out)
-        except BaseException as exc:          # handed to join, in the main thread
+        except BaseException as exc:  # noqa: BLE001 - raised again by join, in the main thread
             self.error = exc
 
     def join(self) -> None:
@@ -111,7 +112,7 @@ class EarlyPlot:
             raise self.error
 
     @staticmethod
-    def start_if_ready(out: Path, sim_code) -> "EarlyPlot | None":
+    def start_if_ready(out: Path, sim_code) -> EarlyPlot | None:
         csv_path = out / "trajectories.csv"
         if sim_code == 0 and (out / "summary.json").exists() and csv_path.exists() and csv_path.stat().st_size > 100:
             return EarlyPlot(out)

@@ -277,7 +277,7 @@ def import_plotting_in_background() -> threading.Thread:
     def load() -> None:
         import matplotlib
         matplotlib.use("Agg")
-        import matplotlib.pyplot  # noqa: F401
+        import matplotlib.pyplot
     thread = threading.Thread(target=load, name="import_matplotlib", daemon=True)
     thread.start()
     return thread

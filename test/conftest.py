@@ -18,7 +18,7 @@ os.environ.setdefault("FLEET_SQP_CODEGEN", "off")
 # this process's own participants (in-process fleets, strangers, listeners) load the Fast DDS
 # profile run_fleet.py gives its children, unless the user named one: a participant announcing
 # itself every 3 s (Fast DDS's default) can stay unknown to a fleet for the whole of a short mission
-from fleet_launch.supervise import FASTDDS_PROFILE, PROFILE_ENVS  # noqa: E402
+from fleet_launch.supervise import FASTDDS_PROFILE, PROFILE_ENVS
 
 if not any(os.environ.get(k) for k in PROFILE_ENVS):
     os.environ[PROFILE_ENVS[0]] = str(FASTDDS_PROFILE)

@@ -1,5 +1,5 @@
 """``scripts/ros2``: the message-to-YAML walker and the rate statistics (pure), the command line,
-and every verb against a real fleet (one process per node, on this test's ROS domain)."""
+and every verb against a real fleet (node processes, on this test's ROS domain)."""
 import math
 import os
 import signal

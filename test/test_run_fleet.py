@@ -1,4 +1,4 @@
-"""``scripts/run_fleet.py``: argument errors, and a real mission with one process per node."""
+"""``scripts/run_fleet.py``: argument errors, and a real mission in node processes."""
 import csv
 import json
 import os
