@@ -16,7 +16,7 @@
   start together and take a second or two of CPU each to import and build their planners, so
   some participant's first announcements reach ports where nobody listens yet; it was then
   found only at its next periodic announcement, and the quick start's fleet stood ready after
-  4.8-5.0 s instead of 3.3-3.7 s (measured).  Six participants announcing twice a second are
+  4.8-5.2 s instead of 3.3-4.0 s (measured).  Six participants announcing twice a second are
   a few hundred bytes a second.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
