@@ -23,7 +23,7 @@ import numpy as np
 from fleet_core.palette import exit_colour
 from fleet_sim.records import read_trajectories, replay_map_by_tick
 
-from .figure import draw_exits, map_colours, set_exit_colour
+from .figure import draw_exits, map_colours, pyplot, set_exit_colour
 
 # at most this many frames by default: a 300-tick mission, every 2nd tick, renders in about
 # 12 s of CPU into a 2.7 MB GIF (measured, 4 vehicles, 448 x 392 px)
@@ -143,9 +143,7 @@ def _triangle(x: float, y: float, psi: float, size: float) -> np.ndarray:
 
 def write_gif(mission: Mission, path: str | os.PathLike, fps: float = 10.0) -> Path:
     """Draw every frame of ``mission`` into the GIF ``path``."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.animation import PillowWriter
     from matplotlib.collections import LineCollection
     from matplotlib.layout_engine import TightLayoutEngine

@@ -38,6 +38,8 @@ import numpy as np
 from fleet_core.coverage import ceiling
 from fleet_core.metrics import percentiles
 
+from .figure import pyplot
+
 # The paper's Table 3 as printed (70 missions): Expl % mean (std), danger %, d_exit m mean (std).
 # The danger column is a count out of 70: 1/70 = 1.4, 4/70 = 5.7, 8/70 = 11.4; D's 8.5 reads as
 # 6/70 = 8.57 truncated (or 5.95 missions).  Configurations the paper did not fly have no entry.
@@ -270,15 +272,11 @@ def write_missions_csv(records: Iterable[Mapping[str, Any]], path: str | os.Path
 
 
 def import_plotting_in_background() -> threading.Thread:
-    """Import matplotlib (Agg) and pyplot in a daemon thread: a campaign's parent does it once a
-    worker has run out of missions, so the 0.4-0.6 s import (measured) overlaps the last missions
-    instead of following them.  :func:`plot_campaign`'s own import then finds the modules loaded
-    (or waits on Python's import lock for the thread to finish them)."""
-    def load() -> None:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot
-    thread = threading.Thread(target=load, name="import_matplotlib", daemon=True)
+    """Import matplotlib (:func:`fleet_results.figure.pyplot`) in a daemon thread: a campaign's
+    parent does it once a worker has run out of missions, so the 0.4-0.6 s import overlaps the
+    last missions instead of following them.  :func:`plot_campaign` then finds the modules
+    loaded (or waits on Python's import lock for the thread to finish them)."""
+    thread = threading.Thread(target=pyplot, name="import_matplotlib", daemon=True)
     thread.start()
     return thread
 
@@ -286,9 +284,7 @@ def import_plotting_in_background() -> threading.Thread:
 def plot_campaign(records: Sequence[Mapping[str, Any]], configs: Sequence[str], path: str | os.PathLike,
                   d_danger: float) -> None:
     """``table3.png``: box plots of Expl %, minimum separation and d_exit per configuration."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     def col(name):
         return [[r[name] for r in records if r["config"] == c and r.get(name) is not None] for c in configs]

@@ -15,6 +15,15 @@ from fleet_core.palette import exit_colour
 from fleet_sim.records import read_trajectories, replay_map
 
 
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only: no display needed), imported on first
+    use, since the import alone takes 0.4-0.6 s (measured)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
 # G = 1 is drawn mid-grey, not black, so that every path colour stays visible on explored ground
 MAP_DARKEST = 1.0 / 1.8
 
@@ -54,10 +63,7 @@ def _or_none(value, digits: int) -> str:
 
 def plot_mission(out_dir: str | os.PathLike, filename: str = "mission.png") -> Path:
     """Final exploration map, trajectories coloured by assigned exit, starts and exits."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     out_dir = Path(out_dir)
     summary = json.loads((out_dir / "summary.json").read_text())
     cols = read_trajectories(out_dir / "trajectories.csv")
