@@ -6,7 +6,7 @@ from fleet_core.params import MissionParams
 from uav_agent import kernel
 from uav_agent.core import AgentCore
 from uav_agent.costs import Problem, Weights, evaluate, tick_terms
-from uav_agent.mpc import MpcPlanner, candidate_inputs, project_feasible, select_cells
+from uav_agent.mpc import MpcPlanner, candidate_inputs, candidates, project_feasible, select_cells
 from uav_agent.weighting import Balance, balance
 
 pytestmark = pytest.mark.unit
@@ -60,8 +60,10 @@ def test_kernel_lattice_projection_and_cells_are_the_numpy_ones_exactly():
         rng = np.random.default_rng(p.hc_steps)
         for _ in range(50):
             state = np.array([1.0, 2.0, rng.uniform(p.v_min, p.v_max), 0.0, rng.uniform(-p.omega_max, p.omega_max)])
-            np.testing.assert_array_equal(kernel.candidate_inputs(state, p), candidate_inputs(state, p))
             u = rng.normal(size=(p.hc_steps, 2))
+            # the lattice alone, and with the previous answer shifted and projected as its last row
+            np.testing.assert_array_equal(kernel.candidates(state, p, None), candidates(state, p, None))
+            np.testing.assert_array_equal(kernel.candidates(state, p, u), candidates(state, p, u))
             np.testing.assert_array_equal(kernel.project_feasible(u, state, p), project_feasible(u, state, p))
     p = MissionParams()
     hp = p.hp_steps

@@ -459,11 +459,6 @@ def _levels(count: int) -> np.ndarray:
 _NO_PREV = np.zeros((1, 2))
 
 
-def candidate_inputs(state: np.ndarray, p: MissionParams) -> np.ndarray:
-    """:func:`uav_agent.mpc.candidate_inputs`, computed by the kernel."""
-    return candidates(state, p, None)
-
-
 def candidates(state: np.ndarray, p: MissionParams, prev_u: np.ndarray | None) -> np.ndarray:
     """:func:`uav_agent.mpc.candidates`, computed by the kernel."""
     prev = _NO_PREV if prev_u is None else np.ascontiguousarray(prev_u, dtype=np.float64)
