@@ -7,8 +7,8 @@
 It prints, and writes as JSON with ``--out``:
 
 1. **fleet** (``--skip-fleet`` leaves it out): one ``--duration`` s (300), ``--n`` (4) vehicle
-   mission through ``scripts/run_fleet.py --quiet`` (node processes over DDS, the agents grouped as by default), run as
-   a subprocess and timed from outside (interpreter start-up, node start-up and discovery, the
+   mission through ``scripts/run_fleet.py --quiet`` (node processes over DDS, the agents grouped
+   as by default), run as a subprocess and timed from outside (interpreter start-up, node start-up and discovery, the
    mission, stopping, the figure).  Also reported: the summary's ``wall_s`` (from the first
    node's launch to the simulator's exit, so it includes node start-up and discovery) and the
    mission loop alone (tick 0 to the last tick, from the simulator's log lines).  While it runs
@@ -38,8 +38,9 @@ It prints, and writes as JSON with ``--out``:
 3. **scaling** (``--skip-scaling``; ``--scaling-mode`` picks one or both kinds).  Through
    ``run_fleet.py`` (its own processes, the agents grouped by ``--agents-per-process auto``): each
    agent process's CPU time per tick once running (all its threads: rclpy, DDS and the solve,
-   from ``agent_<i>.json``) divided by its agents, what one vehicle costs per step, and the real-time factor; the n agents share this
-   machine's cores, so the real-time factor falls with n while the per-vehicle cost should not.
+   from ``agent_<i>.json``) divided by its agents, what one vehicle costs per step, and the
+   real-time factor; the n agents share this machine's cores, so the real-time factor falls
+   with n while the per-vehicle cost should not.
    In-process (one executor for the whole fleet): missions of n = ``--sizes`` vehicles (4, 8, 16,
    32, 64) with n exits on a field of side 78 sqrt(n / 4) m (the paper's density, 4 vehicles on
    78 m), ``--scaling-duration`` s each (60: long enough for every per-tick cost to settle,
@@ -106,7 +107,8 @@ def parse_args(argv):
                     help="mission time of each scaling mission in s (default 60)")
     ap.add_argument("--scaling-mode", choices=("both", "processes", "inprocess"), default="both",
                     help="scaling missions through run_fleet.py (node processes, agents grouped as "
-                         "run_fleet.py does by default), in-process (one executor for the whole fleet), or both (default)")
+                         "run_fleet.py does by default), in-process (one executor for the whole fleet), "
+                         "or both (default)")
     ap.add_argument("--skip-fleet", action="store_true", help="no run_fleet / in-process fleet mission")
     ap.add_argument("--skip-scaling", action="store_true", help="no scaling sweep")
     ap.add_argument("--skip-micro", action="store_true", help="no single-core planning microbenchmark")
