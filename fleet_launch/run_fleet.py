@@ -113,10 +113,15 @@ class EarlyPlot:
 
     @staticmethod
     def start_if_ready(out: Path, sim_code) -> EarlyPlot | None:
-        csv_path = out / "trajectories.csv"
-        if sim_code == 0 and (out / "summary.json").exists() and csv_path.exists() and csv_path.stat().st_size > 100:
+        if sim_code == 0 and (out / "summary.json").exists() and _worth_plotting(out / "trajectories.csv"):
             return EarlyPlot(out)
         return None
+
+
+def _worth_plotting(csv_path: Path) -> bool:
+    """Whether the trajectories hold more than their 47-byte header: something for mission.png
+    to draw."""
+    return csv_path.exists() and csv_path.stat().st_size > 100
 
 
 def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_code,
@@ -137,7 +142,7 @@ def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_co
     summary["interrupted"] = bool(summary.get("interrupted") or interrupted)
     summary["sim_exit_code"] = sim_code
     write_json(summary, path)
-    if plot and csv_path.stat().st_size > 100:
+    if plot and _worth_plotting(csv_path):
         plot_mission(out)
     return summary
 

@@ -126,7 +126,6 @@ def test_departures_round_trip_and_validation():
             codec.decode_departure(Int32MultiArray(data=bad), 3)
 
 
-
 # --- the per-tick topics as serialized bytes (uav_msgs_py.cdr; test_cdr holds them to rclpy's) ---
 _STATE = np.array([12.5, 40.0, 0.65, -2.5, 0.2])
 _XY = np.column_stack([np.arange(22.0) + 0.125, np.arange(22.0) * 2.0])
