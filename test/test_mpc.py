@@ -1,10 +1,12 @@
 import dataclasses
+import gc
 
 import numpy as np
 import pytest
 
 from uav_agent.costs import Problem, evaluate
-from uav_agent.mpc import MpcPlanner, candidate_inputs, project_feasible
+from uav_agent import mpc
+from uav_agent.mpc import MpcPlanner, candidate_inputs, local_solver, project_feasible
 from uav_agent.weighting import Balance, balance
 
 pytestmark = pytest.mark.unit
@@ -100,9 +102,10 @@ def test_the_buffered_sqp_call_returns_what_the_keyword_call_returns(params):
     """SqpCall (CasADi's copy-free buffer) against the solver's documented keyword call, on problems
     with and without neighbours, and a second planner built from the same graph.  Equal to round-off, not
     bit for bit: each buffer has its own solver memory, whose history nudges the last bit (1.7e-18
-    seen here)."""
+    seen here).  The keyword calls go to a solver of the test's own: a lent one is never called."""
     rng = np.random.default_rng(3)
     planner = MpcPlanner(params)
+    own = local_solver(params)[0]
     other = MpcPlanner(dataclasses.replace(params, seed=params.seed + 1, duration_s=120.0))
     assert other.local_objective is planner.local_objective         # the graph holds neither
     p = params
@@ -117,7 +120,7 @@ def test_the_buffered_sqp_call_returns_what_the_keyword_call_returns(params):
         s = prob.state
         lbg = np.tile([p.v_min - s[2], -p.omega_max - s[4]], p.hc_steps)
         ubg = np.tile([p.v_max - s[2], p.omega_max - s[4]], p.hc_steps)
-        ref = np.asarray(planner._solver(x0=cands[b].ravel(), p=par, lbx=-lim, ubx=lim, lbg=lbg, ubg=ubg)["x"]).ravel()
+        ref = np.asarray(own(x0=cands[b].ravel(), p=par, lbx=-lim, ubx=lim, lbg=lbg, ubg=ubg)["x"]).ravel()
         moved += bool(np.abs(ref - cands[b].ravel()).max() > 1e-6)
         np.testing.assert_allclose(planner._sqp(cands[b], par, s), ref, rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(other._sqp(cands[b], par, s), ref, rtol=0.0, atol=1e-12)
@@ -127,5 +130,51 @@ def test_the_buffered_sqp_call_returns_what_the_keyword_call_returns(params):
 def test_planners_of_different_graphs_do_not_share_one(params):
     base = MpcPlanner(params)
     for change in ({"config": "E"}, {"hp_steps": 15}, {"n_vehicles": 6, "k_coll_norm": "fleet"}):
-        assert MpcPlanner(dataclasses.replace(params, **change)).local_objective is not base.local_objective
-    assert MpcPlanner(params)._solver is not base._solver           # a solver of its own
+        other = MpcPlanner(dataclasses.replace(params, **change))
+        assert other.local_objective is not base.local_objective and other._solver is not base._solver
+
+
+def _solve_all(planner, problems) -> list:
+    out = []
+    for prob in problems:
+        sol = planner.solve(prob)
+        out.append((sol.u, sol.cost, sol.refined))
+    return out
+
+
+def test_planners_sharing_a_solver_answer_as_planners_with_solvers_of_their_own(params, monkeypatch):
+    """Each planner calls the process's solver of its graph through a memory of its own (LentSolver):
+    the answers are bit for bit those of planners that built their own solvers, interleaved tick by
+    tick, and also for a planner made after another was dropped (a released memory, handed out again
+    as it was left, would carry that planner's history: none is released while the solver lends)."""
+    rng = np.random.default_rng(11)
+    runs = [[_random_problem(rng, params) for _ in range(12)] for _ in range(3)]
+    monkeypatch.setattr(mpc, "SOLVER_LOANS", 1)                # a new solver for every planner
+    alone = [MpcPlanner(params) for _ in runs]
+    assert len({id(pl._solver) for pl in alone}) == 3
+    want = [_solve_all(pl, run) for pl, run in zip(alone, runs)]
+    assert sum(r for run in want for _, _, r in run) >= 12          # the SQP did the work compared
+    monkeypatch.setattr(mpc, "SOLVER_LOANS", 64)
+    mpc._LENDERS.clear()
+    dropped = MpcPlanner(params)
+    _solve_all(dropped, runs[2][::-1])
+    del dropped
+    gc.collect()
+    shared = [MpcPlanner(params) for _ in runs]
+    assert len({id(pl._solver) for pl in shared}) == 1
+    got = [[], [], []]
+    for t in range(len(runs[0])):
+        for k, pl in enumerate(shared):
+            got[k] += _solve_all(pl, [runs[k][t]])
+    for w_run, g_run in zip(want, got):
+        for (wu, wc, wr), (gu, gc_, gr) in zip(w_run, g_run):
+            np.testing.assert_array_equal(gu, wu)
+            assert (gc_, gr) == (wc, wr)
+
+
+def test_a_spent_solver_gives_way_to_a_new_one(params, monkeypatch):
+    monkeypatch.setattr(mpc, "SOLVER_LOANS", 2)
+    mpc._LENDERS.clear()
+    a, b, c = MpcPlanner(params), MpcPlanner(params), MpcPlanner(params)
+    assert a._solver is b._solver and c._solver is not a._solver
+    assert MpcPlanner(params)._solver is c._solver

@@ -19,9 +19,10 @@ The state bounds of eq. 3 are linear in the inputs (v and omega only change duri
 steps), so they are posed as linear constraints and no prediction ever saturates.
 
 Scoring runs in the numba kernel (uav_agent.kernel) or, with ``FLEET_KERNEL=numpy``, in the
-numpy evaluator above.  The SQP is built once per process and graph (:func:`local_solver`),
-called through CasADi's buffer interface (:class:`SqpCall`), and on the kernel path evaluates
-its derivatives as compiled C once the machine has built them (uav_agent.sqp_code).
+numpy evaluator above.  The SQP is built once per process and graph and lent to the planners
+(:func:`lent_solver`), each calling it through CasADi's buffer interface on a memory of its own
+(:class:`SqpCall`), and on the kernel path evaluates its derivatives as compiled C once the
+machine has built them (uav_agent.sqp_code).
 """
 from __future__ import annotations
 
@@ -230,31 +231,82 @@ _NOT_IN_GRAPH = ("seed", "scenario", "scenario_draw", "duration_s", "n_exits", "
 
 
 def local_solver(p: MissionParams, compiled: bool = False):
-    """The local solve for missions with parameters ``p``: (CasADi SQP solver, the objective J
-    as a plain function of (z, p), its assembled Hessian, ``"c"`` or ``"vm"``: what evaluates
-    the solver's derivatives).
+    """A local solve of its own for missions with parameters ``p``: (CasADi SQP solver, the
+    objective J as a plain function of (z, p), its assembled Hessian, ``"c"`` or ``"vm"``: what
+    evaluates the solver's derivatives).  Planners borrow theirs instead (:func:`lent_solver`).
 
     The symbolic graph (:func:`_local_graph`, 60 of the 100 ms a planner took to build) is
     made once per process for every mission that differs only in what it does not hold (the
-    seed, the scenario, the allocation, the timeouts).  The solver itself is new for every
-    planner: qpOASES keeps state in the solver's memory from one solve to the next, which
-    moves the last bit of an answer (1.7e-18 seen), so a planner sharing a solver would no
-    longer repeat its own mission exactly.  With ``compiled``, the derivatives are the
-    machine's compiled library of this graph (uav_agent.sqp_code) once it exists; a missing one
-    is built in the background for the planners that come after.
+    seed, the scenario, the allocation, the timeouts).  With ``compiled``, the derivatives are
+    the machine's compiled library of this graph (uav_agent.sqp_code) once it exists; a missing
+    one is built in the background for the planners that come after.
     """
     key = _graph_key(p)
-    nlp, opts, local_objective, objective_hessian = _local_graph(key)
+    _, _, local_objective, objective_hessian = _local_graph(key)
+    solver, kind = _build_solver(key, compiled)
+    return solver, local_objective, objective_hessian, kind
+
+
+def _build_solver(key: MissionParams, compiled: bool):
+    nlp, opts, _, _ = _local_graph(key)
     lib = _library(key) if compiled else None
     if lib is not None and lib.ready():
         try:
-            return ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()}), local_objective, \
-                objective_hessian, "c"
+            return ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()}), "c"
         except RuntimeError:              # a library that does not load: the VM, as without one
             pass
     elif lib is not None:
         lib.build_in_background()
-    return ca.nlpsol("mpc", "sqpmethod", nlp, opts), local_objective, objective_hessian, "vm"
+    return ca.nlpsol("mpc", "sqpmethod", nlp, opts), "vm"
+
+
+# a solver lends this many memories, then the next planner gets a new solver: a retired solver's
+# memories are freed with the last planner that holds one
+SOLVER_LOANS = 64
+# per process: (graph key, compiled asked for, library ready) -> the solver planners borrow now
+_LENDERS: dict = {}
+
+
+class LentSolver:
+    """One graph's SQP solver, shared by the planners of a process, each through a memory of
+    its own.
+
+    A CasADi Function keeps what one evaluation leaves for the next (qpOASES's hot start, which
+    moves the last bit of an answer) in a memory object, and a ``FunctionBuffer`` checks out a
+    memory of its own: planners calling one solver through their own buffers answer exactly
+    as planners with solvers of their own (test_mpc), and a planner costs no solver build (25-30
+    ms: a mission of 4 vehicles spent a third of its set-up on them).  A memory released by a
+    buffer is handed to the next checkout as it was left, so none is released while the solver
+    lends: it keeps every buffer it lent, and after ``SOLVER_LOANS`` a new solver takes over.
+    Nothing may call the solver itself (a keyword call checks out and releases a memory too)."""
+
+    def __init__(self, solver: ca.Function, kind: str):
+        self.solver, self.kind = solver, kind
+        self._lent: list = []
+
+    def lend(self):
+        """A (FunctionBuffer, its evaluation) on a memory nobody used before."""
+        buf, run = self.solver.buffer()
+        self._lent.append(buf)
+        return buf, run
+
+    @property
+    def spent(self) -> bool:
+        return len(self._lent) >= SOLVER_LOANS
+
+
+def lent_solver(p: MissionParams, compiled: bool = False):
+    """:func:`local_solver`'s result for a planner, the solver a :class:`LentSolver`."""
+    key = _graph_key(p)
+    _, _, local_objective, objective_hessian = _local_graph(key)
+    lib = _library(key) if compiled else None
+    slot = (key, compiled, lib is not None and lib.ready())
+    lender = _LENDERS.get(slot)
+    if lender is None or lender.spent:
+        lender = _LENDERS[slot] = LentSolver(*_build_solver(key, compiled))
+    elif lib is not None and not lib.ready():
+        lib.build_in_background()         # a compile that died: the next planner starts another
+    return lender, local_objective, objective_hessian, lender.kind
 
 
 def _graph_key(p: MissionParams) -> MissionParams:
@@ -430,9 +482,11 @@ class SqpCall:
     state.
     """
 
-    def __init__(self, solver, p: MissionParams):
+    def __init__(self, lender: LentSolver, p: MissionParams):
         self.p = p
-        self._buf, self._eval = solver.buffer()
+        self._lender = lender             # its solver outlives this buffer's memory
+        solver = lender.solver
+        self._buf, self._eval = lender.lend()
         self._in = {name: i for i, name in enumerate(solver.name_in())}
         self._out = [np.zeros(solver.size1_out(i) * solver.size2_out(i)) for i in range(solver.n_out())]
         self._x = self._out[solver.name_out().index("x")]
@@ -518,9 +572,10 @@ class MpcPlanner:
         self.sqp_code = "none"                 # no local solve (mpc_refine off)
         with _silenced_stdout():
             if p.mpc_refine:
-                self._solver, self.local_objective, self.objective_hessian, self.sqp_code = local_solver(
+                lender, self.local_objective, self.objective_hessian, self.sqp_code = lent_solver(
                     p, compiled=self.kernel == "numba" and (codegen or sqp_codegen_choice()) == "auto")
-                self._sqp = SqpCall(self._solver, p)
+                self._solver = lender.solver
+                self._sqp = SqpCall(lender, p)
             self._warm_up()
 
     def _warm_up(self) -> None:
