@@ -59,6 +59,9 @@ from fleet_results import campaign
 
 from .progress import Progress
 
+# worker processes in a row that may exit before their first mission before the campaign gives up
+MAX_UNBORN_WORKERS = 3
+
 PROG, ENTRY_POINT = "benchmark_table3.py", "fleet-table3"
 
 
@@ -192,8 +195,11 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
                            args=(w, plan["base"] + w, tasks, results, str(out), a.keep_runs,
                                  a.mission_timeout, os.getpid(), ready))
         proc.start()
+        started[w] = False
         return proc
 
+    started: dict[int, bool] = {}           # whether the worker's current process started a mission
+    unborn = 0                              # worker processes in a row that died before any mission
     procs = {w: start(w) for w in range(n_workers)}
     inflight: dict[int, tuple | None] = {w: None for w in procs}
     try:
@@ -208,10 +214,10 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
     plotting = None
 
     def handle(msg) -> None:
-        nonlocal finished, here, plotting
+        nonlocal finished, here, plotting, unborn
         kind, w, c, s, info = msg
         if kind == "start":
-            inflight[w] = (c, s)
+            inflight[w], started[w], unborn = (c, s), True, 0
             return
         inflight[w] = None
         finished += 1
@@ -245,6 +251,15 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
                     handle(("fail", w, c, s, f"worker {w} died (exit code {proc.exitcode})"))
                     procs[w] = start(w)      # the dead worker did not take its None: a new one will
                 elif proc.exitcode != 0 and finished < len(todo):
+                    if not started[w]:
+                        # a worker that cannot even start (a broken install): starting it again
+                        # forever would hang the campaign
+                        unborn += 1
+                        if unborn >= MAX_UNBORN_WORKERS:
+                            failures.append(f"{len(todo) - finished} missions not flown: workers exit with status "
+                                            f"{proc.exitcode} before their first mission, {unborn} times "
+                                            f"({last_line(out / 'logs' / f'worker_{w}.log')})")
+                            return here, failures
                     procs[w] = start(w)
                 else:
                     del procs[w]
@@ -255,6 +270,15 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
         bar.close()
         stop_workers(list(procs.values()))
     return here, failures
+
+
+def last_line(path: Path) -> str:
+    """The last line a worker wrote to its log (what it died of), with where to read the rest."""
+    try:
+        lines = [line.strip() for line in path.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        lines = []
+    return f"{lines[-1][:200]}; see {path}" if lines else f"see {path}"
 
 
 def stop_workers(procs) -> None:

@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -180,6 +181,35 @@ def test_campaign_end_to_end_and_resume(tmp_path, ros_domain):
     other = _run("benchmark_table3.py", *args[:-2], "--out", str(out), "--set", "dt_s=0.5")
     assert other.returncode == 2 and "dt_s 1.0 on disk, 0.5 now" in other.stderr
     assert len(other.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.system
+def test_a_campaign_whose_workers_cannot_start_ends_with_one_line(tmp_path, ros_domain):
+    """Workers that die before their first mission (here rclpy fails to import in them) are not
+    started again forever: after MAX_UNBORN_WORKERS the campaign exits 1, saying what they died of."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import sys\n"
+        "if '--multiprocessing-fork' in sys.argv:\n"
+        "    class _Broken:\n"
+        "        def find_spec(self, name, path=None, target=None):\n"
+        "            if name == 'rclpy':\n"
+        "                raise ImportError('rclpy is broken in this worker')\n"
+        "    sys.meta_path.insert(0, _Broken())\n")
+    out = tmp_path / "t3"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark_table3.py"), "--configs", "A,C",
+                        "--missions", "1", "--workers", "2", "--domain-base", str(ros_domain), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=str(ROOT), env=env)
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert time.monotonic() - t0 < 60
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "2 missions not flown" in err[0] and "before their first mission" in err[0]
+    assert "ImportError: rclpy is broken in this worker" in err[0] and "worker_" in err[0]
+    assert not list((out / "missions").glob("*.json"))
 
 
 @pytest.mark.parametrize("bad", [["--configs", "C,Q"], ["--set", "seed=4"], ["--missions", "0"],
