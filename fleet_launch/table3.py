@@ -135,10 +135,11 @@ def plan_campaign(a) -> dict:
 # -- workers ---------------------------------------------------------------------------------
 
 def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bool, timeout: float,
-                parent_pid: int, ready) -> None:
+                parent_pid: int) -> None:
     """Fly missions from ``tasks`` on ROS domain ``domain`` until a None; report on ``results``.
-    The first mission waits for ``ready`` (an Event: the campaign's compiled SQP derivatives are
-    in place), the imports do not."""
+    The parent queues the missions once the campaign's compiled SQP derivatives are in place,
+    each with its graph's fingerprint (``uav_agent.mpc.adopt_fingerprint``); the imports do not
+    wait for that."""
     os.setsid()            # a terminal's Ctrl-C reaches only the campaign process, which stops us
     if not die_with_parent(parent_pid):
         return
@@ -148,16 +149,17 @@ def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bo
     os.dup2(log.fileno(), 2)
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     from fleet_core.params import MissionParams
+    from uav_agent.mpc import adopt_fingerprint
     from .inprocess import run_inprocess
-    ready.wait()
     while True:
         task = tasks.get()
         if task is None:
             break
-        config, seed, values = task
+        config, seed, values, graph = task
         results.put(("start", index, config, seed, None))
         try:
             p = MissionParams(**values)
+            adopt_fingerprint(p, graph)
             run_dir = out_dir / "runs" / f"{config}_seed{seed}" if keep_runs else ""
             print(f"=== {config} seed {seed} on domain {domain}", flush=True)
             summary = run_inprocess(p, str(run_dir), domain_id=domain, wall_timeout_s=timeout)
@@ -179,21 +181,17 @@ class Stop(Exception):
 
 def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None) -> tuple[int, list[str]]:
     """Fly ``todo`` on the workers; returns (missions finished here, failure lines).  ``prepare()``
-    runs while the workers start (their imports take a second), before any mission."""
+    runs while the workers start (their imports take a second), before any mission; it returns
+    the fingerprint of each mission's graph (or None) for the workers."""
     import multiprocessing as mp
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
-    ready = ctx.Event()
     n_workers = min(a.workers, len(todo))
-    for c, s, p in todo:
-        tasks.put((c, s, {**plan["overrides"], "config": c, "seed": s}))
-    for _ in range(n_workers):
-        tasks.put(None)
 
     def start(w: int):
         proc = ctx.Process(target=worker_main, name=f"table3-worker-{w}",
                            args=(w, plan["base"] + w, tasks, results, str(out), a.keep_runs,
-                                 a.mission_timeout, os.getpid(), ready))
+                                 a.mission_timeout, os.getpid()))
         proc.start()
         started[w] = False
         return proc
@@ -203,9 +201,11 @@ def run_missions(todo: list, plan: dict, a, out: Path, n_done: int, prepare=None
     procs = {w: start(w) for w in range(n_workers)}
     inflight: dict[int, tuple | None] = {w: None for w in procs}
     try:
-        if prepare is not None:
-            prepare()
-        ready.set()
+        graphs = prepare() if prepare is not None else [None] * len(todo)
+        for (c, s, _), graph in zip(todo, graphs):
+            tasks.put((c, s, {**plan["overrides"], "config": c, "seed": s}, graph))
+        for _ in range(n_workers):
+            tasks.put(None)
     except BaseException:
         stop_workers(list(procs.values()))
         raise
@@ -357,10 +357,11 @@ def main(argv=None) -> int:
         if todo:
             # every graph's compiled derivatives before the first mission (uav_agent.sqp_code):
             # otherwise the first missions of each would fly on the VM beside a compiler
-            from uav_agent.mpc import build_sqp_libraries, describe_sqp_libraries
+            from uav_agent.mpc import build_sqp_libraries, describe_sqp_libraries, graph_fingerprint
 
             def prepare():
                 print(describe_sqp_libraries(build_sqp_libraries([p for _, _, p in todo], a.workers)), flush=True)
+                return [graph_fingerprint(p) for _, _, p in todo]
             _, failures = run_missions(todo, plan, a, out, n_done, prepare)
     except Stop as exc:
         code = 128 + int(exc.args[0])

@@ -145,6 +145,27 @@ def test_a_campaign_builds_each_graph_once_and_says_so(compiled_cache, monkeypat
     assert mpc.build_sqp_libraries([MissionParams()]) == {"state": "off"}
 
 
+def test_a_worker_finds_the_library_by_the_fingerprint_its_parent_hands_it(compiled_cache, monkeypatch):
+    """A campaign's parent fingerprints each graph (mpc.graph_fingerprint) and its workers adopt that
+    instead of serialising the graph again: the same library, and nothing computed."""
+    p = MissionParams(config="B", seed=4)
+    mpc.build_sqp_libraries([p])
+    graph = mpc.graph_fingerprint(p)
+    nlp, opts, _, _ = mpc._local_graph(mpc._graph_key(p))
+    assert graph == sqp_code.fingerprint(nlp, opts["hess_lag"])
+    path = mpc.sqp_library(p).path
+    monkeypatch.setattr(mpc, "_LIBRARIES", {})                   # what a fresh worker knows
+    monkeypatch.setattr(mpc, "_FINGERPRINTS", {})
+
+    def refuse(*_args):
+        raise AssertionError("the worker fingerprinted the graph itself")
+    monkeypatch.setattr(sqp_code, "fingerprint", refuse)
+    mpc.adopt_fingerprint(p, graph)
+    assert mpc.sqp_library(MissionParams(config="B", seed=9)).path == path and mpc.sqp_library(p).ready()
+    mpc.adopt_fingerprint(p, None)                               # the parent had none (codegen off)
+    assert mpc._FINGERPRINTS[mpc._graph_key(p)] == graph
+
+
 def test_the_background_compiler_runs_in_a_session_of_its_own(tmp_path, monkeypatch):
     """run_fleet.py stops a node by signalling its process group: a compiler the node started
     must not be in it (it would die and leave its lock behind)."""

@@ -317,6 +317,8 @@ def _graph_key(p: MissionParams) -> MissionParams:
 
 # per process: each graph's compiled library (uav_agent.sqp_code.Library), None without a compiler
 _LIBRARIES: dict = {}
+# per process: graph fingerprints handed over by a process running the same code (adopt_fingerprint)
+_FINGERPRINTS: dict = {}
 
 
 def _library(key: MissionParams):
@@ -327,9 +329,23 @@ def _library(key: MissionParams):
         def vm_solver():
             with _silenced_stdout():
                 return ca.nlpsol("mpc", "sqpmethod", nlp, opts)
-        _LIBRARIES[key] = None if cc is None else sqp_code.Library(
-            sqp_code.fingerprint(nlp, opts["hess_lag"]), cc, vm_solver)
+        graph = _FINGERPRINTS.get(key) or sqp_code.fingerprint(nlp, opts["hess_lag"])
+        _LIBRARIES[key] = None if cc is None else sqp_code.Library(graph, cc, vm_solver)
     return _LIBRARIES[key]
+
+
+def graph_fingerprint(p: MissionParams) -> str | None:
+    """The fingerprint (uav_agent.sqp_code.fingerprint) of ``p``'s graph if this process has
+    computed it, for another process of the same code (:func:`adopt_fingerprint`)."""
+    lib = _LIBRARIES.get(_graph_key(p))
+    return None if lib is None else lib.graph
+
+
+def adopt_fingerprint(p: MissionParams, graph: str | None) -> None:
+    """Take ``graph`` as the fingerprint of ``p``'s graph instead of computing it (40 ms a graph):
+    what a campaign's parent computed for its workers, which run its code."""
+    if graph:
+        _FINGERPRINTS[_graph_key(p)] = graph
 
 
 def build_sqp_libraries(params, workers: int = 2) -> dict:

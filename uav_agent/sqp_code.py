@@ -77,7 +77,7 @@ class Library:
     ``solver`` makes the VM solver whose functions the C is generated from (only when built)."""
 
     def __init__(self, graph: str, cc: str, solver):
-        self.cc = cc
+        self.graph, self.cc = graph, cc
         self._solver = solver
         digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, *(n for f in FUNCTIONS for n in f), graph])
                                 .encode())
