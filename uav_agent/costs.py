@@ -300,6 +300,12 @@ def neighbours_in_reach(state: np.ndarray, others: np.ndarray, p: MissionParams)
     return others[(dist <= reach).any(axis=1)]
 
 
+def cell_margin(p: MissionParams) -> float:
+    """How far from the seed path the local solve takes its map cells, r_max + d_grid / 2 [m]
+    (uav_agent.mpc.select_cells and its kernel twin): the cells of eq. 7 that the SQP sees."""
+    return p.r_max + 0.5 * p.d_grid
+
+
 @functools.lru_cache(maxsize=8)
 def footprint_offsets(r_max: float, d_grid: float) -> tuple[np.ndarray, np.ndarray]:
     """(row, col) offsets from a vehicle's cell to every cell whose centre can be within r_max.

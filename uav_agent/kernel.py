@@ -28,7 +28,7 @@ from fleet_core.dynamics import GL3_W, GL3_X
 from fleet_core.grid import footprint_reach
 from fleet_core.params import MissionParams
 
-from .costs import Problem, TickTerms, Weights, footprint_offsets, speed_reference, terminal_step
+from .costs import Problem, TickTerms, Weights, cell_margin, footprint_offsets, speed_reference, terminal_step
 
 _GX = np.ascontiguousarray(GL3_X, dtype=np.float64)
 _GW = np.ascontiguousarray(GL3_W, dtype=np.float64)
@@ -436,7 +436,7 @@ def local_params(prob: Problem, seed_px: np.ndarray, seed_py: np.ndarray, terms:
         np.ascontiguousarray(seed_px, dtype=np.float64), np.ascontiguousarray(seed_py, dtype=np.float64),
         p.barrier_weight > 0.0, p.reciprocity, p.d_safe + 2 * p.v_max * p.hc_steps * p.dt_s * hp,
         max_neighbours, far, np.ascontiguousarray(prob.grid, dtype=np.float64), p.d_grid,
-        p.r_max + 0.5 * p.d_grid, slots, b.c_expl > 0.0, int(terms.mask.sum()), use_track, trackx, tracky,
+        cell_margin(p), slots, b.c_expl > 0.0, int(terms.mask.sum()), use_track, trackx, tracky,
         0.0 if prob.track is None else w.track * b.c_expl)
 
 
@@ -444,7 +444,7 @@ def select_cells(grid: np.ndarray, seed_px: np.ndarray, seed_py: np.ndarray, p: 
                  cells: np.ndarray) -> None:
     """Fill ``cells`` (slots * Hp, 3), pre-set to the padding, as the numpy path does."""
     _select_cells(np.ascontiguousarray(grid, dtype=np.float64), np.ascontiguousarray(seed_px, dtype=np.float64),
-                  np.ascontiguousarray(seed_py, dtype=np.float64), p.d_grid, p.r_max + 0.5 * p.d_grid,
+                  np.ascontiguousarray(seed_py, dtype=np.float64), p.d_grid, cell_margin(p),
                   cells.shape[0] // p.hp_steps, cells)
 
 

@@ -45,7 +45,7 @@ from fleet_core.grid import cells_per_side, f_expl
 from fleet_core.params import MissionParams
 
 from .costs import Problem, TickTerms, Weights, ball_distance, barrier_penalty, collision_penalty, \
-    effective_path, evaluate, smooth_norm, speed_reference, tick_terms
+    cell_margin, effective_path, evaluate, smooth_norm, speed_reference, tick_terms
 from . import sqp_code
 from .hessian import lagrangian_hessian
 
@@ -190,12 +190,12 @@ def project_feasible(u: np.ndarray, state: np.ndarray, p: MissionParams) -> np.n
 def select_cells(grid: np.ndarray, seed_px: np.ndarray, seed_py: np.ndarray, p: MissionParams,
                  cells: np.ndarray) -> None:
     """The local solve's cell slots for the seed path (steps up to T_end), into ``cells``
-    (slots * Hp, 3), pre-set to the padding: every cell below 1 within r_max + d_grid / 2 of
+    (slots * Hp, 3), pre-set to the padding: every cell below 1 within costs.cell_margin of
     the path, grouped by its nearest step, the ``slots`` nearest of each step."""
     slots = cells.shape[0] // p.hp_steps
     n = grid.shape[0]
     d = p.d_grid
-    margin = p.r_max + 0.5 * d
+    margin = cell_margin(p)
     c0 = max(int((seed_px.min() - margin) // d), 0)
     c1 = min(int((seed_px.max() + margin) // d) + 1, n)
     r0 = max(int((seed_py.min() - margin) // d), 0)
