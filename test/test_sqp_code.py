@@ -15,7 +15,7 @@ pytestmark = [pytest.mark.unit,
               pytest.mark.skipif(sqp_code.compiler() is None, reason="no C compiler: the VM is all there is")]
 
 
-def test_the_compiled_derivatives_are_the_virtual_machines_bit_for_bit(compiled_cache):
+def test_the_compiled_functions_are_the_virtual_machines_bit_for_bit(compiled_cache):
     p = MissionParams()
     lib = mpc.sqp_library(p)
     vm, _, _, code = mpc.local_solver(p, compiled=False)
@@ -34,6 +34,9 @@ def test_the_compiled_derivatives_are_the_virtual_machines_bit_for_bit(compiled_
             got = ext[option](*args)
             for a, b in zip(want if isinstance(want, tuple) else [want], got if isinstance(got, tuple) else [got]):
                 np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+        # the objective and constraints, which the compiled solver takes as its problem
+        for a, b in zip(vm.get_function("nlp_fg")(z, par), lib.problem()(z, par)):
+            np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
 
 
 def test_a_planner_with_the_compiled_derivatives_plans_exactly_as_on_the_vm(compiled_cache):

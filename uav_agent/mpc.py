@@ -252,7 +252,7 @@ def _build_solver(key: MissionParams, compiled: bool):
     lib = _library(key) if compiled else None
     if lib is not None and lib.ready():
         try:
-            return ca.nlpsol("mpc", "sqpmethod", nlp, {**opts, **lib.options()}), "c"
+            return ca.nlpsol("mpc", "sqpmethod", lib.problem(), {**opts, **lib.options()}), "c"
         except RuntimeError:              # a library that does not load: the VM, as without one
             pass
     elif lib is not None:
@@ -274,8 +274,8 @@ class LentSolver:
     A CasADi Function keeps what one evaluation leaves for the next (qpOASES's hot start, which
     moves the last bit of an answer) in a memory object, and a ``FunctionBuffer`` checks out a
     memory of its own: planners calling one solver through their own buffers answer exactly
-    as planners with solvers of their own (test_mpc), and a planner costs no solver build (25-30
-    ms: a mission of 4 vehicles spent a third of its set-up on them).  A memory released by a
+    as planners with solvers of their own (test_mpc), and a planner costs no solver build (23-30
+    ms before ``no_nlp_grad``: a mission of 4 vehicles spent a third of its set-up on them).  A memory released by a
     buffer is handed to the next checkout as it was left, so none is released while the solver
     lends: it keeps every buffer it lent, and after ``SOLVER_LOANS`` a new solver takes over.
     Nothing may call the solver itself (a keyword call checks out and releases a memory too)."""
@@ -472,7 +472,10 @@ def _local_graph(p: MissionParams):
     # calc_lam_p: the parameters' multipliers are never read, and computing them cost 0.14 ms
     # of the 1 ms a call takes (measured)
     opts = dict(quiet, qpsol="qpoases", max_iter=MAX_SQP_ITER, convexify_strategy="eigen-clip",
-                qpsol_options={"printLevel": "none", "error_on_fail": False}, calc_lam_p=False)
+                qpsol_options={"printLevel": "none", "error_on_fail": False}, calc_lam_p=False,
+                # nlp_grad (the Lagrangian's gradient, for multipliers nobody reads) was 21 of the 23 ms
+                # a solver took to build
+                no_nlp_grad=True)
     # the same objective as a plain function, to check it against the numpy evaluator
     local_objective = ca.Function("local_objective", [z, par], [J])
     # its Hessian from per-point pieces (uav_agent.hessian), a third of the instructions of

@@ -8,9 +8,11 @@ compiled with ``-O1`` run 3-4x faster (54 -> 17 us and 84 -> 21 us called alone,
 15 ms; within a replayed mission, where each call starts with cold caches, a solve's median fell
 from 1.30 to 1.15 ms) and return the same bits: the generated code performs the virtual machine's
 operations in its order with the same libm, so a solve with them gives the same answer.  They
-are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options; its objective and
-constraint evaluation (``nlp_fg``, 10 000 instructions) stays on the VM, since sqpmethod rebuilds
-the objective's derivatives from whatever it is given as the problem.
+are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options, and its objective
+and constraints (``nlp_fg``, 9 300 instructions, three calls a solve in the line search) as the
+problem itself (:meth:`Library.problem`): with both derivatives given and ``no_nlp_grad`` it
+derives nothing from the problem, so the problem can be compiled code too (a solve 30 us
+cheaper, 846 against 877 us in turn on the quick start's 1200 problems, the same answers).
 
 A library is named by a hash of the graph it is generated from (:func:`fingerprint`), the CasADi
 version, the compiler and its flags, and kept under :func:`cache_dir`.  Compiling takes about 12 s
@@ -40,6 +42,9 @@ HESS_LAG_NAME = "hess_lag"
 # sqpmethod's derivative functions: (its name for one, the option that replaces it, the function's
 # own name, which the generated code exports)
 FUNCTIONS = (("nlp_jac_fg", "jac_fg", "nlp_jac_fg"), ("nlp_hess_l", "hess_lag", HESS_LAG_NAME))
+# and the objective and constraints themselves (sqpmethod's nlp_fg: its line search), handed to
+# nlpsol as the problem (Library.problem)
+PROBLEM = "nlp_fg"
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
 # aarch64), so that every operation rounds as on the VM
 FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
@@ -79,7 +84,8 @@ class Library:
     def __init__(self, graph: str, cc: str, solver):
         self.graph, self.cc = graph, cc
         self._solver = solver
-        digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, *(n for f in FUNCTIONS for n in f), graph])
+        digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, *(n for f in FUNCTIONS for n in f), PROBLEM,
+                                            graph])
                                 .encode())
         self.path = cache_dir() / f"sqp_{digest.hexdigest()[:24]}.so"
 
@@ -88,7 +94,7 @@ class Library:
         the ones this module hands back through :meth:`options`."""
         gen = ca.CodeGenerator("fleet_sqp", {"with_header": False})
         solver = self._solver()
-        for internal, _, name in FUNCTIONS:
+        for internal, _, name in (*FUNCTIONS, (PROBLEM, None, PROBLEM)):
             fn = solver.get_function(internal)
             if fn.name() != name:
                 raise RuntimeError(f"sqpmethod's {internal} is {fn.name()!r}, not {name!r}")
@@ -101,6 +107,14 @@ class Library:
     def options(self) -> dict:
         """sqpmethod's options that take the compiled functions (the library must exist)."""
         return {option: ca.external(name, str(self.path)) for _, option, name in FUNCTIONS}
+
+    def problem(self) -> ca.Function:
+        """The compiled objective and constraints as nlpsol's problem, (x, p) -> (f, g).  Given
+        this, sqpmethod derives nothing from the problem: its derivatives come from
+        :meth:`options`, and no ``nlp_grad`` is built (``no_nlp_grad``)."""
+        fg = ca.external(PROBLEM, str(self.path))
+        x, p = ca.MX.sym("x", fg.sparsity_in(0)), ca.MX.sym("p", fg.sparsity_in(1))
+        return ca.Function("nlp", [x, p], fg(x, p), ["x", "p"], ["f", "g"])
 
     @property
     def lock_path(self) -> Path:
