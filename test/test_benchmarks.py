@@ -203,7 +203,7 @@ def test_a_campaign_whose_workers_cannot_start_ends_with_one_line(tmp_path, ros_
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark_table3.py"), "--configs", "A,C",
                         "--missions", "1", "--workers", "2", "--domain-base", str(ros_domain), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120, cwd=str(ROOT), env=env)
+                       capture_output=True, text=True, timeout=120, cwd=str(ROOT), env=env, check=False)
     assert r.returncode == 1, r.stderr[-2000:]
     assert time.monotonic() - t0 < 60
     err = r.stderr.strip().splitlines()

@@ -4,8 +4,8 @@ import gc
 import numpy as np
 import pytest
 
-from uav_agent.costs import Problem, evaluate
 from uav_agent import mpc
+from uav_agent.costs import Problem, evaluate
 from uav_agent.mpc import MpcPlanner, candidate_inputs, local_solver, project_feasible
 from uav_agent.weighting import Balance, balance
 

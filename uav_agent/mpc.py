@@ -235,11 +235,11 @@ def local_solver(p: MissionParams, compiled: bool = False):
     objective J as a plain function of (z, p), its assembled Hessian, ``"c"`` or ``"vm"``: what
     evaluates the solver's derivatives).  Planners borrow theirs instead (:func:`lent_solver`).
 
-    The symbolic graph (:func:`_local_graph`, 60 of the 100 ms a planner took to build) is
-    made once per process for every mission that differs only in what it does not hold (the
-    seed, the scenario, the allocation, the timeouts).  With ``compiled``, the derivatives are
-    the machine's compiled library of this graph (uav_agent.sqp_code) once it exists; a missing
-    one is built in the background for the planners that come after.
+    The symbolic graph (:func:`_local_graph`, 50-60 ms) is made once per process for every
+    mission that differs only in what it does not hold (the seed, the scenario, the allocation,
+    the timeouts).  With ``compiled``, the derivatives are the machine's compiled library of
+    this graph (uav_agent.sqp_code) once it exists; a missing one is built in the background for
+    the planners that come after.
     """
     key = _graph_key(p)
     _, _, local_objective, objective_hessian = _local_graph(key)
@@ -275,10 +275,11 @@ class LentSolver:
     moves the last bit of an answer) in a memory object, and a ``FunctionBuffer`` checks out a
     memory of its own: planners calling one solver through their own buffers answer exactly
     as planners with solvers of their own (test_mpc), and a planner costs no solver build (23-30
-    ms before ``no_nlp_grad``: a mission of 4 vehicles spent a third of its set-up on them).  A memory released by a
-    buffer is handed to the next checkout as it was left, so none is released while the solver
-    lends: it keeps every buffer it lent, and after ``SOLVER_LOANS`` a new solver takes over.
-    Nothing may call the solver itself (a keyword call checks out and releases a memory too)."""
+    ms before ``no_nlp_grad``: a mission of 4 vehicles spent a third of its set-up on them).  A
+    memory released by a buffer is handed to the next checkout as it was left, so none is
+    released while the solver lends: it keeps every buffer it lent, and after ``SOLVER_LOANS`` a
+    new solver takes over.  Nothing may call the solver itself (a keyword call checks out and
+    releases a memory too)."""
 
     def __init__(self, solver: ca.Function, kind: str):
         self.solver, self.kind = solver, kind
