@@ -474,8 +474,8 @@ def _local_graph(p: MissionParams):
     # of the 1 ms a call takes (measured)
     opts = dict(quiet, qpsol="qpoases", max_iter=MAX_SQP_ITER, convexify_strategy="eigen-clip",
                 qpsol_options={"printLevel": "none", "error_on_fail": False}, calc_lam_p=False,
-                # nlp_grad (the Lagrangian's gradient, for multipliers nobody reads) was 21 of the 23 ms
-                # a solver took to build
+                # nlp_grad (the Lagrangian's gradient, for multipliers nobody reads) was most of
+                # the 23-30 ms a solver took to build
                 no_nlp_grad=True)
     # the same objective as a plain function, to check it against the numpy evaluator
     local_objective = ca.Function("local_objective", [z, par], [J])
