@@ -82,3 +82,39 @@ def test_bytes_in_another_representation_are_decoded_through_rclpy():
     assert decode_payload(codec.decode_status, xcdr2, 4) == (7, codec.RUNNING, [1, 3])
     with pytest.raises(codec.MessageError):
         decode_payload(codec.decode_status, b"\x00\x06\x00\x00\xff", 4)
+
+
+def test_bytes_rclpy_cannot_deserialise_reach_it_once_per_window(monkeypatch):
+    """rclpy's type support prints two lines on stderr for every payload it fails on, past any
+    rate limit of the node's: after one failure on a topic, bytes in another representation are
+    dropped unread there for OTHER_RETRY_S (plain CDR and other topics are not held up)."""
+    import types
+
+    import rclpy
+    from rclpy.context import Context
+
+    from uav_msgs_py import fleet_node
+    calls = []
+    real = fleet_node.deserialize_message
+    monkeypatch.setattr(fleet_node, "deserialize_message", lambda b, t: calls.append(b) or real(b, t))
+    clock = [1000.0]
+    monkeypatch.setattr(fleet_node, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    garbage = b"\x00\x07\x00\x00" + b"\xff" * 12
+    xcdr2 = b"\x00\x07\x00\x00" + codec.encode_status_cdr(7, codec.RUNNING, [3, 1])[4:]
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = fleet_node.FleetNode("xcdr_probe", context=ctx)
+    try:
+        for _ in range(50):
+            assert node.decode("status", "status", codec.decode_status, garbage, 4) is None
+        assert len(calls) == 1 and node.dropped == 50
+        assert node.decode("status", "status", codec.decode_status, xcdr2, 4) is None     # held up
+        assert node.decode("status", "status", codec.decode_status, codec.encode_status_cdr(8, codec.RUNNING, [0]),
+                           4) == (8, codec.RUNNING, [0])
+        assert node.decode("other", "status", codec.decode_status, xcdr2, 4) == (7, codec.RUNNING, [1, 3])
+        clock[0] += fleet_node.OTHER_RETRY_S
+        assert node.decode("status", "status", codec.decode_status, xcdr2, 4) == (7, codec.RUNNING, [1, 3])
+        assert len(calls) == 3
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)

@@ -20,6 +20,10 @@ from std_msgs.msg import Int32MultiArray
 from . import codec, qos, topics
 
 WARN_EVERY_S = 2.0
+# after bytes in another representation failed to deserialise on a topic, the next ones are
+# dropped unread for this long: rclpy's type support prints two lines on stderr for each
+# failure, which no rate limit of ours reaches (a peer sending such garbage filled the logs)
+OTHER_RETRY_S = WARN_EVERY_S
 _AGENT_NAME = re.compile(topics.agent_node_name(0).replace("0", r"\d+"))
 DIAGNOSTICS_EVERY_S = 1.0
 # a wait for the next tick longer than this is reported as WARN on /diagnostics
@@ -34,17 +38,25 @@ def _refuse_sim_time(params) -> SetParametersResult:
     return SetParametersResult(successful=True)
 
 
-def decode_payload(fn, msg, *args):
+class Undeserialisable(codec.MessageError):
+    """Bytes in another representation that rclpy could not deserialise either."""
+
+
+def decode_payload(fn, msg, *args, other: bool = True):
     """``fn(msg, *args)``, a decoder of uav_msgs_py.codec; for the bytes of a raw subscription in a
     representation the codec does not read (codec.OtherRepresentation), the message rclpy
-    deserialises from them, decoded.  MessageError when either fails."""
+    deserialises from them, decoded, unless ``other`` is false.  MessageError when either fails
+    (Undeserialisable when rclpy does)."""
     try:
         return fn(msg, *args)
-    except codec.OtherRepresentation as other:
+    except codec.OtherRepresentation as exc:
+        if not other:
+            raise codec.MessageError(f"{exc}, not tried: one failed to deserialise less than "
+                                     f"{OTHER_RETRY_S:.0f} s ago") from exc
         try:
-            typed = deserialize_message(msg, other.msg_type)
-        except Exception as exc:          # noqa: BLE001 - whatever the type support raises on bad bytes
-            raise codec.MessageError(f"{other}, not deserialisable: {exc}") from exc
+            typed = deserialize_message(msg, exc.msg_type)
+        except Exception as err:          # noqa: BLE001 - whatever the type support raises on bad bytes
+            raise Undeserialisable(f"{exc}, not deserialisable: {err}") from err
         return fn(typed, *args)
 
 
@@ -68,6 +80,7 @@ class FleetNode(Node):
         self.done = False
         self.exit_code = 0
         self._warned: dict[str, float] = {}
+        self._other_failed: dict[str, float] = {}     # key -> when rclpy last failed on its bytes
         self.last_tick = -1               # the latest simulator tick heard (heard_tick)
         self._heard_at: float | None = None    # when (monotonic s)
         self.dropped = 0                  # messages dropped as malformed (decode)
@@ -108,10 +121,14 @@ class FleetNode(Node):
 
     def decode(self, key: str, what: str, fn, *args):
         """``fn(*args)`` (:func:`decode_payload`), or None after a rate-limited warning if the
-        message is malformed."""
+        message is malformed.  Bytes in another representation go to rclpy at most once per
+        ``OTHER_RETRY_S`` for each ``key`` after one failed there."""
+        now = time.monotonic()
         try:
-            return decode_payload(fn, *args)
+            return decode_payload(fn, *args, other=now - self._other_failed.get(key, -1e9) >= OTHER_RETRY_S)
         except codec.MessageError as exc:
+            if isinstance(exc, Undeserialisable):
+                self._other_failed[key] = now
             self.dropped += 1
             self.warn(key, f"dropped {what}: {exc}")
             return None
