@@ -264,10 +264,13 @@ def _alive(pids: list[int]) -> list[int]:
             os.kill(pid, 0)
         except ProcessLookupError:
             continue
-        # a zombie waiting to be reaped is gone for our purposes
-        with open(f"/proc/{pid}/stat") as fh:
-            if fh.read().split()[2] != "Z":
-                out.append(pid)
+        # a zombie waiting to be reaped is gone for our purposes, and so is one reaped since the kill
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                if fh.read().split()[2] != "Z":
+                    out.append(pid)
+        except FileNotFoundError:
+            continue
     return out
 
 
