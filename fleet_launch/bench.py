@@ -32,9 +32,12 @@ It prints, and writes as JSON with ``--out``:
    CPU): every vehicle of a recorded mission re-plans every tick from the recorded states, its
    peers' recorded predicted paths of the tick before (rounded to the millimetre in
    agent_<i>.json) and the map replayed from the recorded positions, exactly the inputs its
-   node had.  The recorded mission is the fleet mission above, or with ``--skip-fleet`` the
-   first mission of the scaling sweep.  Solve times there are free of the other nodes'
-   contention (but not of other users of the machine: the CPU time is the robust figure).
+   node had.  With each kernel's solve times: CasADi's counters of its SQP per solve (calls and
+   CPU time of the Jacobian, the Hessian, the objective and constraints, the QPs) and the time one
+   solver takes to build.  The recorded mission is the fleet mission above, or with
+   ``--skip-fleet`` the first mission of the scaling sweep.  Solve times there are free of the
+   other nodes' contention (but not of other users of the machine: the CPU time is the robust
+   figure).
 3. **scaling** (``--skip-scaling``; ``--scaling-mode`` picks one or both kinds).  Through
    ``run_fleet.py`` (its own processes, the agents grouped by ``--agents-per-process auto``): each
    agent process's CPU time per tick once running (all its threads: rclpy, DDS and the solve,
@@ -241,9 +244,10 @@ def micro_child(mission_dir: str, variants: tuple = MICRO_VARIANTS) -> dict:
     per variant, fed the same inputs, and every tick the variants take turns to go first, so all
     see the same machine.
 
-    Per variant: the solve times, what evaluated the SQP's derivatives, and how many replayed
-    commands equal the recorded ones (1e-6); across variants: the largest difference between
-    their commands on any vehicle-step.
+    Per variant: the solve times, what evaluated the SQP's derivatives, CasADi's counters of its
+    SQP per solve (calls and CPU us of sqpmethod's functions, warm-up solves included), the time
+    to build one SQP solver, and how many replayed commands equal the recorded ones (1e-6);
+    across variants: the largest difference between their commands on any vehicle-step.
     """
     import numpy as np
 
@@ -282,7 +286,8 @@ def micro_child(mission_dir: str, variants: tuple = MICRO_VARIANTS) -> dict:
                 cores.pop("numba-vm", None)
             kernels = tuple(v[0] for v in variants)
             out = {k: {"solve_ms": [], "solve_cpu_ms": [], "commands_reproduced": 0,
-                       "sqp_code": cores[k].planner.sqp_code} for k in kernels}
+                       "sqp_code": cores[k].planner.sqp_code, "sqp_counters": {}, "sqp_solves": 0,
+                       "sqp_build_ms": _solver_build_ms(p, cores[k].planner.sqp_code)} for k in kernels}
         start = np.array([state[(0, j)][:2] for j in live[0]])
         for core in cores.values():
             core.set_fleet_start(start, exits)
@@ -326,7 +331,39 @@ def micro_child(mission_dir: str, variants: tuple = MICRO_VARIANTS) -> dict:
         for name, core in cores.items():
             out[name]["solve_ms"] += core.solve_ms
             out[name]["solve_cpu_ms"] += core.solve_cpu_ms
+            counters = core.planner.sqp_counters()
+            if counters:
+                out[name]["sqp_solves"] += len(core.solve_ms) + 1           # and its warm-up
+                for key, value in counters.items():
+                    out[name]["sqp_counters"][key] = out[name]["sqp_counters"].get(key, 0.0) + value
     return {"cpu": cpu, "vehicle_steps": solved, "kernels": out, "max_command_difference": worst}
+
+
+def _solver_build_ms(p, sqp_code: str, repeat: int = 5) -> float | None:
+    """Median ms to build one SQP solver of ``p``'s graph as the planner has it (``c``: on the
+    compiled library; ``vm``), or None without a local solve; once per process and graph
+    (uav_agent.mpc.LentSolver)."""
+    from uav_agent.mpc import local_solver
+    if sqp_code == "none":
+        return None
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        local_solver(p, compiled=sqp_code == "c")
+        times.append(1000.0 * (time.perf_counter() - t0))
+    return float(sorted(times)[len(times) // 2])
+
+
+# sqpmethod's functions, as CasADi counts them, in the order bench_perf prints them
+SQP_PARTS = (("nlp_jac_fg", "jac"), ("nlp_hess_l", "hess"), ("nlp_fg", "f,g"), ("QP", "QP"))
+
+
+def sqp_per_solve(kernel: dict) -> dict:
+    """{function: (calls, CPU us)} per solve from micro_child's counters for one variant."""
+    n, c = kernel.get("sqp_solves", 0), kernel.get("sqp_counters", {})
+    if not n:
+        return {}
+    return {f: (c.get(f"n_call_{f}", 0.0) / n, 1e6 * c.get(f"t_proc_{f}", 0.0) / n) for f, _ in SQP_PARTS}
 
 
 SQP_CODE = {"c": "compiled C", "vm": "CasADi VM", "none": "none"}
@@ -566,6 +603,14 @@ def bench_micro(micro_source: Path, report: dict) -> None:
                          k["solve_cpu_ms"]))
         print(f"    replayed commands equal to the recorded ones (1e-6): {k['commands_reproduced']} of "
               f"{mc['vehicle_steps']}")
+        per = sqp_per_solve(k)
+        if per:
+            report["micro"]["kernels"][name]["sqp_per_solve"] = {f: {"calls": n, "cpu_us": us}
+                                                                 for f, (n, us) in per.items()}
+            report["micro"]["kernels"][name]["sqp_build_ms"] = k["sqp_build_ms"]
+            parts = ", ".join(f"{label} {per[f][0]:.1f} x {per[f][1]:.0f} us" for f, label in SQP_PARTS)
+            print(f"    SQP per solve (CasADi's counters): {parts}; one solver built in "
+                  f"{k['sqp_build_ms']:.1f} ms")
     med = {n: percentiles(k["solve_cpu_ms"]) for n, k in mc["kernels"].items()}
     if "numpy" in med and "numba" in med and med["numba"]["median"]:
         new = med["numba"]

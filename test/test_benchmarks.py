@@ -267,7 +267,14 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert kernel["solve"]["vehicle_steps"] == 2 * 10 and kernel["solve"]["cpu_ms"]["median"] > 0
         # the replay is fed exactly what the nodes had: it gives back every recorded command
         assert kernel["commands_reproduced"] == 2 * 10
+        # CasADi's own counts: every solve evaluates the Jacobian at least once, at most once per
+        # iteration and once more (MAX_SQP_ITER = 3), each with one QP per iteration
+        sqp = kernel["sqp_per_solve"]
+        assert 1.0 <= sqp["nlp_jac_fg"]["calls"] <= 4.0 and sqp["QP"]["calls"] <= 3.0
+        assert sqp["nlp_hess_l"]["calls"] == pytest.approx(sqp["QP"]["calls"])
+        assert all(part["cpu_us"] > 0.0 for part in sqp.values()) and kernel["sqp_build_ms"] > 0.0
     assert micro["max_command_difference"] <= 1e-6 and micro["cpu_median_ratio"] > 0
+    assert "SQP per solve (CasADi's counters): jac " in r.stdout and "qpOASES" not in r.stdout
     assert "| n | field m | ticks |" in r.stdout and "uav_agent_1" in r.stdout
 
 

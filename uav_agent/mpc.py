@@ -52,7 +52,8 @@ from .hessian import lagrangian_hessian
 
 @contextlib.contextmanager
 def _silenced_stdout():
-    """Silence C-level stdout (qpOASES prints a licence banner on its first solve)."""
+    """Silence C-level stdout (qpOASES prints a licence banner whenever a solver, or a memory of
+    one, is made)."""
     libc = ctypes.CDLL(None)
     sys.stdout.flush()
     saved = os.dup(1)
@@ -250,14 +251,15 @@ def local_solver(p: MissionParams, compiled: bool = False):
 def _build_solver(key: MissionParams, compiled: bool):
     nlp, opts, _, _ = _local_graph(key)
     lib = _library(key) if compiled else None
-    if lib is not None and lib.ready():
-        try:
-            return ca.nlpsol("mpc", "sqpmethod", lib.problem(), {**opts, **lib.options()}), "c"
-        except RuntimeError:              # a library that does not load: the VM, as without one
-            pass
-    elif lib is not None:
-        lib.build_in_background()
-    return ca.nlpsol("mpc", "sqpmethod", nlp, opts), "vm"
+    with _silenced_stdout():              # qpOASES's licence banner, at every build
+        if lib is not None and lib.ready():
+            try:
+                return ca.nlpsol("mpc", "sqpmethod", lib.problem(), {**opts, **lib.options()}), "c"
+            except RuntimeError:          # a library that does not load: the VM, as without one
+                pass
+        elif lib is not None:
+            lib.build_in_background()
+        return ca.nlpsol("mpc", "sqpmethod", nlp, opts), "vm"
 
 
 # a solver lends this many memories, then the next planner gets a new solver: a retired solver's
@@ -537,6 +539,12 @@ class SqpCall:
             return None
         return self._x.copy()
 
+    def counters(self) -> dict[str, float]:
+        """CasADi's counters of this buffer's memory since it was lent, over all its solves:
+        ``n_call_<f>`` and ``t_proc_<f>`` (CPU s) for sqpmethod's functions (nlp_jac_fg,
+        nlp_hess_l, nlp_fg, QP, linesearch, convexify)."""
+        return {k: float(v) for k, v in self._buf.stats().items() if k.startswith(("n_call_", "t_proc_"))}
+
 
 def _numpy_scorer(prob: Problem, p: MissionParams, w: Weights, terms: TickTerms | None = None):
     """The reference path's scorer for one problem (uav_agent.kernel.prepare's counterpart);
@@ -660,6 +668,11 @@ class MpcPlanner:
         return self._project(z.reshape(p.hc_steps, 2), prob.state, p)
 
     # -- public --------------------------------------------------------------------------
+    def sqp_counters(self) -> dict[str, float]:
+        """The local solve's CasADi counters since this planner was made, its warm-up solve
+        included (:meth:`SqpCall.counters`); empty without a local solve."""
+        return self._sqp.counters() if self._solver is not None else {}
+
     def solve(self, prob: Problem) -> Solution:
         """Best inputs for this tick, with the predicted trajectory to publish."""
         t0 = time.perf_counter()
