@@ -42,6 +42,11 @@ MAP_EVERY_TICKS = 10
 # once the graph shows the whole fleet: how long a fleet spread over participants gets for the
 # endpoints to be matched (FleetSim._fleet_in_this_participant: none for one participant)
 SETTLE_S = 0.3
+# a tick whose commands are not all in after this long (wall s) has its odometry and status sent
+# again, and the agents that answered it answer again (uav_agent.node): a reliable KEEP_LAST
+# reader whose history a burst overflowed loses the one sample of the tick for good, and lockstep
+# would wait for it until partition_timeout_s declared the vehicle lost
+RESEND_S = 1.0
 
 
 class FleetSim(FleetNode):
@@ -63,6 +68,7 @@ class FleetSim(FleetNode):
         self._ready_since = None
         self._t_start = time.monotonic()
         self._tick_wall = None
+        self._sent_at = None               # when the current tick's messages last went out
         self._cmds: dict[int, np.ndarray] = {}
         self.assignments: dict[int, np.ndarray] = {}      # allocation round -> exit of every vehicle
         self._ready_at = None                              # when tick k's commands were all in
@@ -155,9 +161,20 @@ class FleetSim(FleetNode):
             self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
         phase = codec.ENDED if w.finished else codec.RUNNING
         self.status_pub.publish(codec.encode_status_cdr(w.tick, phase, w.live_ids()))
-        self._tick_wall = time.monotonic()
+        self._tick_wall = self._sent_at = time.monotonic()
         self.heard_tick(w.tick)            # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
+
+    def _resend_tick(self, silent: list[int]) -> None:
+        """The current tick's odometry and status once more (RESEND_S): what the agents that are
+        silent wait for, and the question the others answer again."""
+        w, dt = self.world, self.p.dt_s
+        self.warn("resend", f"tick {w.tick}: no command from {', '.join(f'uav_{i}' for i in silent)} after "
+                  f"{RESEND_S:.0f} s; sending the tick again")
+        for i in w.live_ids():
+            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
+        self.status_pub.publish(codec.encode_status_cdr(w.tick, codec.RUNNING, w.live_ids()))
+        self._sent_at = time.monotonic()
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_assignment(self, msg: Int32MultiArray) -> None:
@@ -261,6 +278,9 @@ class FleetSim(FleetNode):
                 self._pending_publish = False
                 self._publish_tick()
             return
+        silent = [i for i in self.world.live_ids() if i not in self._cmds]
+        if silent and self._sent_at is not None and now - self._sent_at > RESEND_S:
+            self._resend_tick(silent)
         if self._ready_at is not None and now - self._ready_at > self.p.partition_timeout_s:
             self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
                        f"{self.p.round_of(self.world.tick)} within {self.p.partition_timeout_s} s; "

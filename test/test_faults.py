@@ -241,6 +241,48 @@ def test_malformed_traffic_changes_nothing(ros_domain, tmp_path, run_inprocess):
 
 
 @pytest.mark.ros
+def test_a_tick_lost_to_a_reader_is_asked_again(ros_domain, tmp_path, run_inprocess):
+    """A status that never reached an agent's callback and a command that never reached the
+    simulator's (a burst pushing the one real sample out of a reader's KEEP_LAST history loses it
+    for good): after fleet_sim.node.RESEND_S the simulator sends the tick again and the agent that
+    had answered answers again.  The mission is the clean one and nobody is declared lost (without
+    the resend the tick waited for partition_timeout_s, 30 s, and lost the vehicle)."""
+    from fleet_sim.node import RESEND_S
+    p = MissionParams(config="C", n_vehicles=3, duration_s=15.0, seed=5)
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    lost = {}
+
+    def during(fleet):
+        if lost.get("armed"):
+            return
+        lost["armed"] = True
+        sub = next(s for s in fleet.agents[1].subscriptions if s.topic_name == topics.STATUS)
+        deliver = sub.callback
+
+        def lose_status(msg):
+            if codec.decode_status(msg, p.n_vehicles)[0] == 5 and "status" not in lost:
+                lost["status"] = True
+                return
+            deliver(msg)
+        sub.callback = lose_status
+        take = fleet.sim._take_cmd
+
+        def lose_cmd(vehicle, msg):
+            if vehicle == 2 and codec.decode_cmd(msg, 2, p.dt_s)[0] == 9 and "cmd" not in lost:
+                lost["cmd"] = True
+                return
+            take(vehicle, msg)
+        fleet.sim._take_cmd = lose_cmd
+
+    lossy = run_inprocess(p, out_dir=str(tmp_path / "lossy"), domain_id=ros_domain, during=during)
+    assert lost.get("status") and lost.get("cmd")
+    assert lossy["ticks"] == clean["ticks"] == 15 and not lossy["interrupted"] and not lossy["lost_vehicles"]
+    assert (tmp_path / "lossy" / "trajectories.csv").read_text() == \
+        (tmp_path / "clean" / "trajectories.csv").read_text()
+    assert 2 * RESEND_S <= lossy["wall_s"] < clean["wall_s"] + 4 * RESEND_S + 5.0
+
+
+@pytest.mark.ros
 def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="D", n_vehicles=4, duration_s=30.0, seed=6, realloc_period_s=10.0)
     s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)

@@ -71,6 +71,7 @@ class UavAgent(FleetNode):
         self._wait_since: float | None = None
         self._links_since: float | None = None
         self._round_since = 0.0
+        self._answer: tuple[int, bytes, bytes] | None = None     # the last tick answered, as sent
         n = self.p.n_vehicles
 
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
@@ -116,6 +117,13 @@ class UavAgent(FleetNode):
         if got is None:
             return
         tick, phase, live = got
+        if self._answer is not None and phase == codec.RUNNING and tick == self._answer[0] == self.next_tick - 1:
+            # the simulator asks again for a tick this agent answered (fleet_sim.node.RESEND_S): the
+            # answer, or what a peer needed, went missing
+            self.heard_tick(tick)
+            self.coop_pub.publish(self._answer[1])
+            self.cmd_pub.publish(self._answer[2])
+            return
         if tick != self.next_tick:
             if tick > self.next_tick:
                 self.warn("statusfuture", f"dropped status for tick {tick}: expected {self.next_tick}")
@@ -277,7 +285,8 @@ class UavAgent(FleetNode):
         target, shared, loiter = self._target(k, state, live)
         sol = self.core.plan(k, state, others_arr, target, shared, loiter)
         dt = self.p.dt_s
-        self.coop_pub.publish(codec.encode_coop_update_cdr(self.i, k, sol.states[:, :2], *delta))
+        update = codec.encode_coop_update_cdr(self.i, k, sol.states[:, :2], *delta)
+        self.coop_pub.publish(update)
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         # full precision (what the peers received), so that a replay gets exactly their inputs
@@ -285,7 +294,9 @@ class UavAgent(FleetNode):
         self._cpu_last = time.process_time()
         if self._cpu_first is None:
             self._cpu_first = self._cpu_last
-        self.cmd_pub.publish(codec.encode_cmd_cdr(self.i, k, sol.u[0], dt))
+        cmd = codec.encode_cmd_cdr(self.i, k, sol.u[0], dt)
+        self.cmd_pub.publish(cmd)
+        self._answer = (k, update, cmd)          # sent again if the simulator asks again
         self.next_tick = k + 1
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]
