@@ -16,6 +16,8 @@ node uses wall-clock (steady) timers itself, since it is the one producing sim t
 """
 from __future__ import annotations
 
+import collections
+import statistics
 import time
 from pathlib import Path
 
@@ -69,6 +71,7 @@ class FleetSim(FleetNode):
         self._t_start = time.monotonic()
         self._tick_wall = None
         self._sent_at = None               # when the current tick's messages last went out
+        self._tick_s: collections.deque = collections.deque(maxlen=9)   # wall s of the last ticks, all in
         self._cmds: dict[int, np.ndarray] = {}
         self.assignments: dict[int, np.ndarray] = {}      # allocation round -> exit of every vehicle
         self._ready_at = None                              # when tick k's commands were all in
@@ -161,7 +164,10 @@ class FleetSim(FleetNode):
             self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
         phase = codec.ENDED if w.finished else codec.RUNNING
         self.status_pub.publish(codec.encode_status_cdr(w.tick, phase, w.live_ids()))
-        self._tick_wall = self._sent_at = time.monotonic()
+        now = time.monotonic()
+        if self._tick_wall is not None:
+            self._tick_s.append(now - self._tick_wall)
+        self._tick_wall = self._sent_at = now
         self.heard_tick(w.tick)            # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
 
@@ -278,8 +284,12 @@ class FleetSim(FleetNode):
                 self._pending_publish = False
                 self._publish_tick()
             return
-        silent = [i for i in self.world.live_ids() if i not in self._cmds]
-        if silent and self._sent_at is not None and now - self._sent_at > RESEND_S:
+        waited = now - self._sent_at if self._sent_at is not None else 0.0
+        silent = [i for i in self.world.live_ids() if i not in self._cmds] if waited > RESEND_S else []
+        # a fleet whose ticks take long anyway (hundreds of vehicles on a few cores) is not asked
+        # again while it is still working on the tick; the median, so that one stalled tick does
+        # not put the next resend off
+        if silent and waited > 4.0 * statistics.median(self._tick_s or [0.0]):
             self._resend_tick(silent)
         if self._ready_at is not None and now - self._ready_at > self.p.partition_timeout_s:
             self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
