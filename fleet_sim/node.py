@@ -160,10 +160,7 @@ class FleetSim(FleetNode):
         w, dt = self.world, self.p.dt_s
         stamp = codec.tick_to_stamp(w.tick, dt)
         self.clock_pub.publish(ClockMsg(clock=stamp))
-        for i in w.live_ids():
-            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
-        phase = codec.ENDED if w.finished else codec.RUNNING
-        self.status_pub.publish(codec.encode_status_cdr(w.tick, phase, w.live_ids()))
+        self._send_state()
         now = time.monotonic()
         if self._tick_wall is not None:
             self._tick_s.append(now - self._tick_wall)
@@ -171,15 +168,20 @@ class FleetSim(FleetNode):
         self.heard_tick(w.tick)            # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
 
+    def _send_state(self) -> None:
+        """The current tick's odometry of every live vehicle and the status."""
+        w, dt = self.world, self.p.dt_s
+        for i in w.live_ids():
+            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
+        phase = codec.ENDED if w.finished else codec.RUNNING
+        self.status_pub.publish(codec.encode_status_cdr(w.tick, phase, w.live_ids()))
+
     def _resend_tick(self, silent: list[int]) -> None:
         """The current tick's odometry and status once more (RESEND_S): what the agents that are
         silent wait for, and the question the others answer again."""
-        w, dt = self.world, self.p.dt_s
-        self.warn("resend", f"tick {w.tick}: no command from {', '.join(f'uav_{i}' for i in silent)} after "
-                  f"{RESEND_S:.0f} s; sending the tick again")
-        for i in w.live_ids():
-            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
-        self.status_pub.publish(codec.encode_status_cdr(w.tick, codec.RUNNING, w.live_ids()))
+        self.warn("resend", f"tick {self.world.tick}: no command from {', '.join(f'uav_{i}' for i in silent)} "
+                  f"after {RESEND_S:.0f} s; sending the tick again")
+        self._send_state()
         self._sent_at = time.monotonic()
 
     # -- callbacks -----------------------------------------------------------------------
