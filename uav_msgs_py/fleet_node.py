@@ -123,12 +123,13 @@ class FleetNode(Node):
         """``fn(*args)`` (:func:`decode_payload`), or None after a rate-limited warning if the
         message is malformed.  Bytes in another representation go to rclpy at most once per
         ``OTHER_RETRY_S`` for each ``key`` after one failed there."""
-        now = time.monotonic()
+        # the clock is read only for a key whose bytes rclpy failed on: not for every message
+        other = key not in self._other_failed or time.monotonic() - self._other_failed[key] >= OTHER_RETRY_S
         try:
-            return decode_payload(fn, *args, other=now - self._other_failed.get(key, -1e9) >= OTHER_RETRY_S)
+            return decode_payload(fn, *args, other=other)
         except codec.MessageError as exc:
             if isinstance(exc, Undeserialisable):
-                self._other_failed[key] = now
+                self._other_failed[key] = time.monotonic()
             self.dropped += 1
             self.warn(key, f"dropped {what}: {exc}")
             return None
