@@ -285,8 +285,13 @@ class UavAgent(FleetNode):
         target, shared, loiter = self._target(k, state, live)
         sol = self.core.plan(k, state, others_arr, target, shared, loiter)
         dt = self.p.dt_s
+        # the command first: the simulator's next tick waits for it, while the peers need this
+        # update only once that tick is out (the simulator's step and sending come between)
+        cmd = codec.encode_cmd_cdr(self.i, k, sol.u[0], dt)
+        self.cmd_pub.publish(cmd)
         update = codec.encode_coop_update_cdr(self.i, k, sol.states[:, :2], *delta)
         self.coop_pub.publish(update)
+        self._answer = (k, update, cmd)          # sent again if the simulator asks again
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         # full precision (what the peers received), so that a replay gets exactly their inputs
@@ -294,9 +299,6 @@ class UavAgent(FleetNode):
         self._cpu_last = time.process_time()
         if self._cpu_first is None:
             self._cpu_first = self._cpu_last
-        cmd = codec.encode_cmd_cdr(self.i, k, sol.u[0], dt)
-        self.cmd_pub.publish(cmd)
-        self._answer = (k, update, cmd)          # sent again if the simulator asks again
         self.next_tick = k + 1
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]
