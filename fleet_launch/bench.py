@@ -27,7 +27,9 @@ It prints, and writes as JSON with ``--out``:
    every agent's answer replayed from that mission instead of solved: the same messages with no
    planning, so its loop is what the nodes and the middleware cost by themselves.  Printed with
    them: the loop against the agents' total solve CPU (through run_fleet.py spread over the
-   cores, in-process as it is).
+   cores, in-process as it is).  Last, the mission once more through run_fleet.py with its node
+   processes traced (``fleet_launch.tick_trace``): a tick's wall time link by link, from the
+   simulator sending it through the agents' solves to the simulator stepping the world.
 2. **micro**: ``uav_agent.core.AgentCore`` planning alone on one core (the process pinned to one
    CPU): every vehicle of a recorded mission re-plans every tick from the recorded states, its
    peers' recorded predicted paths of the tick before (rounded to the millimetre in
@@ -82,6 +84,7 @@ from fleet_cli.ros_env import check_domain, check_domain_range  # noqa: E402
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 
+from . import tick_trace  # noqa: E402
 from .calibrate import calibration, calibration_line  # noqa: E402
 from .procfs import run_fleet_measured  # noqa: E402
 
@@ -505,7 +508,27 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"    in-process:   loop / solve CPU {_f(q['inprocess_loop_over_solve_cpu'])}; the same mission with "
           f"every answer replayed (no planning) loops in {_f(floor['loop_s'])} s, "
           f"{_f(q['inprocess_replayed_loop_over_solve_cpu'])} x the solve CPU by itself")
+    bench_tick_trace(p, tmp, domain, report)
     return fleet_dir
+
+
+def bench_tick_trace(p, tmp: Path, domain: int, report: dict) -> None:
+    """The fleet mission once more through run_fleet.py with every node process traced
+    (fleet_launch.tick_trace): where a tick's wall time goes, link by link."""
+    marks = tmp / "fleet_traced_marks"
+    marks.mkdir(parents=True, exist_ok=True)
+    site = tick_trace.site_dir(tmp)
+    path = os.pathsep.join([str(site)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
+    m = run_fleet_measured(p, tmp / "fleet_traced", domain,
+                           env_extra={tick_trace.ENV: str(marks), "PYTHONPATH": path})
+    if m["exit_code"] != 0:
+        raise RuntimeError(f"the traced run_fleet.py mission exited {m['exit_code']}; see {tmp}")
+    links = tick_trace.analyse(tick_trace.read(marks))
+    report["fleet"]["tick_trace"] = links
+    print(f"  one tick, traced through run_fleet.py (medians in ms over {links['tick']['count']} ticks; "
+          f"the marks themselves cost about 1 us each):")
+    for name, label in tick_trace.LINKS:
+        print(f"    {label:92s} {_f(links[name]['median_ms'])}")
 
 
 def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict) -> None:

@@ -258,6 +258,11 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert 0.5 < row["agent_cpu_ms_per_tick_median"] < 2000.0
         assert row["agent_cpu_ms_per_tick_median"] <= row["agent_cpu_ms_per_tick_max"]
         assert row["realtime_factor"] == pytest.approx(5 / row["loop_s"])
+    # the traced mission: 11 ticks sent (0 .. 10), the middle 7 read, two solves each
+    trace = fleet["tick_trace"]
+    assert trace["plan"]["count"] == 2 * trace["to_first_solve"]["count"] == 2 * 7
+    assert trace["tick"]["median_ms"] > trace["agents"]["median_ms"] > trace["plan"]["median_ms"] > 0
+    assert "one tick, traced through run_fleet.py" in r.stdout
     micro = rep["micro"]
     assert micro["source"] == "fleet" and micro["vehicle_steps"] == 2 * 10
     # the tests run with FLEET_SQP_CODEGEN=off: no compiled variant to set beside the VM

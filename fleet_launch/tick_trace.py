@@ -1,0 +1,243 @@
+"""Where a lockstep tick's wall time goes: timestamps at fixed points of the nodes, and their reading.
+
+A tick of a fleet over DDS is a chain: the simulator sends tick k (``FleetSim._publish_tick``),
+each agent process takes it and its agents solve one after another (``UavAgent._solve``, the
+plan itself ``AgentCore.plan``), every command reaches the simulator (``FleetSim._on_cmd``),
+which steps the world and sends tick k + 1.  :func:`install` wraps those methods so that each
+call leaves ``(CLOCK_MONOTONIC ns, point, tick, vehicle)`` behind (the clock is the host's, so
+the marks of all processes on one host line up), and :func:`analyse` turns a run's marks into
+medians over the ticks of each link of the chain.
+
+Nothing in the nodes refers to this module.  ``bench_perf.py`` flies one traced mission
+through run_fleet.py: it puts a ``sitecustomize`` calling :func:`install_from_env` on the node
+processes' path (:func:`site_dir`) and names the directory for the marks in ``$FLEET_TICK_TRACE``;
+each process writes ``trace_<pid>.tsv`` there when it exits.  In one process (the tests),
+:func:`tracing` does the same and takes the wrappers off again.  A mark costs about a
+microsecond, a tick's 20-30 marks a few per cent of a tick of 4 vehicles.
+"""
+from __future__ import annotations
+
+import atexit
+import contextlib
+import importlib.abc
+import importlib.util
+import os
+import sys
+import statistics
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ENV = "FLEET_TICK_TRACE"
+
+# (class name, method, point, what the mark's tick is: "tick" = the method's first argument,
+# "sim" = the simulator's current tick; the vehicle is the agent's, or the command's sender)
+_POINTS = (
+    ("FleetSim", "_publish_tick", "send", "sim"),
+    ("FleetSim", "_on_cmd", "cmd", "sim"),
+    ("UavAgent", "_solve", "solve", "tick"),
+    ("AgentCore", "plan", "plan", "tick"),
+)
+
+
+class _Recorder:
+    def __init__(self):
+        self.marks: list[tuple[int, str, int, int]] = []
+        self.undo: list[tuple[type, str, object]] = []
+
+    def wrap(self, cls: type, method: str, point: str, carries: str) -> None:
+        if any(c is cls and m == method for c, m, _ in self.undo):
+            return
+        original = cls.__dict__[method]
+        marks = self.marks
+
+        def tick_and_vehicle(obj, args):
+            if carries == "sim":
+                return obj.world.tick, args[0] if args and isinstance(args[0], int) else -1
+            if cls.__name__ == "AgentCore":
+                return args[0], obj.vehicle
+            return args[0], obj.i
+
+        def traced(obj, *args, **kwargs):
+            k, v = tick_and_vehicle(obj, args)
+            marks.append((time.monotonic_ns(), point + "+", k, v))
+            try:
+                return original(obj, *args, **kwargs)
+            finally:
+                marks.append((time.monotonic_ns(), point + "-", k, v))
+        traced.__wrapped__ = original
+        setattr(cls, method, traced)
+        self.undo.append((cls, method, original))
+
+    def wrap_class(self, cls: type) -> None:
+        for name, method, point, carries in _POINTS:
+            if cls.__name__ == name and method in cls.__dict__:
+                self.wrap(cls, method, point, carries)
+        if cls.__name__ == "UavAgent":
+            # the planner's class, from the agent's own module (run as __main__ or imported)
+            import uav_agent.core as core
+            self.wrap_class(core.AgentCore)
+
+    def restore(self) -> None:
+        for cls, method, original in reversed(self.undo):
+            setattr(cls, method, original)
+        self.undo.clear()
+
+    def dump(self, out_dir: Path) -> Path:
+        path = Path(out_dir) / f"trace_{os.getpid()}.tsv"
+        path.write_text("".join(f"{t}\t{p}\t{k}\t{v}\n" for t, p, k, v in self.marks))
+        return path
+
+
+def _hook_nodes(rec: _Recorder):
+    """Wrap the traced classes when their first node is built: a node process runs its module as
+    ``__main__`` (``python -m fleet_sim.node``), so the classes are known only then."""
+    from rclpy.node import Node
+    original = Node.__init__
+
+    def init(node, *args, **kwargs):
+        for cls in type(node).__mro__:
+            rec.wrap_class(cls)
+        return original(node, *args, **kwargs)
+    Node.__init__ = init
+    rec.undo.append((Node, "__init__", original))
+
+
+def install(out_dir: str | Path) -> _Recorder:
+    """Trace this process from now on; its marks go to ``out_dir`` when it exits."""
+    rec = _Recorder()
+    _hook_nodes(rec)
+    atexit.register(rec.dump, Path(out_dir))
+    return rec
+
+
+class _AfterImport(importlib.abc.MetaPathFinder):
+    """Calls ``then`` once ``name`` has been imported, so that a process that never imports it
+    (run_fleet.py itself) is left as it was."""
+
+    def __init__(self, name: str, then):
+        self.name, self.then = name, then
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != self.name:
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(fullname)
+        run, then = spec.loader.exec_module, self.then
+
+        def exec_module(module):
+            run(module)
+            then()
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+def install_from_env() -> None:
+    """:func:`install` into ``$FLEET_TICK_TRACE`` when it is set (the node processes'
+    sitecustomize), once the process imports rclpy's nodes."""
+    out = os.environ.get(ENV)
+    if not out:
+        return
+    if "rclpy.node" in sys.modules:
+        install(out)
+    else:
+        sys.meta_path.insert(0, _AfterImport("rclpy.node", lambda: install(out)))
+
+
+@contextlib.contextmanager
+def tracing(out_dir: str | Path):
+    """Trace this process within the block (an in-process fleet), writing its marks at the end."""
+    rec = _Recorder()
+    _hook_nodes(rec)
+    try:
+        yield rec
+    finally:
+        rec.restore()
+        rec.dump(Path(out_dir))
+
+
+def site_dir(tmp: Path) -> Path:
+    """A directory holding a ``sitecustomize`` that starts tracing in every process that has it on
+    its ``PYTHONPATH`` (and ``$FLEET_TICK_TRACE`` set)."""
+    d = Path(tmp) / "tick_trace_site"
+    d.mkdir(parents=True, exist_ok=True)
+    # this checkout last on the path: a process starts its sitecustomize before it has put its
+    # own directory there
+    root = Path(__file__).resolve().parents[1]
+    (d / "sitecustomize.py").write_text(f"import sys\nsys.path.append({str(root)!r})\n"
+                                        "from fleet_launch.tick_trace import install_from_env\n"
+                                        "install_from_env()\n")
+    return d
+
+
+def read(trace_dir: str | Path) -> list[tuple[int, str, int, int]]:
+    """Every mark of a run, from all its processes."""
+    out = []
+    for f in Path(trace_dir).glob("trace_*.tsv"):
+        for line in f.read_text().splitlines():
+            t, p, k, v = line.split("\t")
+            out.append((int(t), p, int(k), int(v)))
+    return out
+
+
+# the links of a tick's chain, in the order analyse reports them
+LINKS = (
+    ("tick", "tick k sent to tick k + 1 sent"),
+    ("sending", "the simulator sending a tick (odometry, status, clock)"),
+    ("to_first_solve", "tick sent to the first agent's solve starting"),
+    ("agents", "first solve starting to the last plan done (the agents, one after another in each process)"),
+    ("plan", "one plan (AgentCore.plan)"),
+    ("solve_rest", "one solve outside its plan (maps, predictions, messages)"),
+    ("to_last_command", "last plan done to the simulator taking the last command"),
+    ("stepping", "the last command taken to the next tick sent (the simulator's step)"),
+)
+
+
+def analyse(marks: list[tuple[int, str, int, int]], skip: int = 5) -> dict:
+    """Medians in ms over the ticks of each link of :data:`LINKS`, and how many ticks they cover.
+
+    Ticks in the first and last ``skip`` are left out (start-up, the end; a quarter each of a
+    shorter run).  A tick counts for a
+    link only when it has every mark that link needs.  Per agent: ``plan`` and ``solve_rest``
+    are medians over every solve.  The first command callback that completes a tick is the one
+    the simulator steps in, so ``to_last_command`` and ``stepping`` use the last ``cmd+`` mark
+    of the tick.
+    """
+    first: dict[tuple[str, int], int] = {}
+    last: dict[tuple[str, int], int] = {}
+    spans: dict[tuple[str, int, int], list[int]] = defaultdict(list)
+    for t, p, k, v in sorted(marks):
+        first.setdefault((p, k), t)
+        last[(p, k)] = t
+        if p in ("solve+", "solve-", "plan+", "plan-"):
+            spans[(p, k, v)].append(t)
+    ticks = sorted(k for (p, k) in first if p == "send+")
+    skip = min(skip, len(ticks) // 4)
+    ticks = ticks[skip:len(ticks) - skip]
+    out: dict[str, list[float]] = defaultdict(list)
+
+    def ms(a, b):
+        return (b - a) / 1e6
+    for k in ticks:
+        sent, nxt = first.get(("send+", k)), first.get(("send+", k + 1))
+        if nxt is not None:
+            out["tick"].append(ms(sent, nxt))
+        if ("send-", k) in first:
+            out["sending"].append(ms(sent, first[("send-", k)]))
+        if ("solve+", k) in first:
+            out["to_first_solve"].append(ms(sent, first[("solve+", k)]))
+        if ("solve+", k) in first and ("plan-", k) in last:
+            out["agents"].append(ms(first[("solve+", k)], last[("plan-", k)]))
+        if ("plan-", k) in last and ("cmd+", k) in last:
+            out["to_last_command"].append(ms(last[("plan-", k)], last[("cmd+", k)]))
+        if ("cmd+", k) in last and nxt is not None:
+            out["stepping"].append(ms(last[("cmd+", k)], nxt))
+    for (p, k, v), ts in spans.items():
+        if p != "solve+" or k not in ticks:
+            continue
+        s_end, p_start, p_end = spans.get(("solve-", k, v)), spans.get(("plan+", k, v)), spans.get(("plan-", k, v))
+        if s_end and p_start and p_end:
+            out["plan"].append(ms(p_start[0], p_end[0]))
+            out["solve_rest"].append(ms(ts[0], s_end[0]) - ms(p_start[0], p_end[0]))
+    return {name: {"median_ms": statistics.median(out[name]) if out[name] else None, "count": len(out[name])}
+            for name, _ in LINKS}
