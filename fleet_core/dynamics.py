@@ -31,10 +31,18 @@ def clip_inputs(u: np.ndarray, p: MissionParams) -> np.ndarray:
 
 
 def _time_to_bound(rate0: np.ndarray, accel: np.ndarray, lo: float, hi: float, dt: float) -> np.ndarray:
-    """Time within [0, dt] after which ``rate0 + accel t`` leaves [lo, hi] (dt if never)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(accel > 0, (hi - rate0) / accel, np.where(accel < 0, (lo - rate0) / accel, dt))
-    return np.clip(np.nan_to_num(t, nan=dt, posinf=dt), 0.0, dt)
+    """Time within [0, dt] after which ``rate0 + accel t`` leaves [lo, hi] (dt if never).
+
+    Divides only where the acceleration is non-zero (no 0/0 to silence and mend afterwards: the
+    simulator steps every tick, and those guards cost more than the step's arithmetic)."""
+    rate0, accel = np.asarray(rate0, dtype=float), np.asarray(accel, dtype=float)
+    t = np.full(np.broadcast_shapes(rate0.shape, accel.shape), dt)
+    rate0 = np.broadcast_to(rate0, t.shape)
+    accel = np.broadcast_to(accel, t.shape)
+    up, down = accel > 0, accel < 0
+    t[up] = (hi - rate0[up]) / accel[up]
+    t[down] = (lo - rate0[down]) / accel[down]
+    return np.clip(t, 0.0, dt)
 
 
 def _advance(x, y, v, psi, omega, av, aw, h):
@@ -68,6 +76,10 @@ def step(state: np.ndarray, u: np.ndarray, p: MissionParams, dt: float | None = 
     tw = _time_to_bound(om, aw, -p.omega_max, p.omega_max, dt)
     t1, t2 = np.minimum(tv, tw), np.maximum(tv, tw)
     for start, end in ((0.0, t1), (t1, t2), (t2, dt)):
+        if np.all(end == start):
+            # an empty segment for every vehicle (no rate reaches its bound: the usual step)
+            # adds only signed zeros, which change no state
+            continue
         h = np.asarray(end - start, dtype=float) * np.ones_like(x)
         mid = np.asarray(start + 0.5 * (end - start)) * np.ones_like(x)
         a_v = np.where(mid < tv, av, 0.0)

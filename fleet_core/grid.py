@@ -83,17 +83,26 @@ class ExplorationGrid:
         Returns the flat indices that rose and their new values (the grid delta).
         """
         flat = self.G.reshape(-1)
-        changed: dict[int, float] = {}
+        keys, vals = [], []
         for x, y in np.atleast_2d(positions):
             idx, f = self.footprint(float(x), float(y))
             up = f > flat[idx]
-            for i, val in zip(idx[up].tolist(), f[up].tolist()):
-                flat[i] = val
-                changed[i] = val
-        keys = np.fromiter(changed.keys(), dtype=np.int64, count=len(changed))
-        vals = np.fromiter(changed.values(), dtype=float, count=len(changed))
-        order = np.argsort(keys)
-        return keys[order], vals[order]
+            # a footprint's cells are distinct: one assignment is the update, cell by cell
+            flat[idx[up]] = f[up]
+            keys.append(idx[up])
+            vals.append(f[up])
+        if len(keys) == 1:
+            return keys[0], vals[0]              # a footprint's indices ascend (row-major)
+        if not keys:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        # a cell that rose for several positions holds the last (the largest) value
+        k, v = np.concatenate(keys), np.concatenate(vals)
+        if not k.size:
+            return k, v
+        order = np.argsort(k, kind="stable")
+        k, v = k[order], v[order]
+        last = np.append(k[1:] != k[:-1], True)
+        return k[last], v[last]
 
     def sweep(self, positions: np.ndarray) -> None:
         """The §4.1 update for many positions at once (a whole path's samples), without the delta

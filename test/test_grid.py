@@ -69,3 +69,18 @@ def test_vehicle_outside_the_field_sees_only_cells_in_reach():
     g = ExplorationGrid(10.0, 2.5, 5.0)
     idx, _ = g.observe(np.array([[-20.0, -20.0]]))
     assert idx.size == 0 and g.G.sum() == 0
+
+
+def test_several_positions_report_each_risen_cell_once_with_its_final_value():
+    g = ExplorationGrid(10.0, 2.5, 5.0)
+    # two vehicles one cell apart: their footprints overlap, and cell (1, 2) rises for both
+    idx, vals = g.observe(np.array([[3.75, 3.75], [6.25, 3.75]]))
+    assert np.all(np.diff(idx) > 0)                   # ascending, each cell once
+    np.testing.assert_array_equal(g.G.reshape(-1)[idx], vals)
+    assert idx.tolist() == np.flatnonzero(g.G).tolist()
+    assert g.G[1, 2] == 1.0 and vals[idx.tolist().index(1 * 4 + 2)] == 1.0   # 0.5, then 1.0
+    # the same positions one at a time end in the same map
+    h = ExplorationGrid(10.0, 2.5, 5.0)
+    h.observe(np.array([[3.75, 3.75]]))
+    h.observe(np.array([[6.25, 3.75]]))
+    np.testing.assert_array_equal(g.G, h.G)

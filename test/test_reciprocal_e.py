@@ -137,3 +137,17 @@ def test_outside_the_barrier_e_scores_collisions_as_the_paper_does():
     assert clear.sum() > 100 and (~clear).sum() > 0          # both kinds among the candidates
     np.testing.assert_allclose(e_parts["coll"][clear], d_parts["coll"][clear], rtol=0, atol=1e-12)
     assert np.all(e_parts["coll"][~clear] > d_parts["coll"][~clear])
+
+
+@pytest.mark.unit
+def test_a_peer_path_is_read_at_its_ticks_then_continued_straight():
+    xy = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 1.0], [3.0, 1.0]])   # ticks 10 .. 13
+    # tick 11 onwards from tick 10: the path's points 1 .. 3, then 1 m a step along +x
+    np.testing.assert_array_equal(predict_from_path(10, xy, 10, 5),
+                                  [[1.0, 0.5], [2.0, 1.0], [3.0, 1.0], [4.0, 1.0], [5.0, 1.0]])
+    # a path that ends before the horizon starts: extrapolated all along
+    np.testing.assert_array_equal(predict_from_path(10, xy, 14, 2), [[5.0, 1.0], [6.0, 1.0]])
+    # ticks before the path's stamp hold its first point
+    np.testing.assert_array_equal(predict_from_path(10, xy, 7, 4), [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [1.0, 0.5]])
+    # a path of one point: it stands still
+    np.testing.assert_array_equal(predict_from_path(3, xy[:1], 3, 2), [[0.0, 0.0], [0.0, 0.0]])

@@ -26,11 +26,20 @@ def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np
     extrapolated at the last step's velocity (the MPC's inputs are 0 after Hc, so a
     predicted path ends on a steady arc and a straight continuation is a fair guess).
     """
-    idx = np.arange(tick + 1, tick + hp + 1) - stamp_tick
     last = xy.shape[0] - 1
     vel = xy[last] - xy[last - 1] if last >= 1 else np.zeros(2)
-    over = np.maximum(idx - last, 0)
-    return xy[np.clip(idx, 0, last)] + over[:, None] * vel[None, :]
+    start = tick + 1 - stamp_tick
+    if start < 0:
+        idx = np.arange(start, start + hp)
+        over = np.maximum(idx - last, 0)
+        return xy[np.clip(idx, 0, last)] + over[:, None] * vel[None, :]
+    # the usual case, as slices: the path's own points, then its straight continuation
+    out = np.empty((hp, 2))
+    inside = max(min(hp, last + 1 - start), 0)
+    out[:inside] = xy[start:start + inside]
+    if inside < hp:
+        out[inside:] = xy[last] + np.arange(start + inside - last, start + hp - last)[:, None] * vel[None, :]
+    return out
 
 
 def predict_from_state(state: np.ndarray, p: MissionParams) -> np.ndarray:
