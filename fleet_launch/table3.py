@@ -44,6 +44,7 @@ Outputs in ``--out`` (default runs/table3), rebuilt from the records at the end 
 """
 from __future__ import annotations
 
+import gc
 import os
 import queue
 import signal
@@ -151,6 +152,7 @@ def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bo
     from fleet_core.params import MissionParams
     from uav_agent.mpc import adopt_fingerprint
     from .inprocess import run_inprocess
+    frozen = False
     while True:
         task = tasks.get()
         if task is None:
@@ -173,6 +175,14 @@ def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bo
         except Exception as exc:          # one mission's failure must not end the campaign
             traceback.print_exc()
             results.put(("fail", index, config, seed, f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
+        if not frozen:
+            # what the first mission left (modules, compiled kernels, the lent solvers: 150 000
+            # objects) lives as long as the worker: out of the collector's sight from now on, a
+            # full collection goes through a mission's own objects only, where it went through
+            # all of them once a mission (65 ms of a 2 s mission's loop, measured)
+            gc.collect()
+            gc.freeze()
+            frozen = True
 
 
 class Stop(Exception):

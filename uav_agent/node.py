@@ -294,8 +294,10 @@ class UavAgent(FleetNode):
         self._answer = (k, update, cmd)          # sent again if the simulator asks again
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
-        # full precision (what the peers received), so that a replay gets exactly their inputs
-        self.plans.append([k, sol.states[:, :2].tolist()])
+        # full precision (what the peers received), so that a replay gets exactly their inputs;
+        # kept as an array (not lists of floats) until stats(): a mission's lists were tens of
+        # thousands of objects for the garbage collector to go through, in the loop
+        self.plans.append((k, sol.states[:, :2].copy()))
         self._cpu_last = time.process_time()
         if self._cpu_first is None:
             self._cpu_first = self._cpu_last
@@ -383,7 +385,7 @@ class UavAgent(FleetNode):
                 # what scored the candidates, and what evaluated the SQP's derivatives (c, vm, none)
                 "kernel": self.core.planner.kernel, "sqp_code": self.core.planner.sqp_code,
                 # [tick, [[x, y] per predicted step, current position first]] per solved tick
-                "plans": self.plans,
+                "plans": [[k, xy.tolist()] for k, xy in self.plans],
                 # configuration G: each coverage plan's choice, and this vehicle's plan polyline
                 "coverage_plans": self.core.plan_info,
                 "coverage_path": [] if self.core.tracker is None else self.core.tracker.path.tolist()}
