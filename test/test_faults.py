@@ -283,6 +283,44 @@ def test_a_tick_lost_to_a_reader_is_asked_again(ros_domain, tmp_path, run_inproc
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize("both", [False, True], ids=["one_way", "both_ways"])
+def test_a_cooperation_update_lost_to_a_reader_is_sent_again(ros_domain, tmp_path, run_inprocess, both):
+    """uav_0's update of tick 6 never reaches uav_1's callback (and, ``both``, uav_1's never reaches
+    uav_0's): uav_1 cannot plan tick 7, so the simulator asks for tick 7 again, and whoever sent
+    tick 6's update sends it again, whether it answered tick 7 already or still waits for it.  The
+    mission is the clean one (without that, tick 7 waited partition_timeout_s, 30 s, and was
+    planned without the lost update)."""
+    from fleet_sim.node import RESEND_S
+    p = MissionParams(config="C", n_vehicles=3, duration_s=15.0, seed=5)
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    lost = set()
+    drop = {(1, 0, 6), (0, 1, 6)} if both else {(1, 0, 6)}        # (reader, sender, tick)
+
+    def during(fleet):
+        hub = fleet.coop_hub
+        if getattr(hub, "lossy", False):
+            return
+        hub.lossy = True
+        for reader in {r for r, _, _ in drop}:
+            take = hub._take[reader]
+
+            def lose(got, reader=reader, take=take):
+                key = (reader, got[0], got[1])
+                if key in drop and key not in lost:
+                    lost.add(key)
+                    return
+                take(got)
+            hub._take[reader] = lose
+
+    lossy = run_inprocess(p, out_dir=str(tmp_path / "lossy"), domain_id=ros_domain, during=during)
+    assert lost == drop
+    assert lossy["ticks"] == clean["ticks"] == 15 and not lossy["interrupted"] and not lossy["lost_vehicles"]
+    assert (tmp_path / "lossy" / "trajectories.csv").read_text() == \
+        (tmp_path / "clean" / "trajectories.csv").read_text()
+    assert RESEND_S <= lossy["wall_s"] < clean["wall_s"] + 4 * RESEND_S + 5.0
+
+
+@pytest.mark.ros
 def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="D", n_vehicles=4, duration_s=30.0, seed=6, realloc_period_s=10.0)
     s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)

@@ -72,6 +72,7 @@ class UavAgent(FleetNode):
         self._links_since: float | None = None
         self._round_since = 0.0
         self._answer: tuple[int, bytes, bytes] | None = None     # the last tick answered, as sent
+        self._prev_update: bytes | None = None                  # the update of the tick before it
         n = self.p.n_vehicles
 
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
@@ -119,8 +120,11 @@ class UavAgent(FleetNode):
         tick, phase, live = got
         if self._answer is not None and phase == codec.RUNNING and tick == self._answer[0] == self.next_tick - 1:
             # the simulator asks again for a tick this agent answered (fleet_sim.node.RESEND_S): the
-            # answer, or what a peer needed, went missing
+            # answer, or what a peer needed for the tick (this agent's update of the tick before),
+            # went missing
             self.heard_tick(tick)
+            if self._prev_update is not None:
+                self.coop_pub.publish(self._prev_update)
             self.coop_pub.publish(self._answer[1])
             self.cmd_pub.publish(self._answer[2])
             return
@@ -139,6 +143,10 @@ class UavAgent(FleetNode):
                                     f"leaving")
             self.exit_code, self.done = 4, True
             return
+        if tick in self.status and self._answer is not None and self._answer[0] == tick - 1:
+            # asked again for a tick this agent still waits for: a peer may be waiting for the same
+            # tick for want of this agent's last update (lost to its reader, as above)
+            self.coop_pub.publish(self._answer[1])
         self.status[tick] = live
         self._try_solve()
 
@@ -291,7 +299,9 @@ class UavAgent(FleetNode):
         self.cmd_pub.publish(cmd)
         update = codec.encode_coop_update_cdr(self.i, k, sol.states[:, :2], *delta)
         self.coop_pub.publish(update)
-        self._answer = (k, update, cmd)          # sent again if the simulator asks again
+        # sent again if the simulator asks again (_on_status)
+        self._prev_update = self._answer[1] if self._answer is not None and self._answer[0] == k - 1 else None
+        self._answer = (k, update, cmd)
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         # full precision (what the peers received), so that a replay gets exactly their inputs;
