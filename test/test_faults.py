@@ -321,6 +321,39 @@ def test_a_cooperation_update_lost_to_a_reader_is_sent_again(ros_domain, tmp_pat
 
 
 @pytest.mark.ros
+def test_a_status_repeated_fast_gets_one_resend(ros_domain, monkeypatch):
+    """The simulator asks again at most once a second; twenty copies of an answered tick's status
+    within a few milliseconds (a stranger repeating it) get one re-send of the agent's messages,
+    and another comes only after RESEND_EVERY_S."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from uav_agent import node as agent_node
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    try:
+        a = agent_node.UavAgent(0, context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in {**MissionParams(n_vehicles=2).to_dict(), "vehicle_id": 0}.items()])
+        sent = []
+        for name in ("coop_pub", "cmd_pub"):
+            monkeypatch.setattr(a, name, type("Pub", (), {"publish": lambda self, m, name=name: sent.append(name)})())
+        a._answer, a._prev_update, a.next_tick = (7, b"update 7", b"command 7"), b"update 6", 8
+        status = codec.encode_status_cdr(7, codec.RUNNING, [0, 1])
+        clock = [100.0]
+        monkeypatch.setattr(agent_node, "time", type("T", (), {"monotonic": staticmethod(lambda: clock[0]),
+                                                               "process_time": time.process_time})())
+        for _ in range(20):
+            a._on_status(status)
+        assert sent == ["coop_pub", "coop_pub", "cmd_pub"]          # tick 6's update, tick 7's, the command
+        clock[0] += agent_node.RESEND_EVERY_S
+        a._on_status(status)
+        assert len(sent) == 6
+        a.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.ros
 def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path, run_inprocess):
     p = MissionParams(config="D", n_vehicles=4, duration_s=30.0, seed=6, realloc_period_s=10.0)
     s = run_inprocess(p, out_dir=str(tmp_path), domain_id=ros_domain)

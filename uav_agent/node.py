@@ -33,6 +33,11 @@ from uav_msgs_py.ros_params import declare_mission_params
 
 from .core import AgentCore, predict_from_path, predict_from_state
 
+# the fewest wall seconds between two of an agent's re-sends (_on_status): the simulator asks
+# again at most once a second (fleet_sim.node.RESEND_S), and a stranger repeating the status
+# faster gets no more out of the agent than that
+RESEND_EVERY_S = 0.25
+
 
 class UavAgent(FleetNode):
     def __init__(self, vehicle_id: int | None = None, shared_coop: bool = False, **kwargs):
@@ -73,6 +78,7 @@ class UavAgent(FleetNode):
         self._round_since = 0.0
         self._answer: tuple[int, bytes, bytes] | None = None     # the last tick answered, as sent
         self._prev_update: bytes | None = None                  # the update of the tick before it
+        self._resent_at = float("-inf")                         # when it last sent them again
         n = self.p.n_vehicles
 
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
@@ -123,10 +129,8 @@ class UavAgent(FleetNode):
             # answer, or what a peer needed for the tick (this agent's update of the tick before),
             # went missing
             self.heard_tick(tick)
-            if self._prev_update is not None:
-                self.coop_pub.publish(self._prev_update)
-            self.coop_pub.publish(self._answer[1])
-            self.cmd_pub.publish(self._answer[2])
+            prev = [] if self._prev_update is None else [(self.coop_pub, self._prev_update)]
+            self._send_again(prev + [(self.coop_pub, self._answer[1]), (self.cmd_pub, self._answer[2])])
             return
         if tick != self.next_tick:
             if tick > self.next_tick:
@@ -146,9 +150,19 @@ class UavAgent(FleetNode):
         if tick in self.status and self._answer is not None and self._answer[0] == tick - 1:
             # asked again for a tick this agent still waits for: a peer may be waiting for the same
             # tick for want of this agent's last update (lost to its reader, as above)
-            self.coop_pub.publish(self._answer[1])
+            self._send_again([(self.coop_pub, self._answer[1])])
         self.status[tick] = live
         self._try_solve()
+
+    def _send_again(self, sends: list) -> None:
+        """Publish ``sends`` ((publisher, payload) pairs) once more, unless the last re-send was
+        under RESEND_EVERY_S ago."""
+        now = time.monotonic()
+        if now - self._resent_at < RESEND_EVERY_S:
+            return
+        self._resent_at = now
+        for pub, payload in sends:
+            pub.publish(payload)
 
     def _on_exits(self, msg: Float64MultiArray) -> None:
         got = self.decode("exits", "exits", codec.decode_exits, msg, self.p.exits_count)
