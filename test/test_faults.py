@@ -337,7 +337,7 @@ def test_a_status_repeated_fast_gets_one_resend(ros_domain, monkeypatch):
         sent = []
         for name in ("coop_pub", "cmd_pub"):
             monkeypatch.setattr(a, name, type("Pub", (), {"publish": lambda self, m, name=name: sent.append(name)})())
-        a._answer, a._prev_update, a.next_tick = (7, b"update 7", b"command 7"), b"update 6", 8
+        a._sent, a.next_tick = {6: (b"update 6", b"command 6"), 7: (b"update 7", b"command 7")}, 8
         status = codec.encode_status_cdr(7, codec.RUNNING, [0, 1])
         clock = [100.0]
         monkeypatch.setattr(agent_node, "time", type("T", (), {"monotonic": staticmethod(lambda: clock[0]),

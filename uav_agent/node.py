@@ -76,9 +76,9 @@ class UavAgent(FleetNode):
         self._wait_since: float | None = None
         self._links_since: float | None = None
         self._round_since = 0.0
-        self._answer: tuple[int, bytes, bytes] | None = None     # the last tick answered, as sent
-        self._prev_update: bytes | None = None                  # the update of the tick before it
-        self._resent_at = float("-inf")                         # when it last sent them again
+        # tick -> (cooperation update, command) as sent, for the last two ticks answered
+        self._sent: dict[int, tuple[bytes, bytes]] = {}
+        self._resent_at = float("-inf")                         # when it last sent some again
         n = self.p.n_vehicles
 
         self.cmd_pub = self.create_publisher(AccelStamped, topics.cmd_accel(vid), qos.RELIABLE)
@@ -124,13 +124,12 @@ class UavAgent(FleetNode):
         if got is None:
             return
         tick, phase, live = got
-        if self._answer is not None and phase == codec.RUNNING and tick == self._answer[0] == self.next_tick - 1:
+        if phase == codec.RUNNING and tick == self.next_tick - 1 and tick in self._sent:
             # the simulator asks again for a tick this agent answered (fleet_sim.node.RESEND_S): the
             # answer, or what a peer needed for the tick (this agent's update of the tick before),
             # went missing
             self.heard_tick(tick)
-            prev = [] if self._prev_update is None else [(self.coop_pub, self._prev_update)]
-            self._send_again(prev + [(self.coop_pub, self._answer[1]), (self.cmd_pub, self._answer[2])])
+            self._send_again(tick)
             return
         if tick != self.next_tick:
             if tick > self.next_tick:
@@ -147,18 +146,24 @@ class UavAgent(FleetNode):
                                     f"leaving")
             self.exit_code, self.done = 4, True
             return
-        if tick in self.status and self._answer is not None and self._answer[0] == tick - 1:
+        if tick in self.status:
             # asked again for a tick this agent still waits for: a peer may be waiting for the same
             # tick for want of this agent's last update (lost to its reader, as above)
-            self._send_again([(self.coop_pub, self._answer[1])])
+            self._send_again(tick)
         self.status[tick] = live
         self._try_solve()
 
-    def _send_again(self, sends: list) -> None:
-        """Publish ``sends`` ((publisher, payload) pairs) once more, unless the last re-send was
-        under RESEND_EVERY_S ago."""
+    def _send_again(self, tick: int) -> None:
+        """For the simulator asking for ``tick`` again: this agent's update of the tick before
+        (what a peer needs to plan ``tick``) and, if it answered ``tick``, its update and command,
+        once more; nothing if the last re-send was under RESEND_EVERY_S ago."""
+        sends = []
+        if tick - 1 in self._sent:
+            sends.append((self.coop_pub, self._sent[tick - 1][0]))
+        if tick in self._sent:
+            sends += [(self.coop_pub, self._sent[tick][0]), (self.cmd_pub, self._sent[tick][1])]
         now = time.monotonic()
-        if now - self._resent_at < RESEND_EVERY_S:
+        if not sends or now - self._resent_at < RESEND_EVERY_S:
             return
         self._resent_at = now
         for pub, payload in sends:
@@ -314,8 +319,8 @@ class UavAgent(FleetNode):
         update = codec.encode_coop_update_cdr(self.i, k, sol.states[:, :2], *delta)
         self.coop_pub.publish(update)
         # sent again if the simulator asks again (_on_status)
-        self._prev_update = self._answer[1] if self._answer is not None and self._answer[0] == k - 1 else None
-        self._answer = (k, update, cmd)
+        self._sent = {t: sent for t, sent in self._sent.items() if t == k - 1}
+        self._sent[k] = (update, cmd)
         if self.path_pub.get_subscription_count():       # building a Path costs 0.16 ms: only for a reader
             self.path_pub.publish(codec.encode_path(k, sol.states, dt))
         # full precision (what the peers received), so that a replay gets exactly their inputs;
