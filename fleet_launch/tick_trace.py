@@ -30,13 +30,14 @@ from pathlib import Path
 
 ENV = "FLEET_TICK_TRACE"
 
-# (class name, method, point, what the mark's tick is: "tick" = the method's first argument,
-# "sim" = the simulator's current tick; the vehicle is the agent's, or the command's sender)
+# (class name, method, point, whose vehicle the mark carries): the simulator's marks carry its
+# current tick and the method's first argument, when it has one (the command's sender); an
+# agent's carry the method's first argument (the tick) and the named attribute (its vehicle)
 _POINTS = (
-    ("FleetSim", "_publish_tick", "send", "sim"),
-    ("FleetSim", "_on_cmd", "cmd", "sim"),
-    ("UavAgent", "_solve", "solve", "tick"),
-    ("AgentCore", "plan", "plan", "tick"),
+    ("FleetSim", "_publish_tick", "send", None),
+    ("FleetSim", "_on_cmd", "cmd", None),
+    ("UavAgent", "_solve", "solve", "i"),
+    ("AgentCore", "plan", "plan", "vehicle"),
 )
 
 
@@ -45,18 +46,16 @@ class _Recorder:
         self.marks: list[tuple[int, str, int, int]] = []
         self.undo: list[tuple[type, str, object]] = []
 
-    def wrap(self, cls: type, method: str, point: str, carries: str) -> None:
+    def wrap(self, cls: type, method: str, point: str, vehicle: str | None) -> None:
         if any(c is cls and m == method for c, m, _ in self.undo):
             return
         original = cls.__dict__[method]
         marks = self.marks
 
         def tick_and_vehicle(obj, args):
-            if carries == "sim":
+            if vehicle is None:
                 return obj.world.tick, args[0] if args and isinstance(args[0], int) else -1
-            if cls.__name__ == "AgentCore":
-                return args[0], obj.vehicle
-            return args[0], obj.i
+            return args[0], getattr(obj, vehicle)
 
         def traced(obj, *args, **kwargs):
             k, v = tick_and_vehicle(obj, args)
@@ -70,9 +69,9 @@ class _Recorder:
         self.undo.append((cls, method, original))
 
     def wrap_class(self, cls: type) -> None:
-        for name, method, point, carries in _POINTS:
+        for name, method, point, vehicle in _POINTS:
             if cls.__name__ == name and method in cls.__dict__:
-                self.wrap(cls, method, point, carries)
+                self.wrap(cls, method, point, vehicle)
         if cls.__name__ == "UavAgent":
             # the planner's class, from the agent's own module (run as __main__ or imported)
             import uav_agent.core as core
