@@ -146,3 +146,62 @@ def test_the_compiled_sqp_flies_the_mission_of_the_virtual_machine(ros_domain, t
         used = {json.loads((tmp_path / code / f"agent_{i}.json").read_text())["sqp_code"] for i in range(4)}
         assert used == {"c" if code == "auto" else "vm"}
     assert (tmp_path / "auto" / "trajectories.csv").read_text() == (tmp_path / "off" / "trajectories.csv").read_text()
+
+
+def test_coop_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_domain):
+    """FleetNode.coop_readers from the ROS graph: uav_agent_0 and _1 share one process and its
+    one reader (uav_agent.group), uav_agent_2 reads with its own subscription, uav_agent_3 writes
+    but shares its process with a viewer's reader only, uav_agent_4 is not there."""
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+
+    from uav_msgs_py import qos, topics
+    from uav_msgs_py.fleet_node import FleetNode
+
+    contexts, nodes = [], []
+
+    def process(*names, reader_of=None):
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=ros_domain)
+        contexts.append(ctx)
+        made = {name: Node(name, context=ctx) for name in names}
+        for node in made.values():
+            if node.get_name() != "viewer":
+                node.create_publisher(Float64MultiArray, topics.COOP, qos.fleet_reliable(5))
+        if reader_of is not None:
+            made[reader_of].create_subscription(Float64MultiArray, topics.COOP, lambda m: None,
+                                                qos.fleet_reliable(5))
+        nodes.extend(made.values())
+        return made
+
+    try:
+        process("uav_agent_0", "uav_agent_1", reader_of="uav_agent_0")
+        process("uav_agent_2", reader_of="uav_agent_2")
+        process("uav_agent_3", "viewer", reader_of="viewer")
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=ros_domain)
+        contexts.append(ctx)
+        probe = FleetNode("probe", context=ctx)
+        nodes.append(probe)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(probe)
+        names = {f"uav_agent_{i}" for i in range(5)}
+        deadline = time.monotonic() + 20.0
+        got = probe.coop_readers(names)
+        while got[0] != {"uav_agent_0", "uav_agent_1", "uav_agent_2"} and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            got = probe.coop_readers(names)
+        assert got == ({"uav_agent_0", "uav_agent_1", "uav_agent_2"}, 2)
+        # and a little later still: the viewer's reader never counts for uav_agent_3
+        executor.spin_once(timeout_sec=0.5)
+        assert probe.coop_readers(names) == got
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        for ctx in contexts:
+            ctx.try_shutdown()

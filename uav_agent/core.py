@@ -1,6 +1,7 @@
 """One agent's decision-making without ROS: its map copy, peers' predictions, MPC, eq. 10 row."""
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -43,9 +44,22 @@ def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np
 
 
 def predict_from_state(state: np.ndarray, p: MissionParams) -> np.ndarray:
-    """Positions (hp, 2) of a vehicle holding zero input (used before any path exists)."""
-    px, py, _, _, _ = rollout(np.asarray(state, float), np.zeros((p.hc_steps, 2)), p.hp_steps, p.dt_s)
-    return np.column_stack([px, py])
+    """Positions (hp, 2) of a vehicle holding zero input (used before any path exists), read-only.
+
+    At tick 0 every agent predicts every peer this way from the same initial states, so the
+    agents of one process (uav_agent.group, the in-process fleet) share one computation of
+    each: at n = 64 in one process, 4032 rollouts were 64 (the same bits: the same function
+    of the same numbers)."""
+    state = np.asarray(state, float)
+    return _zero_input_path(state.tobytes(), state.shape, p.hc_steps, p.hp_steps, p.dt_s)
+
+
+@functools.lru_cache(maxsize=1024)
+def _zero_input_path(state: bytes, shape: tuple, hc: int, hp: int, dt: float) -> np.ndarray:
+    px, py, _, _, _ = rollout(np.frombuffer(state).reshape(shape), np.zeros((hc, 2)), hp, dt)
+    out = np.column_stack([px, py])
+    out.setflags(write=False)          # shared by every caller: nobody may change it
+    return out
 
 
 # the fleet's last coverage plan and what it was made from: agents that share a process (the

@@ -75,6 +75,7 @@ class UavAgent(FleetNode):
         self.row_sent: set[int] = set()                         # rounds whose row was sent
         self._wait_since: float | None = None
         self._links_since: float | None = None
+        self._linked = False                                    # tick 0's links checked (_round_prepare)
         self._round_since = 0.0
         # tick -> (cooperation update, command) as sent, for the last two ticks answered
         self._sent: dict[int, tuple[bytes, bytes]] = {}
@@ -261,12 +262,16 @@ class UavAgent(FleetNode):
         After tick 0, an allocator reported gone, or silent for ``partition_timeout_s``, is not
         waited for: the agent keeps the assignment it has.
         """
-        if k == 0 and not self._links_ready([j for j in self.status[0] if j != self.i]):
-            if self._links_since is None:
-                self._links_since = time.monotonic()
-            if time.monotonic() - self._links_since < self.p.peer_timeout_s:
-                return False
-            self.warn("links", "tick 0: not every peer is matched yet; starting anyway")
+        if k == 0 and not self._linked:
+            # checked until it holds, then never again: each check reads the ROS graph, and a
+            # tick 0 waiting for its assignment comes back here at every message and timer
+            if not self._links_ready([j for j in self.status[0] if j != self.i]):
+                if self._links_since is None:
+                    self._links_since = time.monotonic()
+                if time.monotonic() - self._links_since < self.p.peer_timeout_s:
+                    return False
+                self.warn("links", "tick 0: not every peer is matched yet; starting anyway")
+            self._linked = True
         if self.p.is_round(k) and k not in self.row_sent:
             if k == 0:
                 live = self.status[0]

@@ -185,24 +185,29 @@ class FleetNode(Node):
         An agent reads ``/fleet/coop_update`` with its own subscription, or, in a process that
         runs several agents (``uav_agent.group``), through the one subscription that process
         shares among them: an agent counts as a reader when some reader of the topic lives in
-        its DDS participant (the first 12 bytes of an endpoint's GID), the participant that
-        writes its commands."""
+        its DDS participant (the first 12 bytes of an endpoint's GID), which its own writer of
+        the topic names (every agent writes it).  Two graph queries whatever the fleet's size:
+        asking for each agent's participant by its command topic instead took one query per
+        agent, each building rclpy objects for every endpoint, and at n = 64 the agents' checks
+        before tick 0 cost a second of CPU."""
         readers = self.get_subscriptions_info_by_topic(topics.COOP)
-        agents = [e for e in readers if _AGENT_NAME.fullmatch(e.node_name)]
-        by_prefix = {bytes(e.endpoint_gid)[:12]: e for e in agents}
+        own = {e.node_name: bytes(e.endpoint_gid) for e in readers}
+        by_prefix = {bytes(e.endpoint_gid)[:12]: bytes(e.endpoint_gid) for e in readers
+                     if _AGENT_NAME.fullmatch(e.node_name)}
+        writers = None
         covered, used = set(), set()
         for name in names:
-            own = [e for e in readers if e.node_name == name]
-            if own:
+            if name in own:
                 covered.add(name)
-                used.add(bytes(own[0].endpoint_gid))
+                used.add(own[name])
                 continue
-            index = int(name.rsplit("_", 1)[1])
-            for w in self.get_publishers_info_by_topic(topics.cmd_accel(index)):
-                hub = by_prefix.get(bytes(w.endpoint_gid)[:12]) if w.node_name == name else None
-                if hub is not None:
-                    covered.add(name)
-                    used.add(bytes(hub.endpoint_gid))
+            if writers is None:
+                writers = {e.node_name: bytes(e.endpoint_gid)[:12]
+                           for e in self.get_publishers_info_by_topic(topics.COOP)}
+            hub = by_prefix.get(writers.get(name))
+            if hub is not None:
+                covered.add(name)
+                used.add(hub)
         return covered, len(used)
 
     def writers_among(self, topic: str, names: set[str]) -> set[str]:
