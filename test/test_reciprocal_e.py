@@ -4,7 +4,7 @@ import pytest
 
 from fleet_core.dynamics import step
 from fleet_core.params import MissionParams
-from uav_agent.core import AgentCore, predict_from_path, predict_from_state
+from uav_agent.core import AgentCore, predict_from_path, predict_from_state, predict_peers
 from uav_agent.costs import (
     Problem,
     Weights,
@@ -151,3 +151,42 @@ def test_a_peer_path_is_read_at_its_ticks_then_continued_straight():
     np.testing.assert_array_equal(predict_from_path(10, xy, 7, 4), [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [1.0, 0.5]])
     # a path of one point: it stands still
     np.testing.assert_array_equal(predict_from_path(3, xy[:1], 3, 2), [[0.0, 0.0], [0.0, 0.0]])
+
+
+@pytest.mark.unit
+def test_the_peers_paths_read_together_give_the_bits_of_each_read_alone():
+    rng = np.random.default_rng(5)
+    hp = 21
+    same = [(56, rng.uniform(0.0, 300.0, (22, 2))) for _ in range(63)]
+    # the usual tick (every path of tick - 1), at ticks on, inside and past the paths' ends
+    for tick in (57, 60, 76, 80, 56, 55):
+        together = predict_peers(same, tick, hp)
+        assert together.shape == (63, hp, 2)
+        np.testing.assert_array_equal(together, [predict_from_path(s, xy, tick, hp) for s, xy in same])
+    # stamps or lengths that differ, paths of one point, no peer at all
+    mixed = same[:3] + [(50, rng.uniform(0.0, 300.0, (22, 2))), (56, rng.uniform(0.0, 300.0, (9, 2)))]
+    np.testing.assert_array_equal(predict_peers(mixed, 57, hp), [predict_from_path(s, xy, 57, hp) for s, xy in mixed])
+    points = [(56, rng.uniform(0.0, 300.0, (1, 2))) for _ in range(3)]
+    np.testing.assert_array_equal(predict_peers(points, 57, 4), [predict_from_path(s, xy, 57, 4) for s, xy in points])
+    assert predict_peers([], 57, hp).shape == (0, hp, 2)
+
+
+@pytest.mark.unit
+def test_peers_deltas_merged_at_once_give_the_map_of_merging_them_one_by_one():
+    p = MissionParams()
+    rng = np.random.default_rng(6)
+    source = AgentCore(p, 0)
+    deltas = []
+    for _ in range(12):                 # overlapping footprints, some cells in several deltas
+        idx, levels = source.observe(np.array([*rng.uniform(20.0, 30.0, 2), 0.7, 0.0, 0.0]))
+        deltas.append((idx.copy(), levels.copy()))
+    one_by_one, at_once = AgentCore(p, 1), AgentCore(p, 2)
+    for core in (one_by_one, at_once):
+        core.observe(np.array([25.0, 25.0, 0.7, 0.0, 0.0]))       # a map of its own first
+    for d in deltas:
+        one_by_one.merge(*d)
+    at_once.merge_all(deltas)
+    np.testing.assert_array_equal(at_once.grid.G, one_by_one.grid.G)
+    assert (at_once.grid.G > 0).sum() > 30
+    at_once.merge_all([])
+    np.testing.assert_array_equal(at_once.grid.G, one_by_one.grid.G)

@@ -31,7 +31,7 @@ from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
-from .core import AgentCore, predict_from_path, predict_from_state
+from .core import AgentCore, predict_from_path, predict_from_state, predict_peers
 
 # the fewest wall seconds between two of an agent's re-sends (_on_status): the simulator asks
 # again at most once a second (fleet_sim.node.RESEND_S), and a stranger repeating the status
@@ -298,20 +298,23 @@ class UavAgent(FleetNode):
             self.warn("late", f"tick {k}: planning without fresh data from {['uav_%d' % j for j in late]}")
         state = self.own.pop(k)
         live = self.status.pop(k)
-        for j in [j for j in live if j != self.i]:
+        peers = [j for j in live if j != self.i]
+        fresh = []
+        for j in peers:
             got = self.updates.get(j, {}).pop(k - 1, None)
             if got is not None:
                 self.last_path[j] = (k - 1, got[0])
-                self.core.merge(got[1], got[2])
+                fresh.append((got[1], got[2]))
+        self.core.merge_all(fresh)
         delta = self.core.observe(state)
-        others = []
-        for j in [j for j in live if j != self.i]:
-            if j in self.last_path:
-                stamp, xy = self.last_path[j]
-                others.append(predict_from_path(stamp, xy, k, self.p.hp_steps))
-            elif j in self.peer_states:
-                others.append(predict_from_state(self.peer_states[j], self.p))
-        others_arr = np.array(others).reshape(-1, self.p.hp_steps, 2)
+        hp = self.p.hp_steps
+        known = [j for j in peers if j in self.last_path or j in self.peer_states]
+        if all(j in self.last_path for j in known):
+            others_arr = predict_peers([self.last_path[j] for j in known], k, hp)
+        else:                             # tick 0, or a peer not heard from yet: its initial state
+            others_arr = np.array([predict_from_path(*self.last_path[j], k, hp) if j in self.last_path
+                                   else predict_from_state(self.peer_states[j], self.p) for j in known]
+                                  ).reshape(-1, hp, 2)
         if self.p.tracks_plan:
             self._keep_plan(k, state, live)
         target, shared, loiter = self._target(k, state, live)
