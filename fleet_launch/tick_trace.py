@@ -182,7 +182,7 @@ def read(trace_dir: str | Path) -> list[tuple[int, str, int, int]]:
 # the links of a tick's chain, in the order analyse reports them
 LINKS = (
     ("tick", "tick k sent to tick k + 1 sent"),
-    ("sending", "the simulator sending a tick (odometry, status, clock)"),
+    ("sending", "the simulator sending a tick (status, clock, odometry)"),
     ("to_first_solve", "tick sent to the first agent's solve starting"),
     ("agents", "first solve starting to the last plan done (the agents, one after another in each process)"),
     ("plan", "one plan (AgentCore.plan)"),

@@ -157,24 +157,28 @@ class FleetSim(FleetNode):
                                               codec.tick_to_stamp(self.world.tick, self.p.dt_s)))
 
     def _publish_tick(self) -> None:
-        w, dt = self.world, self.p.dt_s
-        stamp = codec.tick_to_stamp(w.tick, dt)
-        self.clock_pub.publish(ClockMsg(clock=stamp))
-        self._send_state()
+        self._send_state(clock=True)
         now = time.monotonic()
         if self._tick_wall is not None:
             self._tick_s.append(now - self._tick_wall)
         self._tick_wall = self._sent_at = now
-        self.heard_tick(w.tick)            # its own tick: the diagnostics' longest wait between ticks
+        self.heard_tick(self.world.tick)   # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
 
-    def _send_state(self) -> None:
-        """The current tick's odometry of every live vehicle and the status."""
+    def _send_state(self, clock: bool = False) -> None:
+        """The current tick's status and odometry of every live vehicle (``clock``: and /clock).
+
+        The status goes first: an agent plans once it has the status and its own odometry, so
+        with the status last every agent waited for all n odometries; first, the first agent can
+        start after two messages.  /clock, which no fleet node reads, still comes before the
+        stamped odometry, as ROS tools expect of a clock."""
         w, dt = self.world, self.p.dt_s
-        for i in w.live_ids():
-            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
         phase = codec.ENDED if w.finished else codec.RUNNING
         self.status_pub.publish(codec.encode_status_cdr(w.tick, phase, w.live_ids()))
+        if clock:
+            self.clock_pub.publish(codec.encode_clock_cdr(w.tick, dt))
+        for i in w.live_ids():
+            self.odom_pubs[i].publish(codec.encode_odom_cdr(i, w.tick, w.states[i], dt))
 
     def _resend_tick(self, silent: list[int]) -> None:
         """The current tick's odometry and status once more (RESEND_S): what the agents that are

@@ -46,6 +46,18 @@ def test_cdr_writers_give_the_messages_of_the_encoders(case):
             assert np.array_equal(a, b)
 
 
+@pytest.mark.parametrize("tick, dt", [(0, 1.0), (57, 1.0), (123456, 0.1), (3, 0.25)])
+def test_the_clock_bytes_are_the_clock_message_of_the_tick(tick, dt):
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    msg = Clock(clock=codec.tick_to_stamp(tick, dt))
+    ours = codec.encode_clock_cdr(tick, dt)
+    assert ours == serialize_message(msg)          # no padding: a header and two 32-bit fields
+    assert deserialize_message(ours, Clock) == msg
+    assert codec.stamp_to_tick(deserialize_message(ours, Clock).clock, dt) == tick
+
+
 def test_big_endian_writers_give_the_messages_rclpy_reads():
     """The cdr writers in big-endian order (what another platform's participant sends) write the
     message rclpy reads from them, and it decodes as the little-endian bytes do."""

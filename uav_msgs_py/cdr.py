@@ -215,6 +215,13 @@ def odometry_twist(values: np.ndarray) -> np.ndarray:
     return values[_TWIST_AT:_TWIST_AT + 6]
 
 
+def write_clock(sec: int, nanosec: int, order: str = "<") -> bytes:
+    """A rosgraph_msgs/Clock: its one builtin_interfaces/Time."""
+    w = _Writer(order)
+    w.stamp(sec, nanosec)
+    return w.bytes()
+
+
 def read_accel_stamped(buf: bytes) -> tuple[int, int, str, np.ndarray] | None:
     """(sec, nanosec, frame_id, accel (linear xyz, angular xyz)) of an AccelStamped, or None
     for another representation."""

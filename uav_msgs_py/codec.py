@@ -93,6 +93,11 @@ def tick_to_stamp(tick: int, dt: float) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
+def encode_clock_cdr(tick: int, dt: float) -> bytes:
+    """``/clock`` at tick ``tick`` (a rosgraph_msgs/Clock) as its serialized bytes."""
+    return cdr.write_clock(*_stamp_of(tick, dt))
+
+
 def stamp_to_tick(stamp: Time, dt: float) -> int:
     return _tick_of(stamp.sec, stamp.nanosec, dt)
 
