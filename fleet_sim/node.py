@@ -42,7 +42,8 @@ from .world import FleetWorld
 
 MAP_EVERY_TICKS = 10
 # once the graph shows the whole fleet: how long a fleet spread over participants gets for the
-# endpoints to be matched (FleetSim._fleet_in_this_participant: none for one participant)
+# endpoints to be matched, unless the tick's writers say they are (FleetSim._tick_writers_matched;
+# FleetSim._fleet_in_this_participant: one participant matches at once)
 SETTLE_S = 0.3
 # a tick whose commands are not all in after this long (wall s) has its odometry and status sent
 # again, and the agents that answered it answer again (uav_agent.node): a reliable KEEP_LAST
@@ -140,6 +141,16 @@ class FleetSim(FleetNode):
         need(topics.STATUS, agents | alloc | extra)
         need(topics.CLOCK, extra)
         return sorted(missing)
+
+    def _tick_writers_matched(self) -> bool:
+        """Whether each writer of tick 0 (the status, /clock, every live vehicle's odometry) is
+        matched with every reader the ROS graph shows on its topic.  The graph can show a remote
+        reader before the writer has matched it (SETTLE_S); a writer that has matched its reader
+        delivers to it reliably from its first sample on, so once every one is matched tick 0 can
+        go at once (0.3 s of a quick start spent settling).  A reader that never matches (a viewer
+        with incompatible QoS) leaves it to SETTLE_S."""
+        writers = [self.status_pub, self.clock_pub, *(self.odom_pubs[i] for i in self.world.live_ids())]
+        return all(w.get_subscription_count() >= self.count_subscribers(w.topic_name) for w in writers)
 
     def _fleet_in_this_participant(self) -> bool:
         """Whether every reader of the status shares this node's DDS participant (the in-process
@@ -277,7 +288,8 @@ class FleetSim(FleetNode):
                 return
             if self._ready_since is None:
                 self._ready_since = now
-            if now - self._ready_since >= SETTLE_S or self._fleet_in_this_participant():
+            if now - self._ready_since >= SETTLE_S or self._fleet_in_this_participant() or \
+                    self._tick_writers_matched():
                 self.phase = "running"
                 self._t_run = now
                 self.get_logger().info("fleet ready: tick 0")

@@ -205,3 +205,61 @@ def test_coop_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_do
             node.destroy_node()
         for ctx in contexts:
             ctx.try_shutdown()
+
+
+def test_the_simulator_s_tick_writers_count_as_matched_only_with_every_reader_shown(ros_domain):
+    """FleetSim._tick_writers_matched: a reader of the status in another participant counts once
+    the writer has matched it; a viewer whose QoS cannot match (transient local against the
+    status's volatile writer) keeps it false, as long as it is on the graph."""
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Int32MultiArray
+
+    from fleet_launch.inprocess import _overrides
+    from fleet_sim.node import FleetSim
+    from uav_msgs_py import qos, topics
+
+    contexts = []
+
+    def context():
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=ros_domain)
+        contexts.append(ctx)
+        return ctx
+
+    sim_ctx, other = context(), context()
+    sim = FleetSim(context=sim_ctx, parameter_overrides=_overrides(MissionParams(n_vehicles=2, n_exits=2), {}))
+    executor = SingleThreadedExecutor(context=sim_ctx)
+    executor.add_node(sim)
+    nodes = [sim]
+
+    def settle_until(cond, limit=10.0):
+        deadline = time.monotonic() + limit
+        while not cond() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        return cond()
+    try:
+        assert sim._tick_writers_matched()            # nobody reads: nothing to wait for
+        reader = Node("reader", context=other)
+        nodes.append(reader)
+        reader.create_subscription(Int32MultiArray, topics.STATUS, lambda m: None, qos.RELIABLE)
+        assert settle_until(lambda: sim.count_subscribers(topics.STATUS) == 1)
+        assert settle_until(sim._tick_writers_matched)
+        viewer = Node("viewer", context=other)
+        nodes.append(viewer)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        viewer.create_subscription(Int32MultiArray, topics.STATUS, lambda m: None, latched)
+        assert settle_until(lambda: sim.count_subscribers(topics.STATUS) == 2)
+        assert not settle_until(sim._tick_writers_matched, limit=1.0)
+        assert sim.status_pub.get_subscription_count() == 1
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        for ctx in contexts:
+            ctx.try_shutdown()
