@@ -190,3 +190,26 @@ def test_peers_deltas_merged_at_once_give_the_map_of_merging_them_one_by_one():
     assert (at_once.grid.G > 0).sum() > 30
     at_once.merge_all([])
     np.testing.assert_array_equal(at_once.grid.G, one_by_one.grid.G)
+
+
+@pytest.mark.unit
+def test_a_peer_without_a_path_is_predicted_on_its_arc_and_shared_read_only():
+    p = MissionParams()
+    # straight at 1 m/s along +x from (10, 20): x = 10 + t for t = 1 .. Hp
+    straight = predict_from_state(np.array([10.0, 20.0, 1.0, 0.0, 0.0]), p)
+    np.testing.assert_allclose(straight, np.column_stack([10.0 + np.arange(1, p.hp_steps + 1),
+                                                          np.full(p.hp_steps, 20.0)]), atol=1e-9)
+    # turning left at 0.1 rad/s and 0.7 m/s: on the 7 m circle about (10, 27), 0.1 rad a step
+    state = np.array([10.0, 20.0, 0.7, 0.0, 0.1])
+    arc = predict_from_state(state, p)
+    np.testing.assert_allclose(np.hypot(arc[:, 0] - 10.0, arc[:, 1] - 27.0), 7.0, atol=1e-9)
+    angle = np.arctan2(arc[:, 1] - 27.0, arc[:, 0] - 10.0) + np.pi / 2
+    np.testing.assert_allclose(angle, 0.1 * np.arange(1, p.hp_steps + 1), atol=1e-9)
+    # every agent of a process gets the same numbers, which none of them may change
+    again = predict_from_state(state.copy(), p)
+    np.testing.assert_array_equal(again, arc)
+    with pytest.raises(ValueError):
+        again[0, 0] = 0.0
+    state[0] = 50.0                    # the caller's array is not the key of what it got
+    np.testing.assert_array_equal(predict_from_state(np.array([10.0, 20.0, 0.7, 0.0, 0.1]), p), arc)
+    assert predict_from_state(state, p)[0, 0] == pytest.approx(arc[0, 0] + 40.0)
