@@ -4,7 +4,12 @@ import pytest
 
 from fleet_core.dynamics import step
 from fleet_core.params import MissionParams
-from uav_agent.core import AgentCore, predict_from_path, predict_from_state, predict_peers
+from uav_agent.core import (
+    AgentCore,
+    predict_from_path,
+    predict_from_state,
+    predict_peers,
+)
 from uav_agent.costs import (
     Problem,
     Weights,
