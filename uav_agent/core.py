@@ -27,19 +27,28 @@ def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np
     extrapolated at the last step's velocity (the MPC's inputs are 0 after Hc, so a
     predicted path ends on a steady arc and a straight continuation is a fair guess).
     """
+    start = tick + 1 - stamp_tick
+    if start >= 0:
+        return _read_paths(xy[None], start, hp)[0]
+    # ticks before the path's stamp hold its first point
     last = xy.shape[0] - 1
     vel = xy[last] - xy[last - 1] if last >= 1 else np.zeros(2)
-    start = tick + 1 - stamp_tick
-    if start < 0:
-        idx = np.arange(start, start + hp)
-        over = np.maximum(idx - last, 0)
-        return xy[np.clip(idx, 0, last)] + over[:, None] * vel[None, :]
-    # the usual case, as slices: the path's own points, then its straight continuation
-    out = np.empty((hp, 2))
+    idx = np.arange(start, start + hp)
+    over = np.maximum(idx - last, 0)
+    return xy[np.clip(idx, 0, last)] + over[:, None] * vel[None, :]
+
+
+def _read_paths(xy: np.ndarray, start: int, hp: int) -> np.ndarray:
+    """:func:`predict_from_path` of paths (J, L, 2) of one stamp, ``start`` = tick + 1 - stamp
+    >= 0, as slices: each path's own points, then its straight continuation."""
+    last = xy.shape[1] - 1
+    vel = xy[:, last] - xy[:, last - 1] if last >= 1 else np.zeros((xy.shape[0], 2))
+    out = np.empty((xy.shape[0], hp, 2))
     inside = max(min(hp, last + 1 - start), 0)
-    out[:inside] = xy[start:start + inside]
+    out[:, :inside] = xy[:, start:start + inside]
     if inside < hp:
-        out[inside:] = xy[last] + np.arange(start + inside - last, start + hp - last)[:, None] * vel[None, :]
+        steps = np.arange(start + inside - last, start + hp - last)
+        out[:, inside:] = xy[:, last][:, None, :] + steps[None, :, None] * vel[:, None, :]
     return out
 
 
@@ -47,25 +56,15 @@ def predict_peers(paths: list[tuple[int, np.ndarray]], tick: int, hp: int) -> np
     """(J, hp, 2): :func:`predict_from_path` of each ``(stamp_tick, xy)`` of ``paths``, in order.
 
     On a usual tick every peer's path is its update of tick - 1, all of one length: then the J
-    paths are read together, by the array operations of predict_from_path on the same numbers
-    (the same bits; at n = 64, 31 us an agent a tick instead of 260); otherwise one by one."""
+    paths are read together (:func:`_read_paths`, the same operations on the same numbers: the
+    same bits; at n = 64, 31 us an agent a tick instead of 260); otherwise one by one."""
     if not paths:
         return np.empty((0, hp, 2))
     stamp, first = paths[0]
-    size = first.shape[0]
     start = tick + 1 - stamp
-    if start < 0 or any(s != stamp or xy.shape[0] != size for s, xy in paths):
+    if start < 0 or any(s != stamp or xy.shape[0] != first.shape[0] for s, xy in paths):
         return np.array([predict_from_path(s, xy, tick, hp) for s, xy in paths]).reshape(-1, hp, 2)
-    xy = np.stack([path for _, path in paths])
-    last = size - 1
-    vel = xy[:, last] - xy[:, last - 1] if last >= 1 else np.zeros((len(paths), 2))
-    out = np.empty((len(paths), hp, 2))
-    inside = max(min(hp, last + 1 - start), 0)
-    out[:, :inside] = xy[:, start:start + inside]
-    if inside < hp:
-        steps = np.arange(start + inside - last, start + hp - last)
-        out[:, inside:] = xy[:, last][:, None, :] + steps[None, :, None] * vel[:, None, :]
-    return out
+    return _read_paths(np.stack([path for _, path in paths]), start, hp)
 
 
 def predict_from_state(state: np.ndarray, p: MissionParams) -> np.ndarray:
