@@ -42,8 +42,7 @@ from .world import FleetWorld
 
 MAP_EVERY_TICKS = 10
 # once the graph shows the whole fleet: how long a fleet spread over participants gets for the
-# endpoints to be matched, unless the tick's writers say they are (FleetSim._tick_writers_matched;
-# FleetSim._fleet_in_this_participant: one participant matches at once)
+# endpoints to be matched, unless the tick's writers say they are (FleetSim._tick_writers_matched)
 SETTLE_S = 0.3
 # a tick whose commands are not all in after this long (wall s) has its odometry and status sent
 # again, and the agents that answered it answer again (uav_agent.node): a reliable KEEP_LAST
@@ -147,21 +146,12 @@ class FleetSim(FleetNode):
         matched with every reader the ROS graph shows on its topic.  The graph can show a remote
         reader before the writer has matched it (SETTLE_S); a writer that has matched its reader
         delivers to it reliably from its first sample on, so once every one is matched tick 0 can
-        go at once (0.3 s of a quick start spent settling).  A reader that never matches (a viewer
-        with incompatible QoS) leaves it to SETTLE_S."""
+        go at once (0.3 s of a quick start spent settling).  Endpoints of one participant (the
+        in-process fleet: one process, one context) are matched as they are created, so such a
+        fleet starts at once (0.3 s of a 3 s Table 3 mission).  A reader that never matches (a
+        viewer with incompatible QoS) leaves it to SETTLE_S."""
         writers = [self.status_pub, self.clock_pub, *(self.odom_pubs[i] for i in self.world.live_ids())]
         return all(w.get_subscription_count() >= self.count_subscribers(w.topic_name) for w in writers)
-
-    def _fleet_in_this_participant(self) -> bool:
-        """Whether every reader of the status shares this node's DDS participant (the in-process
-        fleet: one process, one context).  The start-up checks read the ROS graph, which can show
-        a remote reader before its endpoints are matched, hence SETTLE_S; endpoints of one
-        participant are matched as they are created, so such a fleet starts at once (0.3 s of a
-        3 s Table 3 mission)."""
-        mine = {bytes(e.endpoint_gid)[:12] for e in self.get_publishers_info_by_topic(topics.STATUS)
-                if e.node_name == topics.SIM_NODE}
-        readers = self.get_subscriptions_info_by_topic(topics.STATUS)
-        return len(mine) == 1 and all(bytes(e.endpoint_gid)[:12] in mine for e in readers)
 
     def _publish_map(self) -> None:
         self.map_pub.publish(codec.encode_map(self.world.grid.G, self.p.d_grid,
@@ -288,8 +278,7 @@ class FleetSim(FleetNode):
                 return
             if self._ready_since is None:
                 self._ready_since = now
-            if now - self._ready_since >= SETTLE_S or self._fleet_in_this_participant() or \
-                    self._tick_writers_matched():
+            if now - self._ready_since >= SETTLE_S or self._tick_writers_matched():
                 self.phase = "running"
                 self._t_run = now
                 self.get_logger().info("fleet ready: tick 0")
