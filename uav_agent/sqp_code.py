@@ -14,12 +14,21 @@ problem itself (:meth:`Library.problem`): with both derivatives given and ``no_n
 derives nothing from the problem, so the problem can be compiled code too (a solve 30 us
 cheaper, 846 against 877 us in turn on the quick start's 1200 problems, the same answers).
 
+Each function is generated after CasADi's common-subexpression elimination (``cse``), which
+computes once what the graph computes several times over (the Hessian's 32 700 instructions
+become 30 200, the Jacobian's 22 100 become 21 400).  The values are those of the operations it
+keeps, so the bits stay the VM's; but straight-line code this long runs at the pace its
+instructions are fetched, so 7 % less code made the Hessian's calls 19 % cheaper within a mission
+(133 -> 106 us a solve, a solve's median 892 -> 852 us: three interleaved rounds each on the
+quick start's 1200 problems, pinned, in turn with the numpy path; calibration 13.5 ms).  The VM
+keeps the graph as it is built: the numpy reference path is not changed by this module.
+
 A library is named by a hash of the graph it is generated from (:func:`fingerprint`), the CasADi
-version, the compiler and its flags, and kept under :func:`cache_dir`.  Compiling takes about 12 s
-(``-O1``; ``-O2`` took 26 s for no more speed, ``-O0`` 4 s for 1.5x), so a planner never waits for
-it: a missing library is built in
-the background by a detached, niced compiler (one per library, under a lock file) and used by
-the planners built after it is in place; until then the VM evaluates, with the same results.
+version, the compiler and its flags and the generator's options, and kept under :func:`cache_dir`.
+Compiling takes about 10-12 s (``-O1``; ``-O2`` took 26 s for no more speed, ``-O0`` 4 s for
+1.5x), so a planner never waits for it: a missing library is built in the background by a
+detached, niced compiler (one per library, under a lock file) and used by the planners built
+after it is in place; until then the VM evaluates, with the same results.
 
 ``$FLEET_SQP_CODEGEN`` (fleet_cli.ros_env.sqp_codegen_choice) turns this off (``off``: the VM
 only); without a C compiler (``$CC``, else ``cc``) it is off by itself.
@@ -48,6 +57,8 @@ PROBLEM = "nlp_fg"
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
 # aarch64), so that every operation rounds as on the VM
 FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
+# what each function is rebuilt with before its C is generated (_eliminated)
+GENERATE_OPTIONS = (("cse", True),)
 # a lock older than this belongs to a compiler that died: the next planner starts another
 STALE_LOCK_S = 600.0
 COMPILE_TIMEOUT_S = 600.0
@@ -76,6 +87,13 @@ def fingerprint(nlp: dict, hess_lag: ca.Function) -> str:
     return hashlib.sha256((fg.serialize() + hess_lag.serialize()).encode()).hexdigest()
 
 
+def _eliminated(fn: ca.Function) -> ca.Function:
+    """``fn`` (an SX function) with its common subexpressions computed once (CasADi's ``cse``):
+    the same names, sparsity and bits, fewer instructions."""
+    sx = fn.sx_in()
+    return ca.Function(fn.name(), sx, fn.call(sx), fn.name_in(), fn.name_out(), dict(GENERATE_OPTIONS))
+
+
 class Library:
     """The compiled derivatives of one solve's graph: where they are (to be) built, and how.
 
@@ -84,9 +102,9 @@ class Library:
     def __init__(self, graph: str, cc: str, solver):
         self.graph, self.cc = graph, cc
         self._solver = solver
-        digest = hashlib.sha256("\n".join([ca.__version__, cc, *FLAGS, *(n for f in FUNCTIONS for n in f), PROBLEM,
-                                            graph])
-                                .encode())
+        key = [ca.__version__, cc, *FLAGS, repr(GENERATE_OPTIONS), *(n for f in FUNCTIONS for n in f), PROBLEM,
+               graph]
+        digest = hashlib.sha256("\n".join(key).encode())
         self.path = cache_dir() / f"sqp_{digest.hexdigest()[:24]}.so"
 
     def _generate(self) -> str:
@@ -98,7 +116,7 @@ class Library:
             fn = solver.get_function(internal)
             if fn.name() != name:
                 raise RuntimeError(f"sqpmethod's {internal} is {fn.name()!r}, not {name!r}")
-            gen.add(fn)
+            gen.add(_eliminated(fn))
         return gen.dump()
 
     def ready(self) -> bool:
