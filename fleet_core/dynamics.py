@@ -116,7 +116,7 @@ def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin
     constraints on the inputs, so the prediction matches :func:`step` whenever the inputs
     are feasible.  Each step integrates v cos(psi), v sin(psi) with 3-point Gauss-Legendre
     quadrature.  With ``cos``/``sin`` from CasADi and ``u_seq`` a list of hc (u_v, u_omega)
-    pairs it builds the same prediction symbolically.
+    pairs it builds the same prediction symbolically, step by step in the same operations.
 
     Returns ``px, py, v, psi, omega``, each (..., hp) for steps 1 .. hp (lists of hp symbols
     in the symbolic case).
@@ -136,31 +136,37 @@ def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin
             dy = dy + w * vt * sin(pt)
         return x + dt * dx, y + dt * dy, v + av * dt, psi + om * dt + 0.5 * aw * dt * dt, om + aw * dt
 
-    n_loop = hp if symbolic else min(hc, hp)
+    n_loop = min(hc, hp)
     for k in range(n_loop):
-        if k < hc:
-            av, aw = (u_seq[k][0], u_seq[k][1]) if symbolic else (u_seq[..., k, 0], u_seq[..., k, 1])
-        else:
-            av = aw = 0.0
+        av, aw = (u_seq[k][0], u_seq[k][1]) if symbolic else (u_seq[..., k, 0], u_seq[..., k, 1])
         x, y, v, psi, om = advance(x, y, v, psi, om, av, aw)
         for seq, val in zip(out, (x, y, v, psi, om)):
             seq.append(val)
+    rest = hp - n_loop
+    # zero input from here on: v and omega hold and psi grows linearly, so by the angle-addition
+    # formula sum_j w_j cos(psi_k + w tau_j) = cos(psi_k) a - sin(psi_k) b with a and b the same
+    # at every step: 2 trig calls per step instead of 6 (the same sums, to round-off)
     if symbolic:
+        if rest > 0:
+            a, b = _tail_sums(om, dt, cos, sin)
+            sx = sy = 0.0
+            for k in range(rest):
+                psi_k = psi + om * (k * dt)                     # heading at the step's start
+                cp, sp = cos(psi_k), sin(psi_k)
+                sx = sx + dt * v * (cp * a - sp * b)
+                sy = sy + dt * v * (sp * a + cp * b)
+                for seq, val in zip(out, (x + sx, y + sy, v, psi_k + om * dt, om)):
+                    seq.append(val)
         return out
     shape = np.broadcast_shapes(np.shape(u_seq)[:-2], ())
     cols = [np.stack([np.broadcast_to(a, shape) for a in seq], axis=-1) if seq else np.zeros(shape + (0,))
             for seq in out]
-    rest = hp - n_loop
     if rest > 0:
-        # zero input from here on: v and omega hold, psi grows linearly; the same quadrature,
-        # vectorised over the remaining steps instead of a Python loop
+        # the same tail vectorised over the remaining steps instead of a Python loop
         x0, y0, v0, p0, w0 = (np.broadcast_to(a, shape)[..., None] for a in (x, y, v, psi, om))
         k = np.arange(rest)
         psi_k = p0 + w0 * (k * dt)                                # heading at each step's start
-        # sum_j w_j cos(psi_k + w0 tau_j) by the angle-addition formula: the tau_j part is
-        # the same at every step, so 2 trig calls per step instead of 6 (same sums, to round-off)
-        a = sum(w * np.cos(w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
-        b = sum(w * np.sin(w0 * (node * dt)) for node, w in zip(GL3_X, GL3_W))
+        a, b = _tail_sums(w0, dt, np.cos, np.sin)
         cp, sp = np.cos(psi_k), np.sin(psi_k)
         dx = cp * a - sp * b
         dy = sp * a + cp * b
@@ -169,6 +175,13 @@ def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin
         tail = (xs, ys, np.broadcast_to(v0, xs.shape), psi_k + w0 * dt, np.broadcast_to(w0, xs.shape))
         cols = [np.concatenate([c, t], axis=-1) for c, t in zip(cols, tail)]
     return tuple(cols)
+
+
+def _tail_sums(om, dt: float, cos, sin):
+    """The zero-input tail's quadrature weights of :func:`rollout`: sum_j w_j cos(om tau_j) and
+    sum_j w_j sin(om tau_j) over the Gauss-Legendre nodes tau_j of one step."""
+    return (sum(w * cos(om * (node * dt)) for node, w in zip(GL3_X, GL3_W)),
+            sum(w * sin(om * (node * dt)) for node, w in zip(GL3_X, GL3_W)))
 
 
 def feasible_interval(rate: np.ndarray, lo: float, hi: float, limit: float, dt: float):

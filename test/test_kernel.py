@@ -159,7 +159,8 @@ def test_assembled_hessian_equals_casadis_automatic_one(config):
     z = ca.SX.sym("z", 2 * p.hc_steps)
     par = ca.SX.sym("p", planner.local_objective.size1_in(1))
     automatic = ca.Function("h", [z, par], [ca.hessian(planner.local_objective(z, par), z)[0]])
-    assert planner.objective_hessian.n_instructions() < 0.45 * automatic.n_instructions()
+    # counted as scalar operations, the MX graph's calls and vectors expanded
+    assert planner.objective_hessian.expand().n_instructions() < 0.45 * automatic.n_instructions()
     rng = np.random.default_rng(11)
     worst, near = 0.0, 0
     for prob in _problems(p, 40, seed=7):

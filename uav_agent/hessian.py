@@ -41,31 +41,24 @@ def _pick(rows: int, cols, hp: int) -> ca.DM:
     return ca.DM(ca.Sparsity.triplet(rows, hp, list(range(rows)), [int(c) for c in cols]), 1.0)
 
 
-def lagrangian_hessian(z, slot: dict, rollout_out, p: MissionParams, w, cell_slots: int, max_neighbours: int):
-    """The 4 x 4 Hessian of J (uav_agent.mpc.MpcPlanner._build_solver) in the inputs ``z``.
-
-    ``slot``: the parameter slots (uav_agent.mpc.param_layout) as SX; ``rollout_out``: the
-    symbolic (px, py, v, psi, omega) lists of the rollout from z; ``w``: costs.Weights.
-    Built from vectors (one CasADi call per operation on all cells or all neighbours at once).
-    """
+def cell_blocks(slot: dict, PX, PY, p: MissionParams, w, cell_slots: int) -> list:
+    """Eq. 7's part of g_t (x, y) and A_t (xx, xy, yy): five (Hp, 1) columns, summed over the
+    cells of each step (``slot``'s cells, balance; ``PX``, ``PY``: the path's (Hp, 1) columns).
+    Each cell counts at its nearest lag, while f_expl there beats the map's level.  Written on
+    whole vectors, for SX or MX alike."""
     hp = p.hp_steps
-    px, py, v, _, om = rollout_out
-    PX, PY = ca.vertcat(*px), ca.vertcat(*py)
-    c_expl, c_mt, c_mf = ca.vertsplit(slot["balance"])
-    mask = slot["mask"]
-    acc = [ca.SX.zeros(hp, 1) for _ in range(5)]          # g_t (x, y) and A_t (xx, xy, yy) per step
-
-    # eq. 7: each cell at its nearest lag, while f_expl there beats the map's level
+    c_expl = ca.vertsplit(slot["balance"])[0]
     n_cells = cell_slots * hp
     cells = ca.reshape(slot["cells"], n_cells, 3)
     cx, cy, level = cells[:, 0], cells[:, 1], cells[:, 2]
     step = np.arange(n_cells) // cell_slots
-    picks = [_pick(n_cells, np.clip(step + lag, 0, hp - 1), hp) for lag in (-1, 0, 1)]
-    dxs = [ca.mtimes(e, PX) - cx for e in picks]
-    dys = [ca.mtimes(e, PY) - cy for e in picks]
+    lags = [np.clip(step + lag, 0, hp - 1) for lag in (-1, 0, 1)]
+    # the path at each cell's lag, read in one node (PX[at] is what the 0/1 pick's product gives)
+    dxs = [PX[at.tolist()] - cx for at in lags]
+    dys = [PY[at.tolist()] - cy for at in lags]
     qs = [dx * dx + dy * dy + 1e-9 for dx, dy in zip(dxs, dys)]
     first = qs[0] <= qs[1]                        # the branch fmin(q_-1, q_0) takes
-    q01 = ca.if_else(first, qs[0], qs[1])
+    q01 = ca.fmin(qs[0], qs[1])                   # the value that branch takes
     last = q01 <= qs[2]                           # ... and fmin(that, q_+1)
     sel = [first * last, (1 - first) * last, 1 - last]
     dx = sel[0] * dxs[0] + sel[1] * dxs[1] + sel[2] * dxs[2]
@@ -76,10 +69,35 @@ def lagrangian_hessian(z, slot: dict, rollout_out, p: MissionParams, w, cell_slo
     cos_ad = ca.cos(a * ca.fmin(d, p.r_max))
     active = (-w.expl * c_expl) * (0.5 * (1.0 + cos_ad) > level)      # f > level implies d < r_max
     parts = _norm_blocks(dx, dy, q, -0.5 * a * ca.sin(a * d), -0.5 * a * a * cos_ad)
+    picks = [_pick(n_cells, at, hp) for at in lags]
+    out = []
     for k in range(5):
         part = active * parts[k]
+        total = None
         for e, s_l in zip(picks, sel):
-            acc[k] = acc[k] + ca.mtimes(e.T, s_l * part)
+            term = ca.mtimes(e.T, s_l * part)
+            total = term if total is None else total + term
+        out.append(total)
+    return out
+
+
+def lagrangian_hessian(z, slot: dict, rollout_out, p: MissionParams, w, cell_slots: int, max_neighbours: int,
+                       cells=None):
+    """The 4 x 4 Hessian of J (uav_agent.mpc._local_graph) in the inputs ``z``.
+
+    ``slot``: the parameter slots (uav_agent.mpc.param_layout) as SX; ``rollout_out``: the
+    symbolic (px, py, v, psi, omega) lists of the rollout from z; ``w``: costs.Weights;
+    ``cells``: :func:`cell_blocks` when the caller has computed them (on MX), else they are
+    computed here.  Built from vectors (one CasADi call per operation on all cells or all
+    neighbours at once).
+    """
+    hp = p.hp_steps
+    px, py, v, _, om = rollout_out
+    PX, PY = ca.vertcat(*px), ca.vertcat(*py)
+    _, c_mt, c_mf = ca.vertsplit(slot["balance"])
+    mask = slot["mask"]
+    # g_t (x, y) and A_t (xx, xy, yy) per step
+    acc = list(cell_blocks(slot, PX, PY, p, w, cell_slots) if cells is None else cells)
 
     # eq. 5 (and E's barrier at the reciprocal position, costs.effective_path): neighbours x steps
     oth = ca.reshape(slot["others"], max_neighbours, 2 * hp)

@@ -8,7 +8,7 @@ already explored.  A local solver from one start stalls on those plateaus.  So e
    ``mpc_levels_omega`` levels per step over the Hc steps, spread over the interval each
    input can take without pushing v or omega out of bounds) plus the previous solution
    shifted by one step, all scored at once by the numpy evaluator.
-2. **Local solve.** CasADi's SQP method (exact Hessian of the SX graph, eigenvalue-clipped
+2. **Local solve.** CasADi's SQP method (exact Hessian of the graph, eigenvalue-clipped
    to stay convex, qpOASES subproblems) starts from the best candidate, with the cells and
    neighbours that can matter near it as parameters.  Its answer is re-scored by the same
    numpy evaluator and kept only if it is better, so the refinement can never make a tick
@@ -47,7 +47,7 @@ from fleet_core.params import MissionParams
 from .costs import Problem, TickTerms, Weights, ball_distance, barrier_penalty, collision_penalty, \
     cell_margin, effective_path, evaluate, smooth_norm, speed_reference, tick_terms
 from . import sqp_code
-from .hessian import lagrangian_hessian
+from .hessian import cell_blocks, lagrangian_hessian
 
 
 @contextlib.contextmanager
@@ -399,19 +399,40 @@ def sqp_library(p: MissionParams):
     return _library(_graph_key(p))
 
 
+def _rollout_rows(p: MissionParams) -> ca.Function:
+    """The rollout (fleet_core.dynamics.rollout) as an SX function of the inputs z (2 Hc,) and
+    the state (5,), returning the (1, Hp) rows PX, PY, V, OM: scalar code, called as one node
+    of the MX graph around it."""
+    hp, hc = p.hp_steps, p.hc_steps
+    z, st = ca.SX.sym("u", 2 * hc), ca.SX.sym("state", 5)
+    u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
+    px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
+    return ca.Function("rollout_rows", [z, st], [ca.horzcat(*c) for c in (px, py, v, om)],
+                       dict(sqp_code.FUNCTION_OPTIONS))
+
+
 @functools.lru_cache(maxsize=8)
 def _local_graph(p: MissionParams):
     """The local solve's problem for ``p``: (nlpsol's problem dict, its options, J as a plain
     function of (z, p), J's assembled Hessian).  The graph holds only the parameters of the
     problem's shape and weights; everything that changes per tick (state, map cells,
-    neighbours, balance) is a parameter of the solve."""
+    neighbours, balance) is a parameter of the solve.
+
+    J and the Hessian's cell part are MX, one node per operation on all 210 cells (or all
+    neighbours) at once; the rollout and the rest of the Hessian are SX functions called in it,
+    scalar code.  As SX throughout, every cell's every operation was a line of its own: 1 MB
+    of straight-line C that ran at the pace its instructions came from memory, three times
+    slower in a mission than called in a loop.  Both paths evaluate this one graph (the C of
+    uav_agent.sqp_code, or CasADi's VM), so they still answer alike to the bit; against the SX
+    graph its sums run in another order, and the quick start's 1200 problems replayed through
+    both give commands within 2.7e-9 of each other."""
     w = Weights.from_params(p)
     hp, hc = p.hp_steps, p.hc_steps
-    z = ca.SX.sym("u", 2 * hc)
     maxn = neighbour_slots(p.n_vehicles)
     layout = param_layout(hp, maxn)
     start, total = param_starts(layout)
-    par = ca.SX.sym("p", total)
+    z = ca.MX.sym("u", 2 * hc)
+    par = ca.MX.sym("p", total)
     slot = {name: par[start[name]:start[name] + size] for name, size in layout}
     st = slot["state"]
     ex = slot["exit"]
@@ -424,16 +445,14 @@ def _local_graph(p: MissionParams):
     nom = ca.reshape(slot["nominal"], hp, 2)
     oth = ca.reshape(slot["others"], maxn, 2 * hp)
     cells = ca.reshape(slot["cells"], CELL_SLOTS * hp, 3)
-    u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
-    px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
-    PX = ca.horzcat(*px)
-    PY = ca.horzcat(*py)
-    V = ca.horzcat(*v)
-    OM = ca.horzcat(*om)
-    # eq. 5 (in E plus the barrier, at the reciprocal distance: costs.effective_path)
+    PX, PY, V, OM = _rollout_rows(p)(z, st)
+    # eq. 5 (in E plus the barrier, at the reciprocal distance: costs.effective_path), the path's
+    # row copied for every neighbour in one read (repmat would be a node per copy on MX)
+    spread = np.repeat(np.arange(hp), maxn).tolist()
+
     def dist_to_others(X, Y):
-        return ca.sqrt((ca.repmat(X, maxn, 1) - oth[:, :hp]) ** 2
-                       + (ca.repmat(Y, maxn, 1) - oth[:, hp:]) ** 2)
+        return ca.sqrt((ca.reshape(X.T[spread], maxn, hp) - oth[:, :hp]) ** 2
+                       + (ca.reshape(Y.T[spread], maxn, hp) - oth[:, hp:]) ** 2)
     pen = collision_penalty(dist_to_others(PX, PY), p, CASADI)
     if p.barrier_weight > 0.0:
         pen = pen + barrier_penalty(dist_to_others(*effective_path(PX, PY, nom[:, 0].T, nom[:, 1].T, p)),
@@ -442,12 +461,13 @@ def _local_graph(p: MissionParams):
     # eq. 7 on slots: CELL_SLOTS cells per step t, each one whose nearest seed point is at
     # step t; since f_expl decreases with distance, max_t f(d_t) is f at the nearest
     # point, which a local move can only shift to a neighbouring step.
+    # cell row t * CELL_SLOTS + s belongs to step t; each lag reads the path there in one node
+    step = np.arange(CELL_SLOTS * hp) // CELL_SLOTS
+    path_x, path_y = PX.T, PY.T
     q = None
     for lag in (-1, 0, 1):
-        cols = [min(max(t + lag, 0), hp - 1) for t in range(hp)]
-        sx = ca.repmat(ca.horzcat(*[px[c] for c in cols]), CELL_SLOTS, 1)
-        sy = ca.repmat(ca.horzcat(*[py[c] for c in cols]), CELL_SLOTS, 1)
-        ql = (ca.vec(sx) - cells[:, 0]) ** 2 + (ca.vec(sy) - cells[:, 1]) ** 2 + 1e-9
+        at = np.clip(step + lag, 0, hp - 1).tolist()
+        ql = (path_x[at] - cells[:, 0]) ** 2 + (path_y[at] - cells[:, 1]) ** 2 + 1e-9
         q = ql if q is None else ca.fmin(q, ql)
     # f_expl falls with distance, so the best of the three lags is f at the nearest one:
     # one root and one cosine per cell instead of three (a third of the graph, same values)
@@ -484,10 +504,20 @@ def _local_graph(p: MissionParams):
     # its Hessian from per-point pieces (uav_agent.hessian), a third of the instructions of
     # CasADi's own.  Both kernels use it: the SQP stops after 3 iterations, and round-off
     # differences between two Hessians grew to 3e-3 in a few commands (measured), while with
-    # the same Hessian the kernels' commands are equal
-    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", len(g))
-    H = lagrangian_hessian(z, slot, (px, py, v, None, om), p, w, CELL_SLOTS, maxn)
+    # the same Hessian the kernels' commands are equal.  The cells' part is MX
+    # (hessian.cell_blocks); the rest (neighbours, exit terms, the rollout's derivatives) is SX,
+    # handed those five columns: as MX too it ran 2x slower called in a loop (measured)
+    zs, pars = ca.SX.sym("u", 2 * hc), ca.SX.sym("p", total)
+    slot_sx = {name: pars[start[name]:start[name] + size] for name, size in layout}
+    u_list = [(zs[2 * k], zs[2 * k + 1]) for k in range(hc)]
+    path = rollout([slot_sx["state"][j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
+    given = ca.SX.sym("cells", hp, 5)
+    rest = ca.Function("hessian_rest", [zs, pars, given],
+                       [lagrangian_hessian(zs, slot_sx, path, p, w, CELL_SLOTS, maxn, ca.horzsplit(given))],
+                       dict(sqp_code.FUNCTION_OPTIONS))
+    H = rest(z, par, ca.horzcat(*cell_blocks(slot, PX.T, PY.T, p, w, CELL_SLOTS)))
     objective_hessian = ca.Function("objective_hessian", [z, par], [H])
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", len(g))
     opts["hess_lag"] = ca.Function(sqp_code.HESS_LAG_NAME, [z, par, lam_f, lam_g], [lam_f * H],
                                    ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     return {"x": z, "p": par, "f": J, "g": ca.vertcat(*g)}, opts, local_objective, objective_hessian

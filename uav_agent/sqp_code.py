@@ -2,33 +2,35 @@
 
 CasADi's SQP (uav_agent.mpc) spends most of a call evaluating its derivative functions on
 CasADi's virtual machine: per iteration ``nlp_jac_fg`` (the objective's gradient and the
-constraints' Jacobian, 24 000 instructions) and ``nlp_hess_l`` (the assembled Hessian of
-uav_agent.hessian, 35 000).  The same functions generated as C by ``casadi.CodeGenerator`` and
-compiled with ``-O1`` run 3-4x faster (54 -> 17 us and 84 -> 21 us called alone, calibration
-15 ms; within a replayed mission, where each call starts with cold caches, a solve's median fell
-from 1.30 to 1.15 ms) and return the same bits: the generated code performs the virtual machine's
+constraints' Jacobian) and ``nlp_hess_l`` (the assembled Hessian of uav_agent.hessian).  The
+same functions generated as C by ``casadi.CodeGenerator`` and compiled with ``-O1`` run several
+times faster and return the same bits: the generated code performs the virtual machine's
 operations in its order with the same libm, so a solve with them gives the same answer.  They
 are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options, and its objective
-and constraints (``nlp_fg``, 9 300 instructions, three calls a solve in the line search) as the
-problem itself (:meth:`Library.problem`): with both derivatives given and ``no_nlp_grad`` it
-derives nothing from the problem, so the problem can be compiled code too (a solve 30 us
-cheaper, 846 against 877 us in turn on the quick start's 1200 problems, the same answers).
+and constraints (``nlp_fg``, three calls a solve in the line search) as the problem itself
+(:meth:`Library.problem`): with both derivatives given and ``no_nlp_grad`` it derives nothing
+from the problem, so the problem can be compiled code too (a solve 30 us cheaper, 846 against
+877 us in turn on the quick start's 1200 problems, the same answers).
 
-Each function is generated after CasADi's common-subexpression elimination (``cse``), which
-computes once what the graph computes several times over (the Hessian's 32 700 instructions
-become 30 200, the Jacobian's 22 100 become 21 400).  The values are those of the operations it
-keeps, so the bits stay the VM's; but straight-line code this long runs at the pace its
-instructions are fetched, so 7 % less code made the Hessian's calls 19 % cheaper within a mission
-(133 -> 106 us a solve, a solve's median 892 -> 852 us: three interleaved rounds each on the
-quick start's 1200 problems, pinned, in turn with the numpy path; calibration 13.5 ms).  The VM
-keeps the graph as it is built: the numpy reference path is not changed by this module.
+What the C costs within a mission is mostly how much of it there is.  Generated from a graph that
+was SX throughout (every operation on every cell a line of its own: 22 100, 32 700 and 9 300
+instructions), the library held 1 MB of straight-line code, and a call that had to fetch it
+again took 2.7-3.5x what it took called in a loop (jac 14 -> 49 us, hess 13 -> 49 us, fg 9 ->
+26 us; calibration 13.5 ms).  The graph is now MX on whole vectors around small SX functions
+(uav_agent.mpc._local_graph): 245 KB of code, compiled in 2.6 s instead of 10, whose calls
+take 16 / 24, 22 / 34 and 8 / 16 us (in a loop / after an 8 MB sweep), and a solve's median, in
+turn with the numpy path on the quick start's 1200 problems, went from 918-946 to 793 us.
+Each function is also generated after CasADi's common-subexpression elimination (``cse``),
+which computes once what the graph computes several times over: 368, 185 and 204 MX
+instructions become 326, 154 and 179, with the values of the operations it keeps, so the bits
+stay the VM's.  The VM keeps the graph as it is built.
 
 A library is named by a hash of the graph it is generated from (:func:`fingerprint`), the CasADi
 version, the compiler and its flags and the generator's options, and kept under :func:`cache_dir`.
-Compiling takes about 10-12 s (``-O1``; ``-O2`` took 26 s for no more speed, ``-O0`` 4 s for
-1.5x), so a planner never waits for it: a missing library is built in the background by a
-detached, niced compiler (one per library, under a lock file) and used by the planners built
-after it is in place; until then the VM evaluates, with the same results.
+Compiling takes a few seconds (``-O1``; of the SX graph's C, ``-O2`` took 26 s for no more speed,
+``-O0`` 4 s for 1.5x), so a planner never waits for it: a missing library is built in the
+background by a detached, niced compiler (one per library, under a lock file) and used by the
+planners built after it is in place; until then the VM evaluates, with the same results.
 
 ``$FLEET_SQP_CODEGEN`` (fleet_cli.ros_env.sqp_codegen_choice) turns this off (``off``: the VM
 only); without a C compiler (``$CC``, else ``cc``) it is off by itself.
@@ -57,8 +59,10 @@ PROBLEM = "nlp_fg"
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
 # aarch64), so that every operation rounds as on the VM
 FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
-# what each function is rebuilt with before its C is generated (_eliminated)
-GENERATE_OPTIONS = (("cse", True),)
+# CasADi's options for the functions the C is generated from: the graph's SX pieces
+# (uav_agent.mpc._local_graph) and each top-level function, rebuilt before its C is generated
+# (_eliminated)
+FUNCTION_OPTIONS = (("cse", True),)
 # a lock older than this belongs to a compiler that died: the next planner starts another
 STALE_LOCK_S = 600.0
 COMPILE_TIMEOUT_S = 600.0
@@ -88,10 +92,10 @@ def fingerprint(nlp: dict, hess_lag: ca.Function) -> str:
 
 
 def _eliminated(fn: ca.Function) -> ca.Function:
-    """``fn`` (an SX function) with its common subexpressions computed once (CasADi's ``cse``):
-    the same names, sparsity and bits, fewer instructions."""
-    sx = fn.sx_in()
-    return ca.Function(fn.name(), sx, fn.call(sx), fn.name_in(), fn.name_out(), dict(GENERATE_OPTIONS))
+    """``fn`` with its common subexpressions computed once (CasADi's ``cse``): the same names,
+    sparsity and bits, fewer instructions."""
+    args = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
+    return ca.Function(fn.name(), args, fn.call(args), fn.name_in(), fn.name_out(), dict(FUNCTION_OPTIONS))
 
 
 class Library:
@@ -102,7 +106,7 @@ class Library:
     def __init__(self, graph: str, cc: str, solver):
         self.graph, self.cc = graph, cc
         self._solver = solver
-        key = [ca.__version__, cc, *FLAGS, repr(GENERATE_OPTIONS), *(n for f in FUNCTIONS for n in f), PROBLEM,
+        key = [ca.__version__, cc, *FLAGS, repr(FUNCTION_OPTIONS), *(n for f in FUNCTIONS for n in f), PROBLEM,
                graph]
         digest = hashlib.sha256("\n".join(key).encode())
         self.path = cache_dir() / f"sqp_{digest.hexdigest()[:24]}.so"
