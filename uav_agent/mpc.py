@@ -9,7 +9,7 @@ already explored.  A local solver from one start stalls on those plateaus.  So e
    input can take without pushing v or omega out of bounds) plus the previous solution
    shifted by one step, all scored at once by the numpy evaluator.
 2. **Local solve.** CasADi's SQP method (exact Hessian of the graph, eigenvalue-clipped
-   to stay convex, qpOASES subproblems) starts from the best candidate, with the cells and
+   to stay convex, DAQP subproblems) starts from the best candidate, with the cells and
    neighbours that can matter near it as parameters.  Its answer is re-scored by the same
    numpy evaluator and kept only if it is better, so the refinement can never make a tick
    worse.  Measured on a typical problem: IPOPT reaches the same optimum in 15 iterations
@@ -52,8 +52,9 @@ from .hessian import cell_blocks, lagrangian_hessian
 
 @contextlib.contextmanager
 def _silenced_stdout():
-    """Silence C-level stdout (qpOASES prints a licence banner whenever a solver, or a memory of
-    one, is made)."""
+    """Silence C-level stdout while solvers are made: a QP plugin may print there (qpOASES, the
+    subproblems' solver before DAQP, printed its licence whenever a solver or a memory of one
+    was made)."""
     libc = ctypes.CDLL(None)
     sys.stdout.flush()
     saved = os.dup(1)
@@ -251,7 +252,7 @@ def local_solver(p: MissionParams, compiled: bool = False):
 def _build_solver(key: MissionParams, compiled: bool):
     nlp, opts, _, _ = _local_graph(key)
     lib = _library(key) if compiled else None
-    with _silenced_stdout():              # qpOASES's licence banner, at every build
+    with _silenced_stdout():
         if lib is not None and lib.ready():
             try:
                 return ca.nlpsol("mpc", "sqpmethod", lib.problem(), {**opts, **lib.options()}), "c"
@@ -273,8 +274,8 @@ class LentSolver:
     """One graph's SQP solver, shared by the planners of a process, each through a memory of
     its own.
 
-    A CasADi Function keeps what one evaluation leaves for the next (qpOASES's hot start, which
-    moves the last bit of an answer) in a memory object, and a ``FunctionBuffer`` checks out a
+    A CasADi Function keeps what one evaluation leaves for the next (a QP solver's hot start can
+    move the last bit of an answer) in a memory object, and a ``FunctionBuffer`` checks out a
     memory of its own: planners calling one solver through their own buffers answer exactly
     as planners with solvers of their own (test_mpc), and a planner costs no solver build (23-30
     ms before ``no_nlp_grad``: a mission of 4 vehicles spent a third of its set-up on them).  A
@@ -491,11 +492,14 @@ def _local_graph(p: MissionParams):
         g.append(p.dt_s * ca.sum1(z[1:2 * (k + 1):2]))
     quiet = {"print_header": False, "print_iteration": False, "print_status": False,
              "print_time": False, "error_on_fail": False}
-    # qpOASES solves these 4-variable QPs in ~20 us; QRQP took ~500 us each (measured)
+    # DAQP (a dual active-set method for small dense QPs) solves these 4-variable QPs in ~4.5 us,
+    # qpOASES took ~19, QRQP ~500 (measured).  Its answers are qpOASES's to its tolerances: on the
+    # quick start's 1200 problems the commands moved by 7.8e-8 at most, and seven missions of
+    # five configurations flew to the same outcomes with the same number of refined ticks
     # calc_lam_p: the parameters' multipliers are never read, and computing them cost 0.14 ms
     # of the 1 ms a call takes (measured)
-    opts = dict(quiet, qpsol="qpoases", max_iter=MAX_SQP_ITER, convexify_strategy="eigen-clip",
-                qpsol_options={"printLevel": "none", "error_on_fail": False}, calc_lam_p=False,
+    opts = dict(quiet, qpsol="daqp", max_iter=MAX_SQP_ITER, convexify_strategy="eigen-clip",
+                qpsol_options={"error_on_fail": False}, calc_lam_p=False,
                 # nlp_grad (the Lagrangian's gradient, for multipliers nobody reads) was most of
                 # the 23-30 ms a solver took to build
                 no_nlp_grad=True)
