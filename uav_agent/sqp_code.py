@@ -57,8 +57,11 @@ FUNCTIONS = (("nlp_jac_fg", "jac_fg", "nlp_jac_fg"), ("nlp_hess_l", "hess_lag", 
 # nlpsol as the problem (Library.problem)
 PROBLEM = "nlp_fg"
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
-# aarch64), so that every operation rounds as on the VM
-FLAGS = ("-O1", "-ffp-contract=off", "-shared", "-fPIC")
+# aarch64), so that every operation rounds as on the VM.  -fno-semantic-interposition: the
+# generated helpers (casadi_sq, casadi_fmin, ...) are not static, and in a -fPIC library each
+# of the 272 elementwise calls went through the PLT, never inlined; bound locally they are
+# (the same operations; the Jacobian 18.8-20.4 -> 16.7-16.9 us called in a loop, calibration 14 ms)
+FLAGS = ("-O1", "-ffp-contract=off", "-fno-semantic-interposition", "-shared", "-fPIC")
 # CasADi's options for the functions the C is generated from: the graph's SX pieces
 # (uav_agent.mpc._local_graph) and each top-level function, rebuilt before its C is generated
 # (_eliminated)
