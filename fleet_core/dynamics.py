@@ -178,8 +178,9 @@ def rollout(state: np.ndarray, u_seq, hp: int, dt: float, cos=np.cos, sin=np.sin
 
 
 def _tail_sums(om, dt: float, cos, sin):
-    """The zero-input tail's quadrature weights of :func:`rollout`: sum_j w_j cos(om tau_j) and
-    sum_j w_j sin(om tau_j) over the Gauss-Legendre nodes tau_j of one step."""
+    """The two sums the zero-input tail of :func:`rollout` turns each step's heading by:
+    sum_j w_j cos(om tau_j) and sum_j w_j sin(om tau_j) over the Gauss-Legendre nodes tau_j of
+    one step."""
     return (sum(w * cos(om * (node * dt)) for node, w in zip(GL3_X, GL3_W)),
             sum(w * sin(om * (node * dt)) for node, w in zip(GL3_X, GL3_W)))
 

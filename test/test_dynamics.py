@@ -63,3 +63,23 @@ def test_rollout_matches_simulator_for_feasible_inputs(params):
         assert py[0, k] == pytest.approx(s[1], abs=1e-6)
         assert v[0, k] == pytest.approx(s[2], abs=1e-12)
         assert om[0, k] == pytest.approx(s[4], abs=1e-12)
+
+
+def test_symbolic_rollout_is_the_numeric_one(params):
+    """The CasADi rollout (the local solve's model, uav_agent.mpc) against the numpy one it
+    mirrors operation by operation, the zero-input tail by angle addition included: equal to
+    round-off over the whole horizon, for turning, straight and decelerating inputs."""
+    import casadi as ca
+    hp, hc = params.hp_steps, 2
+    z, st = ca.SX.sym("z", 2 * hc), ca.SX.sym("s", 5)
+    sym = rollout([st[j] for j in range(5)], [(z[2 * k], z[2 * k + 1]) for k in range(hc)], hp,
+                  params.dt_s, ca.cos, ca.sin)
+    f = ca.Function("roll", [z, st], [ca.horzcat(*c) for c in sym])
+    for state, u in ((np.array([20.0, 30.0, 0.6, 1.0, -0.1]), np.array([[0.08, 0.1], [-0.05, 0.1]])),
+                     (np.array([5.0, 7.0, 0.9, -2.5, 0.0]), np.zeros((2, 2))),
+                     (np.array([40.0, 12.0, 1.0, 3.0, 0.45]), np.array([[-0.1, 0.05], [-0.1, -0.2]]))):
+        want = rollout(state, u[None], hp, params.dt_s)
+        got = f(u.ravel(), state)
+        assert len(sym[0]) == hp
+        for w, g in zip(want, got):
+            np.testing.assert_allclose(np.asarray(g).ravel(), w[0], rtol=0, atol=1e-12)
