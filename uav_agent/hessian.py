@@ -81,15 +81,13 @@ def cell_blocks(slot: dict, PX, PY, p: MissionParams, w, cell_slots: int) -> lis
     return out
 
 
-def lagrangian_hessian(z, slot: dict, rollout_out, p: MissionParams, w, cell_slots: int, max_neighbours: int,
-                       cells=None):
+def lagrangian_hessian(z, slot: dict, rollout_out, p: MissionParams, w, max_neighbours: int, cells):
     """The 4 x 4 Hessian of J (uav_agent.mpc._local_graph) in the inputs ``z``.
 
     ``slot``: the parameter slots (uav_agent.mpc.param_layout) as SX; ``rollout_out``: the
     symbolic (px, py, v, psi, omega) lists of the rollout from z; ``w``: costs.Weights;
-    ``cells``: :func:`cell_blocks` when the caller has computed them (on MX), else they are
-    computed here.  Built from vectors (one CasADi call per operation on all cells or all
-    neighbours at once).
+    ``cells``: the cells' five columns, :func:`cell_blocks` (the caller computes them on MX).
+    Built from vectors (one CasADi call per operation on all neighbours at once).
     """
     hp = p.hp_steps
     px, py, v, _, om = rollout_out
@@ -97,7 +95,7 @@ def lagrangian_hessian(z, slot: dict, rollout_out, p: MissionParams, w, cell_slo
     _, c_mt, c_mf = ca.vertsplit(slot["balance"])
     mask = slot["mask"]
     # g_t (x, y) and A_t (xx, xy, yy) per step
-    acc = list(cell_blocks(slot, PX, PY, p, w, cell_slots) if cells is None else cells)
+    acc = list(cells)
 
     # eq. 5 (and E's barrier at the reciprocal position, costs.effective_path): neighbours x steps
     oth = ca.reshape(slot["others"], max_neighbours, 2 * hp)

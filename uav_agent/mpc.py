@@ -400,14 +400,18 @@ def sqp_library(p: MissionParams):
     return _library(_graph_key(p))
 
 
+def _symbolic_rollout(z, state, p: MissionParams) -> tuple:
+    """fleet_core.dynamics.rollout of the SX inputs z (2 Hc,) from the SX state (5,): the lists
+    (px, py, v, psi, omega) of Hp symbols each."""
+    u_list = [(z[2 * k], z[2 * k + 1]) for k in range(p.hc_steps)]
+    return rollout([state[j] for j in range(5)], u_list, p.hp_steps, p.dt_s, ca.cos, ca.sin)
+
+
 def _rollout_rows(p: MissionParams) -> ca.Function:
-    """The rollout (fleet_core.dynamics.rollout) as an SX function of the inputs z (2 Hc,) and
-    the state (5,), returning the (1, Hp) rows PX, PY, V, OM: scalar code, called as one node
-    of the MX graph around it."""
-    hp, hc = p.hp_steps, p.hc_steps
-    z, st = ca.SX.sym("u", 2 * hc), ca.SX.sym("state", 5)
-    u_list = [(z[2 * k], z[2 * k + 1]) for k in range(hc)]
-    px, py, v, _, om = rollout([st[j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
+    """The rollout as an SX function of the inputs z (2 Hc,) and the state (5,), returning the
+    (1, Hp) rows PX, PY, V, OM: scalar code, called as one node of the MX graph around it."""
+    z, st = ca.SX.sym("u", 2 * p.hc_steps), ca.SX.sym("state", 5)
+    px, py, v, _, om = _symbolic_rollout(z, st, p)
     return ca.Function("rollout_rows", [z, st], [ca.horzcat(*c) for c in (px, py, v, om)],
                        dict(sqp_code.FUNCTION_OPTIONS))
 
@@ -513,11 +517,10 @@ def _local_graph(p: MissionParams):
     # handed those five columns: as MX too it ran 2x slower called in a loop (measured)
     zs, pars = ca.SX.sym("u", 2 * hc), ca.SX.sym("p", total)
     slot_sx = {name: pars[start[name]:start[name] + size] for name, size in layout}
-    u_list = [(zs[2 * k], zs[2 * k + 1]) for k in range(hc)]
-    path = rollout([slot_sx["state"][j] for j in range(5)], u_list, hp, p.dt_s, ca.cos, ca.sin)
+    path = _symbolic_rollout(zs, slot_sx["state"], p)
     given = ca.SX.sym("cells", hp, 5)
     rest = ca.Function("hessian_rest", [zs, pars, given],
-                       [lagrangian_hessian(zs, slot_sx, path, p, w, CELL_SLOTS, maxn, ca.horzsplit(given))],
+                       [lagrangian_hessian(zs, slot_sx, path, p, w, maxn, ca.horzsplit(given))],
                        dict(sqp_code.FUNCTION_OPTIONS))
     H = rest(z, par, ca.horzcat(*cell_blocks(slot, PX.T, PY.T, p, w, CELL_SLOTS)))
     objective_hessian = ca.Function("objective_hessian", [z, par], [H])
