@@ -27,6 +27,7 @@ participant other than ours may send one), and the caller falls back to rclpy's 
 """
 from __future__ import annotations
 
+import functools
 import struct
 
 import numpy as np
@@ -49,75 +50,82 @@ def byte_order(buf: bytes) -> str | None:
     return _ORDER.get(buf[:2]) if len(buf) >= _START else None
 
 
-class _Reader:
-    """Sequential reads from one payload, with CDR alignment and bounds checks."""
+# Reading is a chain of position-passing functions rather than a reader object: an Odometry
+# went from 23 to 5 us (calibration 21 ms), most of it the method calls and the numpy copy
+# of 85 numbers of which the fleet uses 8.  Each takes the payload, the position after the
+# previous field and the byte order, checks the bounds, and returns the field and the
+# position after it.
+def _early(buf: bytes) -> CdrError:
+    return CdrError(f"payload of {len(buf)} bytes ends early")
 
-    __slots__ = ("buf", "order", "pos")
 
-    def __init__(self, buf: bytes, order: str):
-        self.buf = buf
-        self.pos = _START
-        self.order = order
+def _u32(buf: bytes, pos: int, order: str) -> tuple[int, int]:
+    pos += (_START - pos) % 4
+    if pos + 4 > len(buf):
+        raise _early(buf)
+    return _U32[order].unpack_from(buf, pos)[0], pos + 4
 
-    def _align(self, n: int) -> None:
-        self.pos += (-(self.pos - _START)) % n
 
-    def _need(self, n: int) -> None:
-        if self.pos + n > len(self.buf):
-            raise CdrError(f"payload of {len(self.buf)} bytes ends early")
+def _stamp(buf: bytes, order: str) -> tuple[int, int, int]:
+    """A message's leading builtin_interfaces/Time: (sec, nanosec, the position after it)."""
+    if _START + 8 > len(buf):
+        raise _early(buf)
+    sec, nanosec = _STAMP[order].unpack_from(buf, _START)
+    return sec, nanosec, _START + 8
 
-    def u32(self) -> int:
-        self._align(4)
-        self._need(4)
-        (v,) = _U32[self.order].unpack_from(self.buf, self.pos)
-        self.pos += 4
-        return v
 
-    def stamp(self) -> tuple[int, int]:
-        self._align(4)
-        self._need(8)
-        sec, nanosec = _STAMP[self.order].unpack_from(self.buf, self.pos)
-        self.pos += 8
-        return sec, nanosec
+def _string(buf: bytes, pos: int, order: str) -> tuple[str, int]:
+    n, pos = _u32(buf, pos, order)
+    end = pos + n
+    if n < 1:
+        raise CdrError("a string without its terminating NUL")
+    if end > len(buf):
+        raise _early(buf)
+    if buf[end - 1] != 0:
+        raise CdrError("a string without its terminating NUL")
+    try:
+        return buf[pos:end - 1].decode("utf-8"), end
+    except UnicodeDecodeError as exc:
+        raise CdrError("a string that is not UTF-8") from exc
 
-    def string(self) -> str:
-        n = self.u32()
-        if n < 1:
-            raise CdrError("a string without its terminating NUL")
-        self._need(n)
-        raw = self.buf[self.pos:self.pos + n]
-        self.pos += n
-        if raw[-1] != 0:
-            raise CdrError("a string without its terminating NUL")
-        try:
-            return raw[:-1].decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise CdrError("a string that is not UTF-8") from exc
 
-    def array(self, dtype: np.dtype, count: int) -> np.ndarray:
-        """``count`` values of ``dtype``, aligned to their size, in native byte order; a copy
-        (the payload is read-only)."""
-        size = dtype.itemsize
-        self._align(size)
-        self._need(count * size)
-        out = np.frombuffer(self.buf, dtype=dtype.newbyteorder(self.order), count=count, offset=self.pos)
-        self.pos += count * size
-        return out.astype(dtype)
+@functools.lru_cache(maxsize=64)
+def _doubles_struct(order: str, count: int) -> struct.Struct:
+    return struct.Struct(f"{order}{count}d")
 
-    def sequence(self, dtype: np.dtype) -> np.ndarray:
-        return self.array(dtype, self.u32())          # array checks the count against the bytes left
 
-    def layout(self) -> None:
-        """A std_msgs/MultiArrayLayout, skipped: the fleet's decoders check the data alone."""
-        dims = self.u32()
-        if dims > MAX_DIMS:
-            raise CdrError(f"a multi-array layout of {dims} dimensions")
-        for _ in range(dims):
-            self.string()
-            self._align(4)
-            self._need(8)
-            self.pos += 8
-        self.u32()                       # data_offset
+def _doubles(buf: bytes, pos: int, order: str, count: int) -> tuple[tuple, int]:
+    """``count`` float64 as Python floats (a handful: no numpy array to set up)."""
+    pos += (_START - pos) % 8
+    if pos + 8 * count > len(buf):
+        raise _early(buf)
+    return _doubles_struct(order, count).unpack_from(buf, pos), pos + 8 * count
+
+
+def _array(buf: bytes, pos: int, order: str, dtype: np.dtype, count: int) -> tuple[np.ndarray, int]:
+    """``count`` values of ``dtype``, aligned to their size, in native byte order; a copy
+    (the payload is read-only)."""
+    size = dtype.itemsize
+    pos += (_START - pos) % size
+    if pos + count * size > len(buf):
+        raise _early(buf)
+    out = np.frombuffer(buf, dtype=dtype.newbyteorder(order), count=count, offset=pos)
+    return out.astype(dtype), pos + count * size
+
+
+def _skip_layout(buf: bytes, pos: int, order: str) -> int:
+    """A std_msgs/MultiArrayLayout, skipped (the fleet's decoders check the data alone): the
+    position after it."""
+    dims, pos = _u32(buf, pos, order)
+    if dims > MAX_DIMS:
+        raise CdrError(f"a multi-array layout of {dims} dimensions")
+    for _ in range(dims):
+        _, pos = _string(buf, pos, order)
+        pos += (_START - pos) % 4
+        if pos + 8 > len(buf):
+            raise _early(buf)
+        pos += 8
+    return _u32(buf, pos, order)[1]         # data_offset
 
 
 class _Writer:
@@ -181,16 +189,22 @@ _ODOM_VALUES = 7 + 36 + 6 + 36
 _TWIST_AT = 7 + 36
 
 
-def read_odometry(buf: bytes) -> tuple[int, int, str, str, np.ndarray] | None:
-    """(sec, nanosec, frame_id, child_frame_id, the 85 float64 after them) of an Odometry, or
-    None for a representation other than plain CDR."""
+def read_odometry(buf: bytes) -> tuple[int, int, str, str, tuple, tuple] | None:
+    """(sec, nanosec, frame_id, child_frame_id, pose (position xyz, orientation xyzw), twist
+    (linear xyz, angular xyz)) of an Odometry, as Python floats, or None for a representation
+    other than plain CDR.  The covariances are skipped, not read, but must be there."""
     order = byte_order(buf)
     if order is None:
         return None
-    r = _Reader(buf, order)
-    sec, nanosec = r.stamp()
-    frame, child = r.string(), r.string()
-    return sec, nanosec, frame, child, r.array(_F64, _ODOM_VALUES)
+    sec, nanosec, pos = _stamp(buf, order)
+    frame, pos = _string(buf, pos, order)
+    child, pos = _string(buf, pos, order)
+    pos += (_START - pos) % 8
+    if pos + 8 * _ODOM_VALUES > len(buf):
+        raise _early(buf)
+    pose, _ = _doubles(buf, pos, order, 7)
+    twist, _ = _doubles(buf, pos + 8 * _TWIST_AT, order, 6)
+    return sec, nanosec, frame, child, pose, twist
 
 
 def write_odometry(sec: int, nanosec: int, frame: str, child: str, position_xy, quaternion_xyzw,
@@ -210,11 +224,6 @@ def write_odometry(sec: int, nanosec: int, frame: str, child: str, position_xy, 
     return w.bytes()
 
 
-def odometry_twist(values: np.ndarray) -> np.ndarray:
-    """The twist (linear xyz, angular xyz) among :func:`read_odometry`'s values."""
-    return values[_TWIST_AT:_TWIST_AT + 6]
-
-
 def write_clock(sec: int, nanosec: int, order: str = "<") -> bytes:
     """A rosgraph_msgs/Clock: its one builtin_interfaces/Time."""
     w = _Writer(order)
@@ -222,15 +231,15 @@ def write_clock(sec: int, nanosec: int, order: str = "<") -> bytes:
     return w.bytes()
 
 
-def read_accel_stamped(buf: bytes) -> tuple[int, int, str, np.ndarray] | None:
-    """(sec, nanosec, frame_id, accel (linear xyz, angular xyz)) of an AccelStamped, or None
-    for another representation."""
+def read_accel_stamped(buf: bytes) -> tuple[int, int, str, tuple] | None:
+    """(sec, nanosec, frame_id, accel (linear xyz, angular xyz) as Python floats) of an
+    AccelStamped, or None for another representation."""
     order = byte_order(buf)
     if order is None:
         return None
-    r = _Reader(buf, order)
-    sec, nanosec = r.stamp()
-    return sec, nanosec, r.string(), r.array(_F64, 6)
+    sec, nanosec, pos = _stamp(buf, order)
+    frame, pos = _string(buf, pos, order)
+    return sec, nanosec, frame, _doubles(buf, pos, order, 6)[0]
 
 
 def write_accel_stamped(sec: int, nanosec: int, frame: str, linear_x: float, angular_z: float,
@@ -248,9 +257,9 @@ def read_multiarray(buf: bytes, dtype: str) -> np.ndarray | None:
     order = byte_order(buf)
     if order is None:
         return None
-    r = _Reader(buf, order)
-    r.layout()
-    return r.sequence(_F64 if dtype == "f8" else _I32)
+    count, pos = _u32(buf, _skip_layout(buf, _START, order), order)
+    # _array checks the count against the bytes left
+    return _array(buf, pos, order, _F64 if dtype == "f8" else _I32, count)[0]
 
 
 def write_multiarray(dims: list[tuple[str, int, int]], data_offset: int, data: np.ndarray,

@@ -117,6 +117,15 @@ def _finite(values, what: str) -> np.ndarray:
     return arr
 
 
+def _finite_floats(values, what: str) -> list[float]:
+    """A few numbers as Python floats, or MessageError if one is not finite (``_finite`` for
+    the handful of a state or a command)."""
+    out = [float(v) for v in values]
+    if not all(map(math.isfinite, out)):
+        raise MessageError(f"{what} holds a non-finite number")
+    return out
+
+
 def yaw_of(q) -> float:
     return _yaw(q.x, q.y, q.z, q.w)
 
@@ -153,9 +162,8 @@ def encode_odom_cdr(vehicle: int, tick: int, state: np.ndarray, dt: float) -> by
 
 def decode_odom(msg: Odometry | bytes, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
     if isinstance(msg, bytes):
-        sec, nanosec, _, child, v = _read(cdr.read_odometry, msg, Odometry)
-        twist = cdr.odometry_twist(v)
-        return _odom(child, sec, nanosec, [v[0], v[1], twist[0], v[3], v[4], v[5], v[6], twist[5]], vehicle, dt)
+        sec, nanosec, _, child, pose, twist = _read(cdr.read_odometry, msg, Odometry)
+        return _odom(child, sec, nanosec, [pose[0], pose[1], twist[0], *pose[3:7], twist[5]], vehicle, dt)
     q = msg.pose.pose.orientation
     return _odom(msg.child_frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec,
                  [msg.pose.pose.position.x, msg.pose.pose.position.y, msg.twist.twist.linear.x,
@@ -166,12 +174,12 @@ def _odom(child: str, sec: int, nanosec: int, values: list, vehicle: int, dt: fl
     """decode_odom's checks on (x, y, v, qx, qy, qz, qw, omega), however they were read."""
     if child != topics.base_frame(vehicle):
         raise MessageError(f"odometry child frame {child!r} is not {topics.base_frame(vehicle)!r}")
-    vals = _finite(values, "odometry")
-    # in Python floats: a forged huge quaternion gives inf, not numpy's overflow warning
-    if abs(sum(float(c) * float(c) for c in vals[3:7]) - 1.0) > 1e-3:
+    # in Python floats, eight of them (no numpy set-up): a forged huge quaternion gives inf, not
+    # numpy's overflow warning
+    x, y, v, qx, qy, qz, qw, omega = _finite_floats(values, "odometry")
+    if abs(qx * qx + qy * qy + qz * qz + qw * qw - 1.0) > 1e-3:
         raise MessageError("odometry orientation is not a unit quaternion")
-    state = np.array([vals[0], vals[1], vals[2], _yaw(*(float(c) for c in vals[3:7])), vals[7]])
-    return _tick_of(sec, nanosec, dt), state
+    return _tick_of(sec, nanosec, dt), np.array([x, y, v, _yaw(qx, qy, qz, qw), omega])
 
 
 def encode_cmd(vehicle: int, tick: int, u: np.ndarray, dt: float) -> AccelStamped:
@@ -200,7 +208,7 @@ def decode_cmd(msg: AccelStamped | bytes, vehicle: int, dt: float) -> tuple[int,
 def _cmd(frame: str, sec: int, nanosec: int, values: list, vehicle: int, dt: float) -> tuple[int, np.ndarray]:
     if frame != topics.base_frame(vehicle):
         raise MessageError(f"command frame {frame!r} is not {topics.base_frame(vehicle)!r}")
-    return _tick_of(sec, nanosec, dt), _finite(values, "command")
+    return _tick_of(sec, nanosec, dt), np.array(_finite_floats(values, "command"))
 
 
 # --- predicted trajectory -----------------------------------------------------------------
