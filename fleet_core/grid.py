@@ -51,6 +51,7 @@ class ExplorationGrid:
         self.G = np.zeros((self.n, self.n))
         self.centres = (np.arange(self.n) + 0.5) * self.d_grid
         self._reach = footprint_reach(self.r_max, self.d_grid)
+        self._flat = np.arange(self.n * self.n).reshape(self.n, self.n)      # a cell's flat index
 
     @property
     def n_cells(self) -> int:
@@ -60,37 +61,51 @@ class ExplorationGrid:
         """Expl (%) of Table 3: ``100 sum(G) / number of cells`` (READING_NOTES)."""
         return 100.0 * float(self.G.sum()) / self.n_cells
 
-    def footprint(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
-        """Flat indices and f_expl values of the cells a vehicle at (x, y) sees (f > 0)."""
+    def _window(self, x: float, y: float) -> tuple[slice, slice] | None:
+        """The rows and columns of the cells whose centre can lie within r_max of (x, y)."""
         cx = int(math.floor(x / self.d_grid))
         cy = int(math.floor(y / self.d_grid))
         c0, c1 = max(cx - self._reach, 0), min(cx + self._reach + 1, self.n)
         r0, r1 = max(cy - self._reach, 0), min(cy + self._reach + 1, self.n)
         if c0 >= c1 or r0 >= r1:
+            return None
+        return slice(r0, r1), slice(c0, c1)
+
+    def _levels(self, x: float, y: float, rows: slice, cols: slice) -> np.ndarray:
+        """f_expl of every cell of the window (rows, cols) for a vehicle at (x, y)."""
+        return f_expl(np.hypot(self.centres[cols][None, :] - x, self.centres[rows][:, None] - y), self.r_max)
+
+    def footprint(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices and f_expl values of the cells a vehicle at (x, y) sees (f > 0)."""
+        window = self._window(x, y)
+        if window is None:
             return np.zeros(0, dtype=np.int64), np.zeros(0)
-        cols = np.arange(c0, c1)
-        rows = np.arange(r0, r1)
-        dx = self.centres[cols][None, :] - x
-        dy = self.centres[rows][:, None] - y
-        f = f_expl(np.hypot(dx, dy), self.r_max)
-        idx = rows[:, None] * self.n + cols[None, :]
+        f = self._levels(x, y, *window)
         keep = f > 0.0
-        return idx[keep], f[keep]
+        return self._flat[window][keep], f[keep]
 
     def observe(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Apply the §4.1 update for vehicles at ``positions`` (k, 2).
 
         Returns the flat indices that rose and their new values (the grid delta).
         """
-        flat = self.G.reshape(-1)
         keys, vals = [], []
-        for x, y in np.atleast_2d(positions):
-            idx, f = self.footprint(float(x), float(y))
-            up = f > flat[idx]
-            # a footprint's cells are distinct: one assignment is the update, cell by cell
-            flat[idx[up]] = f[up]
-            keys.append(idx[up])
-            vals.append(f[up])
+        for x, y in np.atleast_2d(positions).tolist():
+            window = self._window(x, y)
+            if window is None:
+                keys.append(np.zeros(0, dtype=np.int64))
+                vals.append(np.zeros(0))
+                continue
+            f = self._levels(x, y, *window)
+            # on the window of G itself (a view): a cell out of reach has f = 0, which never
+            # exceeds G >= 0, so no mask of f > 0 is needed; boolean indexing goes row-major,
+            # the flat indices ascend as footprint()'s do
+            sub = self.G[window]
+            up = f > sub
+            rose = f[up]
+            sub[up] = rose
+            keys.append(self._flat[window][up])
+            vals.append(rose)
         if len(keys) == 1:
             return keys[0], vals[0]              # a footprint's indices ascend (row-major)
         if not keys:

@@ -207,21 +207,46 @@ def read_odometry(buf: bytes) -> tuple[int, int, str, str, tuple, tuple] | None:
     return sec, nanosec, frame, child, pose, twist
 
 
+# The per-tick writers pack their numbers with one struct call after a cached block of what a
+# topic repeats (frames, a multi-array's layout), built once by _Writer: the same bytes, an
+# Odometry in 2.4 us instead of 4.5, an AccelStamped in 0.7 instead of 3.4, a cooperation
+# update's multi-array in 1.3 instead of 5-6 (calibration 19 ms).
+_HEADER = {o: (b"\x00\x01" if o == "<" else b"\x00\x00") + b"\x00\x00" for o in "<>"}
+_ODOM_PACK = {o: struct.Struct(f"{o}{_ODOM_VALUES}d") for o in "<>"}
+_ACCEL_PACK = {o: struct.Struct(o + "6d") for o in "<>"}
+_ZEROS_36 = (0.0,) * 36
+
+
+@functools.lru_cache(maxsize=1024)
+def _after_stamp(order: str, strings: tuple[str, ...], align: int) -> bytes:
+    """What follows a message's leading stamp: ``strings``, then the padding to ``align``."""
+    w = _Writer(order)
+    w.stamp(0, 0)
+    for s in strings:
+        w.string(s)
+    w._align(align)
+    return w.bytes()[_START + 8:]
+
+
+@functools.lru_cache(maxsize=1024)
+def _before_data(order: str, dims: tuple, data_offset: int, count: int, itemsize: int) -> bytes:
+    """A multi-array up to its data: the header, the layout, the data's count and padding."""
+    w = _Writer(order)
+    w.layout(list(dims), data_offset)
+    w.u32(count)
+    w._align(itemsize)
+    return w.bytes()
+
+
 def write_odometry(sec: int, nanosec: int, frame: str, child: str, position_xy, quaternion_xyzw,
                    linear_x: float, angular_z: float, order: str = "<") -> bytes:
     """An Odometry with a planar pose and twist, zero covariances (``order``: ``<`` little
     endian, as the fleet sends, or ``>``)."""
-    values = np.zeros(_ODOM_VALUES)
-    values[0], values[1] = position_xy
-    values[3:7] = quaternion_xyzw
-    values[_TWIST_AT] = linear_x
-    values[_TWIST_AT + 5] = angular_z
-    w = _Writer(order)
-    w.stamp(sec, nanosec)
-    w.string(frame)
-    w.string(child)
-    w.array(values)
-    return w.bytes()
+    x, y = position_xy
+    qx, qy, qz, qw = quaternion_xyzw
+    return b"".join((_HEADER[order], _STAMP[order].pack(sec, nanosec), _after_stamp(order, (frame, child), 8),
+                     _ODOM_PACK[order].pack(x, y, 0.0, qx, qy, qz, qw, *_ZEROS_36,
+                                            linear_x, 0.0, 0.0, 0.0, 0.0, angular_z, *_ZEROS_36)))
 
 
 def write_clock(sec: int, nanosec: int, order: str = "<") -> bytes:
@@ -244,11 +269,8 @@ def read_accel_stamped(buf: bytes) -> tuple[int, int, str, tuple] | None:
 
 def write_accel_stamped(sec: int, nanosec: int, frame: str, linear_x: float, angular_z: float,
                         order: str = "<") -> bytes:
-    w = _Writer(order)
-    w.stamp(sec, nanosec)
-    w.string(frame)
-    w.array(np.array([linear_x, 0.0, 0.0, 0.0, 0.0, angular_z]))
-    return w.bytes()
+    return b"".join((_HEADER[order], _STAMP[order].pack(sec, nanosec), _after_stamp(order, (frame,), 8),
+                     _ACCEL_PACK[order].pack(linear_x, 0.0, 0.0, 0.0, 0.0, angular_z)))
 
 
 def read_multiarray(buf: bytes, dtype: str) -> np.ndarray | None:
@@ -265,7 +287,5 @@ def read_multiarray(buf: bytes, dtype: str) -> np.ndarray | None:
 def write_multiarray(dims: list[tuple[str, int, int]], data_offset: int, data: np.ndarray,
                      order: str = "<") -> bytes:
     """A multi-array: ``dims`` as (label, size, stride), ``data`` float64 or int32."""
-    w = _Writer(order)
-    w.layout(dims, data_offset)
-    w.sequence(data)
-    return w.bytes()
+    head = _before_data(order, tuple(dims), data_offset, data.size, data.dtype.itemsize)
+    return head + data.astype(data.dtype.newbyteorder(order)).tobytes()

@@ -271,14 +271,18 @@ def _ids(values, what: str, upper: int) -> np.ndarray:
 
 
 def _coop_parts(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray, levels: np.ndarray):
-    """A cooperation update's layout (label, size, stride) and data, for either encoding."""
+    """A cooperation update's layout (label, size, stride) and data, for either encoding:
+    vehicle, tick, the s steps, the s x then the s y, then index, level pairs."""
     xy = np.asarray(plan_xy, dtype=float)
-    n = len(idx)
-    cells = np.empty(2 * n)
-    cells[0::2] = idx
-    cells[1::2] = levels
-    dims = [("plan_xy", 2 * len(xy), 2 * len(xy)), ("cells_index_level", 2 * n, 2 * n)]
-    return dims, np.concatenate([[vehicle, tick, len(xy)], xy[:, 0], xy[:, 1], cells])
+    s, n = len(xy), len(idx)
+    data = np.empty(3 + 2 * s + 2 * n)
+    data[:3] = vehicle, tick, s
+    data[3:3 + s] = xy[:, 0]
+    data[3 + s:3 + 2 * s] = xy[:, 1]
+    data[3 + 2 * s::2] = idx
+    data[4 + 2 * s::2] = levels
+    dims = [("plan_xy", 2 * s, 2 * s), ("cells_index_level", 2 * n, 2 * n)]
+    return dims, data
 
 
 def encode_coop_update(vehicle: int, tick: int, plan_xy: np.ndarray, idx: np.ndarray,
