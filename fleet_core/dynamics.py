@@ -34,14 +34,12 @@ def _time_to_bound(rate0: np.ndarray, accel: np.ndarray, lo: float, hi: float, d
     """Time within [0, dt] after which ``rate0 + accel t`` leaves [lo, hi] (dt if never).
 
     Divides only where the acceleration is non-zero (no 0/0 to silence and mend afterwards: the
-    simulator steps every tick, and those guards cost more than the step's arithmetic)."""
+    simulator steps every tick, and those guards cost more than the step's arithmetic), in
+    place (``where=``: the same quotients as dividing the selected elements)."""
     rate0, accel = np.asarray(rate0, dtype=float), np.asarray(accel, dtype=float)
     t = np.full(np.broadcast_shapes(rate0.shape, accel.shape), dt)
-    rate0 = np.broadcast_to(rate0, t.shape)
-    accel = np.broadcast_to(accel, t.shape)
-    up, down = accel > 0, accel < 0
-    t[up] = (hi - rate0[up]) / accel[up]
-    t[down] = (lo - rate0[down]) / accel[down]
+    np.divide(hi - rate0, accel, out=t, where=accel > 0)
+    np.divide(lo - rate0, accel, out=t, where=accel < 0)
     return np.clip(t, 0.0, dt)
 
 
@@ -50,8 +48,9 @@ def _advance(x, y, v, psi, omega, av, aw, h):
     tau = h[..., None] * _GL8_X
     vt = v[..., None] + av[..., None] * tau
     pt = psi[..., None] + omega[..., None] * tau + 0.5 * aw[..., None] * tau**2
-    x = x + h * np.sum(_GL8_W * vt * np.cos(pt), axis=-1)
-    y = y + h * np.sum(_GL8_W * vt * np.sin(pt), axis=-1)
+    # np.add.reduce is what np.sum calls, without its wrappers
+    x = x + h * np.add.reduce(_GL8_W * vt * np.cos(pt), axis=-1)
+    y = y + h * np.add.reduce(_GL8_W * vt * np.sin(pt), axis=-1)
     return (x, y, v + av * h, psi + omega * h + 0.5 * aw * h * h, omega + aw * h)
 
 
@@ -81,7 +80,7 @@ def step(state: np.ndarray, u: np.ndarray, p: MissionParams, dt: float | None = 
             # adds only signed zeros, which change no state
             continue
         h = np.asarray(end - start, dtype=float) * np.ones_like(x)
-        mid = np.asarray(start + 0.5 * (end - start)) * np.ones_like(x)
+        mid = start + 0.5 * (end - start)
         a_v = np.where(mid < tv, av, 0.0)
         a_w = np.where(mid < tw, aw, 0.0)
         x, y, v, psi, om = _advance(x, y, v, psi, om, a_v, a_w, h)
