@@ -1,6 +1,7 @@
 """Mission metrics of Table 3 as READING_NOTES defines them, and the distances they use."""
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import numpy as np
@@ -17,7 +18,17 @@ def distance_matrix(a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
 def pair_distances(positions: np.ndarray) -> np.ndarray:
     """Distances of all pairs i < j of (k, 2) positions, flattened (k (k-1) / 2,)."""
     d = distance_matrix(positions)
-    return d[np.triu_indices(d.shape[0], k=1)]
+    return d[_upper_pairs(d.shape[0])]
+
+
+@functools.lru_cache(maxsize=256)
+def _upper_pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.triu_indices(k, 1), made once per fleet size: the simulator asks for them every tick
+    (min_separation), and building them cost more than the distances themselves."""
+    rows, cols = np.triu_indices(k, k=1)
+    rows.setflags(write=False)
+    cols.setflags(write=False)
+    return rows, cols
 
 
 def min_separation(positions: np.ndarray) -> float:
