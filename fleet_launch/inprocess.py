@@ -6,9 +6,9 @@ middleware), the executor the node processes spin (``uav_msgs_py.node_main.make_
 rclpy's EventsExecutor unless ``$FLEET_EXECUTOR=single``), and the same way out (each node's
 ``on_shutdown``, as ``run_node`` calls it); but one process and one ROS context, so the
 agents' solves are serialised instead of running on separate processes (and cores), and, as
-in a ``uav_agent.group`` process, the agents read the cooperation updates through one shared
-reader (``uav_agent.group.CoopHub``: each update taken and decoded once instead of once per
-agent; the missions are byte-identical either way).
+in a ``uav_agent.group`` process, the agents read the cooperation updates and the status through
+one shared reader each (``uav_agent.group.SharedReaders``: each message taken and decoded once
+instead of once per agent; the missions are byte-identical either way).
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from std_msgs.msg import Int32MultiArray
 from exit_allocator.node import ExitAllocator
 from fleet_core.params import MissionParams
 from fleet_sim.node import FleetSim
-from uav_agent.group import CoopHub
+from uav_agent.group import SharedReaders
 from uav_agent.node import UavAgent
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.node_main import make_executor
@@ -54,7 +54,7 @@ class Fleet:
     """
 
     def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = "",
-                 shared_coop: bool = True):
+                 shared_readers: bool = True):
         self.p, self.ctx = p, ctx
         self.executor = make_executor(context=ctx)
         self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
@@ -62,10 +62,11 @@ class Fleet:
         self.allocator: ExitAllocator | None = None
         self.allocators: list[ExitAllocator] = []
         self.start_allocator()
-        self.agents = [UavAgent(i, shared_coop=shared_coop, context=ctx, parameter_overrides=_overrides(
+        self.agents = [UavAgent(i, shared_readers=shared_readers, context=ctx, parameter_overrides=_overrides(
             p, {"vehicle_id": i, "out_dir": out_dir})) for i in range(p.n_vehicles)]
-        # as uav_agent.group does for the agents of one process: one reader of the updates for all
-        self.coop_hub = CoopHub(self.agents) if shared_coop else None
+        # as uav_agent.group does for the agents of one process: one reader of the updates and one
+        # of the status for all
+        self.shared = SharedReaders(self.agents) if shared_readers else None
         self.dead: list = []
         # what run_fleet.py's Launcher is to a host: says which node's "process" is gone
         self.launcher = Node("fleet_launcher", context=ctx, start_parameter_services=False)
@@ -84,14 +85,14 @@ class Fleet:
         return self.allocator
 
     def _kill(self, node, role: int, index: int) -> None:
-        hub = self.coop_hub.sub if self.coop_hub is not None else None
+        shared = self.shared.subs if self.shared is not None else []
         for entity in [*node.subscriptions, *node.timers]:
-            if entity is not hub:         # the shared reader serves the live agents too
+            if not any(entity is s for s in shared):      # the shared readers serve the live agents too
                 entity.callback = _ignore
-        if hub is None or hub not in node.subscriptions:
+        if not any(s in node.subscriptions for s in shared):
             self.executor.remove_node(node)
         if role == codec.AGENT:
-            # what the shared reader hands a failed agent of a group, it ignores (FleetNode._guarded)
+            # what the shared readers hand a failed agent of a group, it ignores (FleetNode._guarded)
             node.done, node.exit_code = True, KILLED_STATUS
         self.dead.append(node)
         self._departures.publish(codec.encode_departure(role, index, KILLED_STATUS))
@@ -118,7 +119,7 @@ def _ignore(*_args) -> None:
 def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = None,
                   wall_timeout_s: float = 600.0, inspect: Callable | None = None,
                   during: Callable | None = None, extra_nodes: Callable | None = None,
-                  wait_for_nodes: str = "", shared_coop: bool = True) -> dict:
+                  wait_for_nodes: str = "", shared_readers: bool = True) -> dict:
     """Fly mission ``p``; returns the simulator's summary plus ``wall_s`` and solve times.
 
     With ``out_dir`` the nodes write what they write under run_fleet.py: the simulator
@@ -127,9 +128,9 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain, a
     listener); ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
     ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder);
-    ``shared_coop``: the agents read the cooperation updates through one shared reader, as the
-    agents of one ``uav_agent.group`` process do (the default; False: a reader per agent, as
-    separate agent processes have).
+    ``shared_readers``: the agents read the cooperation updates and the status through one shared
+    reader each, as the agents of one ``uav_agent.group`` process do (the default; False: readers
+    per agent, as separate agent processes have).
     Past ``wall_timeout_s`` the mission is stopped the way a signal stops a node process
     (``on_shutdown``, which writes the partial results marked interrupted).
     """
@@ -138,7 +139,7 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     fleet = None
     extras = []
     try:
-        fleet = Fleet(p, ctx, out_dir, wait_for_nodes, shared_coop)
+        fleet = Fleet(p, ctx, out_dir, wait_for_nodes, shared_readers)
         extras = list(extra_nodes(ctx)) if extra_nodes else []
         for n in extras:
             fleet.executor.add_node(n)

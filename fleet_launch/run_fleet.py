@@ -190,7 +190,7 @@ def agents_per_process(text: str, n_agents: int, cpus: int | None = None) -> int
 
     Why one per CPU: a solve takes about 1 ms, so what a tick costs beyond it is mostly each
     process's share of the middleware (waking for and taking every peer's update, publishing,
-    Fast DDS's threads), paid once per process for all its agents (uav_agent.group.CoopHub).
+    Fast DDS's threads), paid once per process for all its agents (uav_agent.group.SharedReaders).
     Measured on 2 CPUs, the mission loop was shortest with two agent processes at every size
     tried: 4 agents 1.68-2.49 s with K = 2 against 1.99-2.83 (K = 1) and 2.21-2.83 (K = 4);
     8 agents 1.32 s (K = 4) against 1.61-1.72 (K = 2) and 1.71-1.87 (K = 8); 16 and 32 alike.

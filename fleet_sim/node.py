@@ -135,9 +135,10 @@ class FleetSim(FleetNode):
                 need(topics.odom(i), alloc)
         if not self.writers_among(topics.ASSIGNMENT, alloc):
             missing |= alloc
-        missing.update(agents - self.coop_readers(agents)[0])     # own or their process's reader
+        for topic in (topics.COOP, topics.STATUS):            # own readers or their process's
+            missing.update(agents - self.group_readers(topic, agents)[0])
         need(topics.COOP, extra)
-        need(topics.STATUS, agents | alloc | extra)
+        need(topics.STATUS, alloc | extra)
         need(topics.CLOCK, extra)
         return sorted(missing)
 

@@ -53,9 +53,9 @@ def test_an_agent_dies_and_the_others_finish(ros_domain, tmp_path, run_inprocess
 @pytest.mark.ros
 def test_the_agent_holding_the_shared_reader_dies_and_the_others_still_read_their_peers(
         ros_domain, tmp_path, run_inprocess):
-    """In-process the agents share one reader of the cooperation updates, held by agent 0's node.
-    Agent 0 killed at tick 10: the reader goes on for the others, and the mission is the one
-    flown with a reader per agent, byte for byte."""
+    """In-process the agents share one reader of the cooperation updates and one of the status,
+    held by agent 0's node.  Agent 0 killed at tick 10: the readers go on for the others, and the
+    mission is the one flown with readers per agent, byte for byte."""
     def kill_0_at_10(fleet):
         if fleet.tick == 10 and not fleet.dead:
             fleet.kill_agent(0)
@@ -64,7 +64,7 @@ def test_the_agent_holding_the_shared_reader_dies_and_the_others_still_read_thei
     runs = {}
     for shared in (True, False):
         out = tmp_path / str(shared)
-        s = run_inprocess(p, out_dir=str(out), domain_id=ros_domain, during=kill_0_at_10, shared_coop=shared)
+        s = run_inprocess(p, out_dir=str(out), domain_id=ros_domain, during=kill_0_at_10, shared_readers=shared)
         assert s["ticks"] == 40 and s["lost_vehicles"] == [{"vehicle": 0, "tick": 10}]
         runs[shared] = (out / "trajectories.csv").read_text()
     assert runs[True] == runs[False]
@@ -256,15 +256,14 @@ def test_a_tick_lost_to_a_reader_is_asked_again(ros_domain, tmp_path, run_inproc
         if lost.get("armed"):
             return
         lost["armed"] = True
-        sub = next(s for s in fleet.agents[1].subscriptions if s.topic_name == topics.STATUS)
-        deliver = sub.callback
+        deliver = fleet.shared._take_status[1]       # what uav_1 is handed of the shared reader
 
-        def lose_status(msg):
-            if codec.decode_status(msg, p.n_vehicles)[0] == 5 and "status" not in lost:
+        def lose_status(got):
+            if got[0] == 5 and "status" not in lost:
                 lost["status"] = True
                 return
-            deliver(msg)
-        sub.callback = lose_status
+            deliver(got)
+        fleet.shared._take_status[1] = lose_status
         take = fleet.sim._take_cmd
 
         def lose_cmd(vehicle, msg):
@@ -297,7 +296,7 @@ def test_a_cooperation_update_lost_to_a_reader_is_sent_again(ros_domain, tmp_pat
     drop = {(1, 0, 6), (0, 1, 6)} if both else {(1, 0, 6)}        # (reader, sender, tick)
 
     def during(fleet):
-        hub = fleet.coop_hub
+        hub = fleet.shared
         if getattr(hub, "lossy", False):
             return
         hub.lossy = True

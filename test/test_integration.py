@@ -110,7 +110,8 @@ def test_every_node_reports_on_diagnostics(ros_domain, run_inprocess):
 
 
 def test_a_shared_reader_gives_every_agent_the_same_map_and_plans(ros_domain, tmp_path, run_inprocess):
-    """One reader of /fleet/coop_update for all the agents (what a uav_agent.group process does):
+    """One reader of /fleet/coop_update and one of /fleet/status for all the agents (what a
+    uav_agent.group process does):
     each agent's map is still exactly the ground truth of what it can know, and the mission is
     the one with a reader per agent, byte for byte."""
     seen = {}
@@ -120,8 +121,8 @@ def test_a_shared_reader_gives_every_agent_the_same_map_and_plans(ros_domain, tm
         seen["next_tick"] = [a.next_tick for a in agents]
 
     p = MissionParams(config="D", n_vehicles=4, duration_s=40.0, seed=7, realloc_period_s=10.0)
-    run_inprocess(p, out_dir=str(tmp_path / "own"), domain_id=ros_domain, shared_coop=False)
-    run_inprocess(p, out_dir=str(tmp_path / "shared"), domain_id=ros_domain, inspect=grab, shared_coop=True)
+    run_inprocess(p, out_dir=str(tmp_path / "own"), domain_id=ros_domain, shared_readers=False)
+    run_inprocess(p, out_dir=str(tmp_path / "shared"), domain_id=ros_domain, inspect=grab, shared_readers=True)
     assert (tmp_path / "shared" / "trajectories.csv").read_text() == (tmp_path / "own" / "trajectories.csv").read_text()
     cols = read_trajectories(tmp_path / "shared" / "trajectories.csv")
     for i, G in enumerate(seen["agents"]):
@@ -148,17 +149,18 @@ def test_the_compiled_sqp_flies_the_mission_of_the_virtual_machine(ros_domain, t
     assert (tmp_path / "auto" / "trajectories.csv").read_text() == (tmp_path / "off" / "trajectories.csv").read_text()
 
 
-def test_coop_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_domain):
-    """FleetNode.coop_readers from the ROS graph: uav_agent_0 and _1 share one process and its
-    one reader (uav_agent.group), uav_agent_2 reads with its own subscription, uav_agent_3 writes
-    but shares its process with a viewer's reader only, uav_agent_4 is not there."""
+def test_group_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_domain):
+    """FleetNode.group_readers from the ROS graph, for the cooperation updates and the status:
+    uav_agent_0 and _1 share one process and its one reader of each (uav_agent.group), uav_agent_2
+    reads with its own subscriptions, uav_agent_3 writes but shares its process with a viewer's
+    readers only, uav_agent_4 is not there."""
     import time
 
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
     from uav_msgs_py import qos, topics
     from uav_msgs_py.fleet_node import FleetNode
@@ -176,6 +178,7 @@ def test_coop_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_do
         if reader_of is not None:
             made[reader_of].create_subscription(Float64MultiArray, topics.COOP, lambda m: None,
                                                 qos.fleet_reliable(5))
+            made[reader_of].create_subscription(Int32MultiArray, topics.STATUS, lambda m: None, qos.RELIABLE)
         nodes.extend(made.values())
         return made
 
@@ -192,14 +195,18 @@ def test_coop_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_do
         executor.add_node(probe)
         names = {f"uav_agent_{i}" for i in range(5)}
         deadline = time.monotonic() + 20.0
-        got = probe.coop_readers(names)
-        while got[0] != {"uav_agent_0", "uav_agent_1", "uav_agent_2"} and time.monotonic() < deadline:
+        want = ({"uav_agent_0", "uav_agent_1", "uav_agent_2"}, 2)
+
+        def both():
+            return [probe.group_readers(topic, names) for topic in (topics.COOP, topics.STATUS)]
+        got = both()
+        while got != [want, want] and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
-            got = probe.coop_readers(names)
-        assert got == ({"uav_agent_0", "uav_agent_1", "uav_agent_2"}, 2)
-        # and a little later still: the viewer's reader never counts for uav_agent_3
+            got = both()
+        assert got == [want, want]
+        # and a little later still: the viewer's readers never count for uav_agent_3
         executor.spin_once(timeout_sec=0.5)
-        assert probe.coop_readers(names) == got
+        assert both() == got
     finally:
         for node in nodes:
             node.destroy_node()

@@ -8,11 +8,12 @@ of the group; each node's ``vehicle_id`` comes from ``--ids``.  A node the group
 is declared lost, or one of its callbacks failed) leaves on its own and the others go on
 (``uav_msgs_py.node_main.run_nodes``); the process's exit status is the first non-zero one.
 
-The group reads ``/fleet/coop_update`` once for all its agents (:class:`CoopHub`): every agent
-needs every peer's update each tick (its predicted path and map delta), and with one
-subscription per agent the process took each of the n - 1 messages K times through the
-middleware.  One subscription, one decode, K buffered copies: the agents see exactly the same
-data (their maps stay equal to the ground truth everywhere), and with K growing with n (the
+The group reads ``/fleet/coop_update`` and ``/fleet/status`` once for all its agents
+(:class:`SharedReaders`): every agent needs every peer's update each tick (its predicted path
+and map delta) and the simulator's status, and with subscriptions of its own each agent took
+each of the n - 1 updates and the status through the middleware, K times a process.  One
+subscription a topic, one decode, K buffered copies: the agents see exactly the same data
+(their maps stay equal to the ground truth everywhere), and with K growing with n (the
 automatic ``--agents-per-process``) the middleware work per vehicle stays about constant.
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ import traceback
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_cli.args import OneLineParser, parse_ids
 from uav_msgs_py import codec, qos, topics
@@ -32,25 +33,30 @@ from uav_msgs_py.node_main import run_nodes
 from .node import UavAgent
 
 
-class CoopHub:
-    """The process's one reader of ``/fleet/coop_update``, handing each update to every agent.
+class SharedReaders:
+    """The process's one reader of ``/fleet/coop_update`` and of ``/fleet/status``, handing each
+    message to every agent.
 
-    The subscription belongs to the group's first node (so the graph shows a fleet agent
-    reading the topic; ``FleetNode.coop_readers`` credits the others of the same participant)
-    but is not bound to that node's life: it goes on when that node is dropped.  An agent whose
-    handling of an update fails is dropped alone (``FleetNode._guarded``)."""
+    The subscriptions belong to the group's first node (so the graph shows a fleet agent
+    reading the topics; ``FleetNode.group_readers`` credits the others of the same participant)
+    but are not bound to that node's life: they go on when that node is dropped.  An agent whose
+    handling of a message fails is dropped alone (``FleetNode._guarded``)."""
 
     def __init__(self, agents: list[UavAgent]):
         self.agents = agents
         host = agents[0]
         p = host.p
+        self._n = p.n_vehicles
         self._decode_args = (p.n_vehicles, p.hp_steps + 1, host.core.grid.n_cells)
         # rclpy's own create_subscription: not the host node's guarded one, which would fall
         # silent with the host
-        self.sub = Node.create_subscription(host, Float64MultiArray, topics.COOP, self._on_update,
-                                            qos.fleet_reliable(p.n_vehicles), raw=True)
+        self.subs = [
+            Node.create_subscription(host, Float64MultiArray, topics.COOP, self._on_update,
+                                     qos.fleet_reliable(p.n_vehicles), raw=True),
+            Node.create_subscription(host, Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)]
         self._take = [a._guarded(a.take_update) for a in agents]
         self._solve = [a._guarded(a._try_solve) for a in agents]
+        self._take_status = [a._guarded(a.take_status) for a in agents]
 
     def _decode(self, msg):
         return self.agents[0].decode("update", "cooperation update", codec.decode_coop_update,
@@ -66,11 +72,21 @@ class CoopHub:
         """A tick's updates arrive together: take them all, then let every agent try its tick."""
         try:
             self._one(msg)
-            self.agents[0].drain(self.sub, self._one)
-        except Exception:                     # noqa: BLE001 - the hub serves the whole group
+            self.agents[0].drain(self.subs[0], self._one)
+        except Exception:                     # noqa: BLE001 - the reader serves the whole group
             self.agents[0].get_logger().error("cooperation update not handled:\n" + traceback.format_exc())
         for solve in self._solve:
             solve()
+
+    def _on_status(self, msg) -> None:
+        try:
+            got = self.agents[0].decode("status", "status", codec.decode_status, msg, self._n)
+        except Exception:                     # noqa: BLE001 - the reader serves the whole group
+            self.agents[0].get_logger().error("status not handled:\n" + traceback.format_exc())
+            return
+        if got is not None:
+            for take in self._take_status:
+                take(got)
 
 
 def main(args=None) -> int:
@@ -86,11 +102,11 @@ def main(args=None) -> int:
     def make() -> list[UavAgent]:
         nodes = []
         for i in ids:
-            nodes.append(UavAgent(i, shared_coop=len(ids) > 1,
+            nodes.append(UavAgent(i, shared_readers=len(ids) > 1,
                                   parameter_overrides=[Parameter("vehicle_id", value=i)]))
             nodes[-1].process_agents = len(ids)
         if len(nodes) > 1:
-            nodes[0].coop_hub = CoopHub(nodes)          # kept alive with the nodes
+            nodes[0].shared_readers = SharedReaders(nodes)          # kept alive with the nodes
         return nodes
     return run_nodes(make, argv)
 

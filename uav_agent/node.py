@@ -40,10 +40,10 @@ RESEND_EVERY_S = 0.25
 
 
 class UavAgent(FleetNode):
-    def __init__(self, vehicle_id: int | None = None, shared_coop: bool = False, **kwargs):
-        """``shared_coop``: the process reads the cooperation updates once for all its agents
-        (:class:`uav_agent.group.CoopHub` hands them to :meth:`take_update`), so this node makes
-        no subscription of its own."""
+    def __init__(self, vehicle_id: int | None = None, shared_readers: bool = False, **kwargs):
+        """``shared_readers``: the process reads the cooperation updates and the status once for
+        all its agents (:class:`uav_agent.group.SharedReaders` hands them to :meth:`take_update`
+        and :meth:`take_status`), so this node makes no subscription of its own to them."""
         name = topics.agent_node_name(vehicle_id) if vehicle_id is not None else "uav_agent"
         super().__init__(name, **kwargs)
         self.p = declare_mission_params(self)
@@ -90,13 +90,14 @@ class UavAgent(FleetNode):
         self.row_pub = self.create_publisher(Float64MultiArray, topics.exit_costs(vid), qos.LATCHED)
         # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
         self.create_subscription(Odometry, topics.odom(vid), lambda m: self._on_odom(vid, m), qos.RELIABLE, raw=True)
-        self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)
+        if not shared_readers:
+            self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         self.create_subscription(Int32MultiArray, topics.ASSIGNMENT, self._on_assignment, qos.LATCHED_READER)
         # the peers' start, for tick 0 (before any of their plans exists)
         self.create_subscription(Float64MultiArray, topics.INITIAL_STATES, self._on_initial_states,
                                  qos.LATCHED_READER)
-        self.coop_sub = None if shared_coop else self.create_subscription(
+        self.coop_sub = None if shared_readers else self.create_subscription(
             Float64MultiArray, topics.COOP, self._on_updates, qos.fleet_reliable(n), raw=True)
         self.timer = self.create_timer(0.05, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
@@ -122,8 +123,11 @@ class UavAgent(FleetNode):
 
     def _on_status(self, msg: bytes) -> None:
         got = self.decode("status", "status", codec.decode_status, msg, self.p.n_vehicles)
-        if got is None:
-            return
+        if got is not None:
+            self.take_status(got)
+
+    def take_status(self, got: tuple[int, int, list[int]]) -> None:
+        """A decoded status (codec.decode_status): the tick to plan, a re-send asked for, or the end."""
         tick, phase, live = got
         if phase == codec.RUNNING and tick == self.next_tick - 1 and tick in self._sent:
             # the simulator asks again for a tick this agent answered (fleet_sim.node.RESEND_S): the
@@ -247,7 +251,7 @@ class UavAgent(FleetNode):
         """Whether the simulator and every live peer read this agent's first messages: named in
         the graph (not just counted, see fleet_sim) and matched by the publishers."""
         names = {topics.agent_node_name(j) for j in peers}
-        covered, readers = self.coop_readers(names)
+        covered, readers = self.group_readers(topics.COOP, names)
         return (self.readers_among(topics.cmd_accel(self.i), {topics.SIM_NODE}) == {topics.SIM_NODE}
                 and covered == names
                 and self.cmd_pub.get_subscription_count() >= 1

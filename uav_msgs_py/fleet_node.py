@@ -179,18 +179,19 @@ class FleetNode(Node):
         """
         return {e.node_name for e in self.get_subscriptions_info_by_topic(topic)} & names
 
-    def coop_readers(self, names: set[str]) -> tuple[set[str], int]:
-        """The agents of ``names`` whose cooperation updates are read, and by how many readers.
+    def group_readers(self, topic: str, names: set[str]) -> tuple[set[str], int]:
+        """The agents of ``names`` that read ``topic``, and by how many readers.
 
-        An agent reads ``/fleet/coop_update`` with its own subscription, or, in a process that
-        runs several agents (``uav_agent.group``), through the one subscription that process
-        shares among them: an agent counts as a reader when some reader of the topic lives in
-        its DDS participant (the first 12 bytes of an endpoint's GID), which its own writer of
-        the topic names (every agent writes it).  Two graph queries whatever the fleet's size:
-        asking for each agent's participant by its command topic instead took one query per
-        agent, each building rclpy objects for every endpoint, and at n = 64 the agents' checks
-        before tick 0 cost a second of CPU."""
-        readers = self.get_subscriptions_info_by_topic(topics.COOP)
+        An agent reads ``/fleet/coop_update`` and ``/fleet/status`` with subscriptions of its
+        own, or, in a process that runs several agents (``uav_agent.group``), through the one
+        subscription a topic that process shares among them: an agent counts as a reader when
+        some fleet agent's reader of the topic lives in its DDS participant (the first 12 bytes
+        of an endpoint's GID), which its own writer of ``/fleet/coop_update`` names (every agent
+        writes it).  Two graph queries whatever the fleet's size: asking for each agent's
+        participant by its command topic instead took one query per agent, each building rclpy
+        objects for every endpoint, and at n = 64 the agents' checks before tick 0 cost a second
+        of CPU."""
+        readers = self.get_subscriptions_info_by_topic(topic)
         own = {e.node_name: bytes(e.endpoint_gid) for e in readers}
         by_prefix = {bytes(e.endpoint_gid)[:12]: bytes(e.endpoint_gid) for e in readers
                      if _AGENT_NAME.fullmatch(e.node_name)}
@@ -204,10 +205,10 @@ class FleetNode(Node):
             if writers is None:
                 writers = {e.node_name: bytes(e.endpoint_gid)[:12]
                            for e in self.get_publishers_info_by_topic(topics.COOP)}
-            hub = by_prefix.get(writers.get(name))
-            if hub is not None:
+            shared = by_prefix.get(writers.get(name))
+            if shared is not None:
                 covered.add(name)
-                used.add(hub)
+                used.add(shared)
         return covered, len(used)
 
     def writers_among(self, topic: str, names: set[str]) -> set[str]:
