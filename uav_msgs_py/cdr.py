@@ -51,9 +51,9 @@ def byte_order(buf: bytes) -> str | None:
     return _ORDER.get(buf[:2]) if len(buf) >= _START else None
 
 
-# Reading is a chain of position-passing functions rather than a reader object: an Odometry
-# went from 23 to 5 us (calibration 21 ms), most of it the method calls and the numpy copy
-# of 85 numbers of which the fleet uses 8.  Each takes the payload, the position after the
+# Reading is a chain of position-passing functions rather than a reader object: decoding an
+# Odometry went from 23 to 7 us (calibration 19-21 ms), most of it the method calls and the
+# numpy copy of 85 numbers of which the fleet uses 8.  Each takes the payload, the position after the
 # previous field and the byte order, checks the bounds, and returns the field and the
 # position after it.
 def _early(buf: bytes) -> CdrError:
@@ -130,7 +130,8 @@ def _skip_layout(buf: bytes, pos: int, order: str) -> int:
 
 
 class _Writer:
-    """A payload built in order, padded as CDR aligns."""
+    """A payload built in order, padded as CDR aligns: what the per-tick writers below cache
+    (frames, layouts) and the one-off messages (the clock) are built with."""
 
     __slots__ = ("order", "parts", "pos")
 
@@ -139,7 +140,7 @@ class _Writer:
         self.parts = [(b"\x00\x01" if order == "<" else b"\x00\x00") + b"\x00\x00"]
         self.pos = 0                     # bytes after the header
 
-    def _align(self, n: int) -> None:
+    def align(self, n: int) -> None:
         pad = (-self.pos) % n
         if pad:
             self.parts.append(b"\x00" * pad)
@@ -150,11 +151,11 @@ class _Writer:
         self.pos += len(data)
 
     def u32(self, v: int) -> None:
-        self._align(4)
+        self.align(4)
         self.raw(_U32[self.order].pack(v))
 
     def stamp(self, sec: int, nanosec: int) -> None:
-        self._align(4)
+        self.align(4)
         self.raw(_STAMP[self.order].pack(sec, nanosec))
 
     def string(self, s: str) -> None:
@@ -162,19 +163,11 @@ class _Writer:
         self.u32(len(data))
         self.raw(data)
 
-    def array(self, values: np.ndarray) -> None:
-        self._align(values.dtype.itemsize)
-        self.raw(values.astype(values.dtype.newbyteorder(self.order)).tobytes())
-
-    def sequence(self, values: np.ndarray) -> None:
-        self.u32(values.size)
-        self.array(values)
-
     def layout(self, dims: list[tuple[str, int, int]], data_offset: int) -> None:
         self.u32(len(dims))
         for label, size, stride in dims:
             self.string(label)
-            self._align(4)
+            self.align(4)
             self.raw(_DIM_SIZES[self.order].pack(size, stride))
         self.u32(data_offset)
 
@@ -225,7 +218,7 @@ def _after_stamp(order: str, strings: tuple[str, ...], align: int) -> bytes:
     w.stamp(0, 0)
     for s in strings:
         w.string(s)
-    w._align(align)
+    w.align(align)
     return w.bytes()[_START + 8:]
 
 
@@ -235,7 +228,7 @@ def _before_data(order: str, dims: tuple, data_offset: int, count: int, itemsize
     w = _Writer(order)
     w.layout(list(dims), data_offset)
     w.u32(count)
-    w._align(itemsize)
+    w.align(itemsize)
     return w.bytes()
 
 
