@@ -3,7 +3,7 @@
 Round r (``MissionParams.is_round``: tick 0, and every ``realloc_period_s`` in
 configuration D) is the tick at which the agents computed their rows.  Once a row from every
 live vehicle is in, the allocator solves ``R' = R + S`` (eq. 11; S needs each vehicle's
-position at tick r, read from its odometry), keeps the current assignment unless the new one
+position at tick r, which its row carries), keeps the current assignment unless the new one
 is better by the hysteresis margin (:func:`exit_allocator.assignment.reallocate`), and
 publishes the result on the latched ``/fleet/assignment`` stamped with the round.  It
 publishes once per round, so every node knows round r is decided; the content changes only
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 
 import numpy as np
-from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_core.capacity import within_capacity
@@ -36,8 +35,8 @@ class ExitAllocator(FleetNode):
         self.exits: np.ndarray | None = None
         self.capacities: np.ndarray | None = None
         self.live: set[int] = set(range(n))
-        self.rows: dict[int, dict[int, np.ndarray]] = {}        # round -> vehicle -> row
-        self.positions: dict[int, dict[int, np.ndarray]] = {}   # round -> vehicle -> (x, y)
+        # round -> vehicle -> (position (x, y) at the round's tick, eq. 10 row), from its cost row
+        self.rows: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
         self.current: np.ndarray | None = None
         self.last_round = -1
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
@@ -46,9 +45,6 @@ class ExitAllocator(FleetNode):
         self.create_subscription(Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)
         for i in range(n):
             self.create_subscription(Float64MultiArray, topics.exit_costs(i), self._on_row, qos.LATCHED_READER)
-            if self.p.round_ticks:
-                self.create_subscription(Odometry, topics.odom(i), lambda m, i=i: self._on_odom(i, m),
-                                         qos.RELIABLE, raw=True)
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
         self.join_departures(n, me=(codec.ALLOCATOR, 0))
         self.start_diagnostics(topics.ALLOCATOR_NODE)
@@ -76,20 +72,11 @@ class ExitAllocator(FleetNode):
             self._free_lost_exits()
             self._try_solve()
 
-    def _on_odom(self, vehicle: int, msg: bytes) -> None:
-        got = self.decode(f"odom{vehicle}", f"odometry of uav_{vehicle}", codec.decode_odom, msg, vehicle, self.p.dt_s)
-        if got is None:
-            return
-        tick, state = got
-        if self.p.is_round(tick) and tick > self.last_round:
-            self.positions.setdefault(tick, {})[vehicle] = state[:2]
-            self._try_solve()
-
     def _on_row(self, msg: Float64MultiArray) -> None:
         got = self.decode("row", "cost row", codec.decode_cost_row, msg, self.p.n_vehicles, self.n_exits)
         if got is None:
             return
-        vehicle, rnd, row = got
+        vehicle, rnd, position, row = got
         if not self.p.is_round(rnd):
             self.warn("row", f"dropped cost row of uav_{vehicle}: {rnd} is not an allocation round")
             return
@@ -99,7 +86,7 @@ class ExitAllocator(FleetNode):
             self.warn("rowfuture", f"dropped cost row of uav_{vehicle} for round {rnd}: beyond tick "
                       f"{self.last_tick}")
             return
-        self.rows.setdefault(rnd, {})[vehicle] = row
+        self.rows.setdefault(rnd, {})[vehicle] = (position, row)
         self._try_solve()
 
     def _free_lost_exits(self) -> None:
@@ -119,22 +106,20 @@ class ExitAllocator(FleetNode):
         if self.capacities is None:
             return
         for rnd in sorted(self.rows):
-            got = self.rows[rnd]
-            pos = self.positions.get(rnd, {})
-            if not self.live.issubset(got) or (rnd > 0 and not self.live.issubset(pos)):
+            if not self.live.issubset(self.rows[rnd]):
                 continue
             self._solve_round(rnd, sorted(self.live))
 
     def _solve_round(self, rnd: int, ids: list[int]) -> None:
         p = self.p
         n = p.n_vehicles
-        rows = np.array([self.rows[rnd][i] for i in ids])
+        rows = np.array([self.rows[rnd][i][1] for i in ids])
         if self.p.fixed_assignment:
             chosen = np.array(ids) % self.n_exits
         else:
             remaining = p.duration_s - rnd * p.dt_s
             if rnd > 0:
-                pos = np.array([self.positions[rnd][i] for i in ids])
+                pos = np.array([self.rows[rnd][i][0] for i in ids])
                 dist = distance_matrix(pos, self.exits)
             else:
                 dist = np.zeros_like(rows)               # no reachability question at the start
@@ -160,7 +145,6 @@ class ExitAllocator(FleetNode):
         self.last_round = rnd
         self.pub.publish(codec.encode_assignment(rnd, exit_of))
         self.rows = {r: v for r, v in self.rows.items() if r > rnd}
-        self.positions = {r: v for r, v in self.positions.items() if r > rnd}
 
     def on_departure(self, role: int, index: int, status: int) -> None:
         if role == codec.SIMULATOR and not self.done:

@@ -131,8 +131,6 @@ class FleetSim(FleetNode):
             need(topics.odom(i), {me} | extra)
             need(topics.cmd_accel(i), extra)
             need(topics.exit_costs(i), alloc)
-            if self.p.round_ticks:            # the allocator reads positions at every round
-                need(topics.odom(i), alloc)
         if not self.writers_among(topics.ASSIGNMENT, alloc):
             missing |= alloc
         for topic in (topics.COOP, topics.STATUS):            # own readers or their process's

@@ -75,10 +75,16 @@ def test_coop_update_round_trip_is_exact_and_validated():
 
 
 def test_rows_assignment_exits_status():
-    v, r, row = codec.decode_cost_row(codec.encode_cost_row(1, 0, np.array([1.0, 2.0, 3.0])), 4, 3)
-    assert (v, r, row.tolist()) == (1, 0, [1.0, 2.0, 3.0])
-    with pytest.raises(codec.MessageError):
-        codec.decode_cost_row(codec.encode_cost_row(1, 0, np.array([1.0, 2.0])), 4, 3)
+    msg = codec.encode_cost_row(1, 20, np.array([-12.5, 40.25, 2.0]), np.array([1.0, 2.0, 3.0]))
+    assert msg.layout.data_offset == 4 and [d.size for d in msg.layout.dim] == [3]
+    v, r, pos, row = codec.decode_cost_row(msg, 4, 3)
+    assert (v, r, pos.tolist(), row.tolist()) == (1, 20, [-12.5, 40.25], [1.0, 2.0, 3.0])
+    with pytest.raises(codec.MessageError, match="expected 7"):              # a row of 2 exits
+        codec.decode_cost_row(codec.encode_cost_row(1, 0, np.zeros(2), np.array([1.0, 2.0])), 4, 3)
+    with pytest.raises(codec.MessageError, match="position holds a non-finite"):
+        codec.decode_cost_row(codec.encode_cost_row(1, 0, np.array([math.nan, 0.0]), np.ones(3)), 4, 3)
+    with pytest.raises(codec.MessageError, match="cost row vehicle"):
+        codec.decode_cost_row(codec.encode_cost_row(4, 0, np.zeros(2), np.ones(3)), 4, 3)
     rnd, ex = codec.decode_assignment(codec.encode_assignment(30, np.array([2, -1, 0])), 3, 3)
     assert rnd == 30 and ex.tolist() == [2, -1, 0]
     with pytest.raises(codec.MessageError):

@@ -177,9 +177,10 @@ class Stranger:
             if k % 10 == 0:                                                                     # huge
                 self.pubs["update"][i].publish(Float64MultiArray(data=[float(i), 1.0, 22.0] + [0.5] * 200_000))
                 self.pubs["path"][i].publish(codec.encode_path(1, np.ones((5000, 5)), 1.0))
-            self.pubs["row"][i].publish(codec.encode_cost_row(i, 0, np.array([math.nan] * n)))
-            self.pubs["row"][i].publish(codec.encode_cost_row(77, 0, np.ones(n)))
-            self.pubs["row"][i].publish(codec.encode_cost_row(i, future, np.ones(n)))
+            self.pubs["row"][i].publish(codec.encode_cost_row(i, 0, np.zeros(2), np.array([math.nan] * n)))
+            self.pubs["row"][i].publish(codec.encode_cost_row(i, 0, np.array([math.inf, 0.0]), np.ones(n)))
+            self.pubs["row"][i].publish(codec.encode_cost_row(77, 0, np.zeros(2), np.ones(n)))
+            self.pubs["row"][i].publish(codec.encode_cost_row(i, future, np.zeros(2), np.ones(n)))
         # bytes no typed publisher sends, on the topics the fleet reads raw (uav_msgs_py.cdr): empty,
         # a header alone, real payloads cut short, random bytes after a valid header
         rng = np.random.default_rng(k)

@@ -270,3 +270,55 @@ def test_the_simulator_s_tick_writers_count_as_matched_only_with_every_reader_sh
             node.destroy_node()
         for ctx in contexts:
             ctx.try_shutdown()
+
+
+def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_domain):
+    """The exit_allocator node alone, joining a configuration-D mission at its round of tick 280
+    (20 s left): each vehicle's eq. 10 row prefers the exit 195 m away, out of reach at v_max =
+    1 m/s, so eq. 11's penalty must swap them.  The positions come only from the rows (the
+    allocator reads no odometry): were they ignored, both vehicles would sit at the origin, both
+    equally far from the far exit, and the rows' choice [0, 1] would stand."""
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+    from exit_allocator.node import ExitAllocator
+    from fleet_launch.inprocess import _overrides
+    from uav_msgs_py import codec, qos, topics
+
+    p = MissionParams(n_vehicles=2, config="D", duration_s=300.0, scenario="random")
+    assert p.is_round(280) and p.v_max == 1.0
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    nodes = []
+    try:
+        allocator = ExitAllocator(context=ctx, parameter_overrides=_overrides(p, {}))
+        peer = Node("fake_fleet", context=ctx)
+        nodes += [allocator, peer]
+        got = []
+        peer.create_subscription(Int32MultiArray, topics.ASSIGNMENT,
+                                 lambda m: got.append(codec.decode_assignment(m, 2, 2)), qos.LATCHED_READER)
+        exits_pub = peer.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
+        status_pub = peer.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
+        rows = [peer.create_publisher(Float64MultiArray, topics.exit_costs(i), qos.LATCHED) for i in range(2)]
+        executor = SingleThreadedExecutor(context=ctx)
+        for nd in nodes:
+            executor.add_node(nd)
+        deadline = time.monotonic() + 20.0
+        while status_pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        exits_pub.publish(codec.encode_exits(np.array([[0.0, 0.0], [200.0, 0.0]]), np.array([1, 1])))
+        status_pub.publish(codec.encode_status_cdr(280, codec.RUNNING, [0, 1]))
+        rows[0].publish(codec.encode_cost_row(0, 280, np.array([195.0, 0.0]), np.array([1.0, 2.0])))
+        rows[1].publish(codec.encode_cost_row(1, 280, np.array([5.0, 0.0]), np.array([2.0, 1.0])))
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert [(rnd, exit_of.tolist()) for rnd, exit_of in got] == [(280, [1, 0])]
+    finally:
+        for nd in nodes:
+            nd.destroy_node()
+        ctx.try_shutdown()

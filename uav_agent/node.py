@@ -283,7 +283,7 @@ class UavAgent(FleetNode):
                 pos = np.array([self.own[0][:2] if j == self.i else self.peer_states[j][:2] for j in known])
                 self.core.set_fleet_start(pos, self.exits, known.index(self.i))
             row = self.core.cost_row(self.own[k], self.exits, k)
-            self.row_pub.publish(codec.encode_cost_row(self.i, k, row))
+            self.row_pub.publish(codec.encode_cost_row(self.i, k, self.own[k][:2], row))
             self.row_sent.add(k)
             self._round_since = time.monotonic()
         rnd = self.p.round_of(k)

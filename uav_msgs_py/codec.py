@@ -14,8 +14,9 @@ message.  Encodings of the multi-array topics (all indices 0-based):
   rclpy builds a Python object per pose when it deserialises a Path (0.39 ms for 22 poses,
   measured) and a flat float64 array in 8 us, and each peer's update is read by every
   other agent every tick.
-* exit costs (eq. 10 row), ``Float64MultiArray``: ``[vehicle, round, r_0 .. r_{m-1}]``,
-  ``data_offset = 2``.  ``round`` is the tick of the allocation round.
+* exit costs (eq. 10 row), ``Float64MultiArray``: ``[vehicle, round, x, y, r_0 .. r_{m-1}]``,
+  ``data_offset = 4``.  ``round`` is the tick of the allocation round, ``(x, y)`` the vehicle's
+  position at that tick (m, ``map`` frame), what the allocator tests reachability with.
 * assignment, ``Int32MultiArray``: ``[round, exit_of_vehicle_0 .. exit_of_vehicle_{n-1}]``,
   ``data_offset = 1``; -1 for a vehicle without an exit (lost).
 * exits, ``Float64MultiArray``: rows ``(x, y, capacity)``; dims ``exits`` x ``x_y_capacity``.
@@ -344,21 +345,25 @@ def decode_coop_update(msg: Float64MultiArray | bytes, n_vehicles: int, steps: i
     return int(v), int(t), xy, idx, levels
 
 
-def encode_cost_row(vehicle: int, round_tick: int, row: np.ndarray) -> Float64MultiArray:
+def encode_cost_row(vehicle: int, round_tick: int, position: np.ndarray, row: np.ndarray) -> Float64MultiArray:
+    """``[vehicle, round, x, y, r_i0 ...]``: an eq. 10 row with the position (m, ENU) it was
+    computed at, the vehicle's odometry at the round's tick.  The allocator's reachability test
+    needs that position; carried here, the allocator needs no odometry of its own (n readers
+    fewer on the simulator's per-tick topics)."""
     msg = Float64MultiArray()
-    _layout(msg, [("exits", len(row))], 2)
-    msg.data = [float(vehicle), float(round_tick)] + [float(r) for r in row]
+    _layout(msg, [("exits", len(row))], 4)
+    msg.data = [float(vehicle), float(round_tick), float(position[0]), float(position[1])] + [float(r) for r in row]
     return msg
 
 
 def decode_cost_row(msg: Float64MultiArray, n_vehicles: int, n_exits: int):
-    """(vehicle, round, row (n_exits,)) of an eq. 10 cost row."""
+    """(vehicle, round, position (2,), row (n_exits,)) of an eq. 10 cost row."""
     data = np.asarray(msg.data, dtype=float)
-    if data.size != 2 + n_exits:
-        raise MessageError(f"cost row of {data.size} numbers, expected {2 + n_exits}")
+    if data.size != 4 + n_exits:
+        raise MessageError(f"cost row of {data.size} numbers, expected {4 + n_exits}")
     vehicle = int(_ids(data[:1], "cost row vehicle", n_vehicles)[0])
     rnd = int(_ids(data[1:2], "cost row round", 2**31)[0])
-    return vehicle, rnd, _finite(data[2:], "cost row")
+    return vehicle, rnd, _finite(data[2:4], "cost row position"), _finite(data[4:], "cost row")
 
 
 def encode_assignment(round_tick: int, exit_of: np.ndarray) -> Int32MultiArray:
