@@ -240,6 +240,8 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert 30.0 < node["peak_rss_mib"] < 2000.0 and node["cpu_s"] > 0.1, name
     assert fleet["run_fleet_numpy"]["kernels"] == ["numpy"]            # the reference path's mission
     assert fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel"] > 0
+    assert len(fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel_pairs"]) == 2
+    assert fleet["run_fleet_2"]["solve"]["vehicle_steps"] == fleet["run_fleet_numpy"]["solve_2"]["vehicle_steps"] == 20
     for block in (rf["solve"], fleet["run_fleet_numpy"]["solve"], fleet["inprocess"]["solve"]):
         assert block["vehicle_steps"] == 2 * 10
         assert 0 < block["cpu_ms"]["median"] <= block["cpu_ms"]["p95"] <= block["cpu_ms"]["p99"]
