@@ -5,13 +5,14 @@ configuration D) is the tick at which the agents computed their rows.  Once a ro
 live vehicle is in, the allocator solves ``R' = R + S`` (eq. 11; S needs each vehicle's
 position at tick r, which its row carries), keeps the current assignment unless the new one
 is better by the hysteresis margin (:func:`exit_allocator.assignment.reallocate`), and
-publishes the result on the latched ``/fleet/assignment`` stamped with the round.  It
+publishes the result on the latched ``/fleet/assignment`` stamped with the round.  An allocator
+(re)started during a mission decides from the first round at or after the first tick it hears,
+never one an earlier allocator had to decide (whose rows, latched, it still receives).  It
 publishes once per round, so every node knows round r is decided; the content changes only
 when the assignment does.  Vehicles the simulator reports lost are dropped and their exits
 freed at the next round.
 """
 from __future__ import annotations
-
 
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
@@ -39,6 +40,10 @@ class ExitAllocator(FleetNode):
         self.rows: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
         self.current: np.ndarray | None = None
         self.last_round = -1
+        # the first tick of the simulator's this allocator believed: rounds before it were the
+        # business of an allocator before this one (the agents hold its answer), and a row of
+        # such a round, latched, reaches a restarted allocator all the same
+        self.joined_tick: int | None = None
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
@@ -63,6 +68,9 @@ class ExitAllocator(FleetNode):
         if got is None:
             return
         tick, phase, live = got
+        first = self.joined_tick is None
+        if first:
+            self.joined_tick = tick
         if phase != codec.RUNNING:
             self.done = True
             return
@@ -70,6 +78,8 @@ class ExitAllocator(FleetNode):
             self.get_logger().info(f"tick {tick}: live vehicles now {sorted(live)}")
             self.live = set(live)
             self._free_lost_exits()
+            self._try_solve()
+        elif first:                       # rows that came before it can be decided now
             self._try_solve()
 
     def _on_row(self, msg: Float64MultiArray) -> None:
@@ -103,9 +113,11 @@ class ExitAllocator(FleetNode):
 
     # -- rounds --------------------------------------------------------------------------
     def _try_solve(self) -> None:
-        if self.capacities is None:
+        if self.capacities is None or self.joined_tick is None:
             return
         for rnd in sorted(self.rows):
+            if rnd < self.joined_tick:
+                continue
             if not self.live.issubset(self.rows[rnd]):
                 continue
             self._solve_round(rnd, sorted(self.live))
