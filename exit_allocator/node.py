@@ -40,7 +40,7 @@ class ExitAllocator(FleetNode):
         self.rows: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
         self.current: np.ndarray | None = None
         self.last_round = -1
-        # the first tick of the simulator's this allocator believed: rounds before it were the
+        # the first of the simulator's ticks this allocator believed: rounds before it were the
         # business of an allocator before this one (the agents hold its answer), and a row of
         # such a round, latched, reaches a restarted allocator all the same
         self.joined_tick: int | None = None
