@@ -274,9 +274,10 @@ def test_the_simulator_s_tick_writers_count_as_matched_only_with_every_reader_sh
 
 class LoneAllocator:
     """The exit_allocator node alone on a fresh context, with a fake fleet around it: latched
-    exits and cost rows, the simulator's status, and every assignment it broadcasts."""
+    exits and cost rows, the simulator's status, and every assignment it broadcasts (``log``,
+    conftest's AssignmentLog)."""
 
-    def __init__(self, ros_domain, p: MissionParams):
+    def __init__(self, ros_domain, p: MissionParams, assignment_log):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -287,21 +288,19 @@ class LoneAllocator:
         from fleet_launch.inprocess import _overrides
         from uav_msgs_py import codec, qos, topics
 
-        self.codec, n, m = codec, p.n_vehicles, p.exits_count
+        self.codec, n = codec, p.n_vehicles
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=ros_domain)
         self.allocator = ExitAllocator(context=self.ctx, parameter_overrides=_overrides(p, {}))
         self.peer = Node("fake_fleet", context=self.ctx)
-        self.got = []
-        self.peer.create_subscription(Int32MultiArray, topics.ASSIGNMENT,
-                                      lambda msg: self.got.append(codec.decode_assignment(msg, n, m)),
-                                      qos.LATCHED_READER)
+        self.log = assignment_log(n, p.exits_count)
+        self.nodes = [self.allocator, self.peer, *self.log.nodes(self.ctx)]
         self.exits = self.peer.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
         self.status_pub = self.peer.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
         self.rows = [self.peer.create_publisher(Float64MultiArray, topics.exit_costs(i), qos.LATCHED)
                      for i in range(n)]
         self.executor = SingleThreadedExecutor(context=self.ctx)
-        for nd in (self.allocator, self.peer):
+        for nd in self.nodes:
             self.executor.add_node(nd)
         self.spin_until(lambda: self.status_pub.get_subscription_count() >= 1)
 
@@ -317,16 +316,13 @@ class LoneAllocator:
     def row(self, i: int, rnd: int, position, costs) -> None:
         self.rows[i].publish(self.codec.encode_cost_row(i, rnd, np.asarray(position, float), np.asarray(costs, float)))
 
-    def assignments(self) -> list[tuple[int, list[int]]]:
-        return [(rnd, exit_of.tolist()) for rnd, exit_of in self.got]
-
     def close(self) -> None:
-        for nd in (self.allocator, self.peer):
+        for nd in self.nodes:
             nd.destroy_node()
         self.ctx.try_shutdown()
 
 
-def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_domain):
+def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_domain, assignment_log):
     """The allocator joining a configuration-D mission at its round of tick 280 (20 s left):
     each vehicle's eq. 10 row prefers the exit 195 m away, out of reach at v_max = 1 m/s, so
     eq. 11's penalty must swap them.  The positions come only from the rows (the allocator
@@ -334,26 +330,26 @@ def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_
     far from the far exit, and the rows' choice [0, 1] would stand."""
     p = MissionParams(n_vehicles=2, config="D", duration_s=300.0)
     assert p.is_round(280) and p.v_max == 1.0
-    fleet = LoneAllocator(ros_domain, p)
+    fleet = LoneAllocator(ros_domain, p, assignment_log)
     try:
         fleet.exits.publish(fleet.codec.encode_exits(np.array([[0.0, 0.0], [200.0, 0.0]]), np.array([1, 1])))
         fleet.status(280, [0, 1])
         fleet.row(0, 280, [195.0, 0.0], [1.0, 2.0])
         fleet.row(1, 280, [5.0, 0.0], [2.0, 1.0])
-        fleet.spin_until(lambda: fleet.got)
-        assert fleet.assignments() == [(280, [1, 0])]
+        fleet.spin_until(lambda: fleet.log.rounds)
+        assert fleet.log.rounds == [(280, [1, 0])]
     finally:
         fleet.close()
 
 
-def test_a_restarted_allocator_leaves_the_rounds_before_it_alone(ros_domain):
+def test_a_restarted_allocator_leaves_the_rounds_before_it_alone(ros_domain, assignment_log):
     """Restarted at tick 33 of a configuration-D mission, the allocator still receives the
     latched rows of round 30, whose assignment the agents already hold from the allocator before
     it: it must not decide that round again (fresh, with no current assignment to keep, it
     could decide otherwise, mid-round), only round 40 and later."""
     p = MissionParams(n_vehicles=2, config="D", duration_s=300.0)
     assert p.is_round(30) and not p.is_round(33) and p.is_round(40)
-    fleet = LoneAllocator(ros_domain, p)
+    fleet = LoneAllocator(ros_domain, p, assignment_log)
     try:
         fleet.exits.publish(fleet.codec.encode_exits(np.array([[0.0, 0.0], [200.0, 0.0]]), np.array([1, 1])))
         fleet.status(33, [0, 1])
@@ -361,13 +357,13 @@ def test_a_restarted_allocator_leaves_the_rounds_before_it_alone(ros_domain):
         for i in range(2):
             fleet.row(i, 30, [100.0, 0.0], [[1.0, 2.0], [2.0, 1.0]][i])
         fleet.spin_until(lambda: len(fleet.allocator.rows.get(30, {})) == 2)
-        fleet.spin_until(lambda: fleet.got, timeout_s=1.0)
-        assert fleet.assignments() == []                   # round 30 was not this allocator's
+        fleet.spin_until(lambda: fleet.log.rounds, timeout_s=1.0)
+        assert fleet.log.rounds == []                   # round 30 was not this allocator's
         for tick in range(34, 41):
             fleet.status(tick, [0, 1])
         for i in range(2):
             fleet.row(i, 40, [100.0, 0.0], [[1.0, 2.0], [2.0, 1.0]][i])
-        fleet.spin_until(lambda: fleet.got)
-        assert fleet.assignments() == [(40, [0, 1])]
+        fleet.spin_until(lambda: fleet.log.rounds)
+        assert fleet.log.rounds == [(40, [0, 1])]
     finally:
         fleet.close()
