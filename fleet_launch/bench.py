@@ -440,30 +440,26 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     fleet_dir = tmp / "fleet"
     print(f"\nfleet mission: config {p.config}, seed {p.seed}, {p.n_vehicles} UAVs, {p.duration_s:g} s, "
           f"{p.n_ticks} ticks", flush=True)
-    m = run_fleet_measured(p, fleet_dir, domain)
-    summary_path = fleet_dir / "summary.json"
-    if m["exit_code"] != 0 or not summary_path.exists():
-        raise RuntimeError(f"run_fleet.py exited {m['exit_code']}; see {tmp}")
-    s = json.loads(summary_path.read_text())
-    wall, cpu = agent_solve_times(fleet_dir)
-    loop = loop_seconds_from_log(fleet_dir / "logs" / "fleet_sim.log")
+
+    def fly(out: Path, numpy: bool = False):
+        """One run_fleet.py mission: its measures, solve times (wall, CPU ms) and loop (s)."""
+        env = {"FLEET_KERNEL": "numpy"} if numpy else None
+        got = run_fleet_measured(p, out, domain, env_extra=env)
+        if got["exit_code"] != 0 or not (out / "summary.json").exists():
+            raise RuntimeError(f"run_fleet.py{' with FLEET_KERNEL=numpy' if numpy else ''} exited "
+                               f"{got['exit_code']}; see {tmp}")
+        return got, *agent_solve_times(out), loop_seconds_from_log(out / "logs" / "fleet_sim.log")
+
     # the same mission with the agents on the numpy reference path: what a vehicle's solve costs
     # in a mission either way (caches shared with rclpy, Fast DDS and the other processes).  The
     # missions go kernel, numpy, numpy, kernel: a mission lasts seconds, and a slow spell of a VM
     # through one of them moved a single pair's ratio by a third; the ABBA order cancels a drift,
     # and the ratio is taken between the pooled medians (each pair's is reported too)
-    ref_dirs = [tmp / "fleet_numpy", tmp / "fleet_numpy_2"]
-    for d in ref_dirs:
-        ref = run_fleet_measured(p, d, domain, env_extra={"FLEET_KERNEL": "numpy"})
-        if ref["exit_code"] != 0:
-            raise RuntimeError(f"run_fleet.py with FLEET_KERNEL=numpy exited {ref['exit_code']}; see {tmp}")
-    m2 = run_fleet_measured(p, tmp / "fleet_2", domain)
-    if m2["exit_code"] != 0:
-        raise RuntimeError(f"run_fleet.py exited {m2['exit_code']}; see {tmp}")
-    refs = [agent_solve_times(d) for d in ref_dirs]
-    ref_wall, ref_cpu = refs[0]
-    wall_2, cpu_2 = agent_solve_times(tmp / "fleet_2")
-    loop_2 = loop_seconds_from_log(tmp / "fleet_2" / "logs" / "fleet_sim.log")
+    m, wall, cpu, loop = fly(fleet_dir)
+    s = json.loads((fleet_dir / "summary.json").read_text())
+    _, ref_wall, ref_cpu, _ = fly(tmp / "fleet_numpy", numpy=True)
+    _, ref_wall_2, ref_cpu_2, _ = fly(tmp / "fleet_numpy_2", numpy=True)
+    _, wall_2, cpu_2, loop_2 = fly(tmp / "fleet_2")
     values = {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "seed": p.seed, "config": p.config}
     plans = str(tmp / "fleet_inprocess_plans.pickle")
     inproc = in_child(inprocess_child, values, str(tmp / "fleet_inprocess"), domain, plans)
@@ -478,7 +474,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
                       "orchestrator_peak_rss_mib": m["orchestrator_peak_rss_mib"]},
         "run_fleet_2": {"loop_s": loop_2, "solve": solve_block(wall_2, cpu_2)},
         "run_fleet_numpy": {"solve": solve_block(ref_wall, ref_cpu),
-                            "solve_2": solve_block(*refs[1]),
+                            "solve_2": solve_block(ref_wall_2, ref_cpu_2),
                             "kernels": sorted({json.loads(a.read_text())["kernel"]
                                                for a in (tmp / "fleet_numpy").glob("agent_*.json")})},
         "inprocess": {"wall_s": inproc["wall_s"], "loop_s": inproc["loop_s"],
@@ -490,18 +486,19 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     }
     # the issue-14 ratios: the loop against the solving it waits for
     solve_cpu_s = sum(cpu) / 1000.0
-    solve_cpu_s_2 = sum(cpu_2) / 1000.0
+
+    def per_core(loop_s, cpu_ms):
+        return loop_s / (sum(cpu_ms) / 1000.0 / cores) if loop_s and sum(cpu_ms) else None
     med = {name: percentiles(c)["median"] if c else None
-           for name, c in (("k1", cpu), ("n1", ref_cpu), ("n2", refs[1][1]), ("k2", cpu_2))}
+           for name, c in (("k1", cpu), ("n1", ref_cpu), ("n2", ref_cpu_2), ("k2", cpu_2))}
     inproc_cpu_s = sum(inproc["solve_cpu_ms"]) / 1000.0
     report["fleet"]["ratios"] = {
-        "run_fleet_loop_over_solve_cpu_per_core": loop / (solve_cpu_s / cores) if loop and solve_cpu_s else None,
+        "run_fleet_loop_over_solve_cpu_per_core": per_core(loop, cpu),
         "inprocess_loop_over_solve_cpu": inproc["loop_s"] / inproc_cpu_s if inproc["loop_s"] and inproc_cpu_s else None,
         "inprocess_replayed_loop_over_solve_cpu": floor["loop_s"] / inproc_cpu_s if floor["loop_s"] and inproc_cpu_s
         else None,
-        "run_fleet_2_loop_over_solve_cpu_per_core": loop_2 / (solve_cpu_s_2 / cores) if loop_2 and solve_cpu_s_2
-        else None,
-        "run_fleet_cpu_median_numpy_over_kernel": percentiles(ref_cpu + refs[1][1])["median"]
+        "run_fleet_2_loop_over_solve_cpu_per_core": per_core(loop_2, cpu_2),
+        "run_fleet_cpu_median_numpy_over_kernel": percentiles(ref_cpu + ref_cpu_2)["median"]
         / percentiles(cpu + cpu_2)["median"] if all(med.values()) else None,
         "run_fleet_cpu_median_numpy_over_kernel_pairs": [med["n1"] / med["k1"], med["n2"] / med["k2"]]
         if all(med.values()) else None}
@@ -519,7 +516,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print("  MPC solve time per vehicle-step:")
     print(stats_line("run_fleet.py agents", wall, cpu))
     print(stats_line("  the same, FLEET_KERNEL=numpy", ref_wall, ref_cpu))
-    print(stats_line("  numpy again", *refs[1]))
+    print(stats_line("  numpy again", ref_wall_2, ref_cpu_2))
     print(stats_line("  kernel again", wall_2, cpu_2))
     print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))
     q = report["fleet"]["ratios"]
