@@ -561,7 +561,7 @@ def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
 @pytest.mark.system
 def test_a_killed_agent_is_declared_lost_at_once(tmp_path, ros_domain):
     """SIGKILL: run_fleet.py sees its child exit and says so; the simulator declares the vehicle
-    lost within 2 s (not after partition_timeout_s) and the others finish at their exits."""
+    lost within seconds (not after partition_timeout_s) and the others finish at their exits."""
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--duration", "150", "--seed", "2", "--agents-per-process", "1", "--out", str(out)],
                   tmp_path, ros_domain)
@@ -575,7 +575,11 @@ def test_a_killed_agent_is_declared_lost_at_once(tmp_path, ros_domain):
     assert [x["vehicle"] for x in s["lost_vehicles"]] == [2]
     log = (out / "logs" / "fleet_sim.log").read_text()
     line = next(x for x in log.splitlines() if "uav_2: its agent's process exited (status 137)" in x)
-    assert float(line.split("]")[1].strip(" [")) - killed_at < 2.0
+    # Usually 0.02-0.09 s.  Fast DDS's shared-memory transport can hold a writer's next push into
+    # the dead process's port for its health check (1 s by default, once per writing process):
+    # 2 of 40 kills here took 1.0 s, spent in run_fleet.py's publish, and one on CI 2.0 s.
+    # Five seconds still tells the exit report from the 30 s silence.
+    assert float(line.split("]")[1].strip(" [")) - killed_at < 5.0 < MissionParams().partition_timeout_s
     assert s["d_exit_m"][2] is None and max(s["d_exit_m"][i] for i in (0, 1)) < 1.5
 
 
