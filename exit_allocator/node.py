@@ -14,6 +14,10 @@ freed at the next round.
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing is not lost
+
+# isort: split
+
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 

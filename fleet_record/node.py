@@ -21,6 +21,10 @@ whatever already arrived, so an interrupted mission leaves a readable bag too.
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing is not lost
+
+# isort: split
+
 import json
 import time
 from pathlib import Path

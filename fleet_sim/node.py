@@ -16,6 +16,10 @@ node uses wall-clock (steady) timers itself, since it is the one producing sim t
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing is not lost
+
+# isort: split
+
 import collections
 import statistics
 import time

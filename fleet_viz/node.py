@@ -15,6 +15,10 @@ mission ends (after its last tick's markers are delivered) or when the simulator
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing is not lost
+
+# isort: split
+
 import time
 
 from geometry_msgs.msg import Point

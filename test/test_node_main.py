@@ -155,3 +155,42 @@ def test_a_node_that_fails_leaves_alone_and_its_group_goes_on(ros_domain):
     lines = r.stdout.strip().splitlines()
     assert lines[0].startswith("faulty down 1 at 0.") and lines[1] == "steady down 0 after 15 ticks", r.stdout
     assert "callback failed, leaving" in r.stderr and "RuntimeError: a bug" in r.stderr
+
+
+SWALLOWED = """
+import os, signal, sys
+sys.path.insert(0, {root!r})
+import uav_msgs_py.early_signals                 # what every node module imports first
+
+
+class Finalised:
+    def __del__(self):                         # code the interpreter runs for itself, as an
+        os.kill(os.getpid(), signal.SIGINT)    # import lock's weakref callback: the
+        for _ in range(1000):                  # KeyboardInterrupt raised here is only printed
+            pass
+
+
+Finalised()
+print("imported on", flush=True)               # the default handler alone: the stop is lost here
+import uav_msgs_py.node_main as nm
+
+
+def build():
+    print("built", flush=True)
+    return []
+
+sys.exit(nm.run_nodes(build))
+"""
+
+
+@pytest.mark.system
+def test_a_sigint_swallowed_while_importing_still_stops_the_node(ros_domain):
+    """A SIGINT whose KeyboardInterrupt the interpreter drops ("Exception ignored in ...") while
+    a node process imports: run_nodes sees it was asked and leaves with 130, building nothing
+    (measured: 2 of 53 start-up aborts built their allocator and waited for SIGTERM)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    r = subprocess.run([sys.executable, "-c", SWALLOWED.format(root=str(ROOT))], capture_output=True, text=True,
+                       timeout=60, env=env)
+    assert "Exception ignored" in r.stderr and "KeyboardInterrupt" in r.stderr     # it was swallowed
+    assert r.stdout.splitlines() == ["imported on"], r.stdout
+    assert r.returncode == 130, r.stderr

@@ -18,6 +18,10 @@ automatic ``--agents-per-process``) the middleware work per vehicle stays about 
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing is not lost
+
+# isort: split
+
 import sys
 import traceback
 

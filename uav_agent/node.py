@@ -15,6 +15,10 @@ positions and its own map update of tick k), its command, and its predicted path
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing is not lost
+
+# isort: split
+
 import json
 import time
 from pathlib import Path

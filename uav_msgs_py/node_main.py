@@ -6,7 +6,8 @@ in half, recorded but not counted, and the partial results written on the way ou
 disagree with themselves.  While the nodes are still being built no tick exists and nothing
 has been written, so a signal then ends the building at once (an agent builds its planner for
 a second or more: run_fleet.py, stopping a fleet whose member died at start-up, would otherwise
-wait out its SIGINT grace).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
+wait out its SIGINT grace); one received while the process was still importing counts too
+(:mod:`uav_msgs_py.early_signals`).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
 called from a callback (a node sets ``done`` instead), and ExternalShutdownException is
 handled; the node's exit code is returned (128 + signal number when stopped by one).
 """
@@ -23,6 +24,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from fleet_cli.ros_env import executor_choice
+from uav_msgs_py import early_signals
 
 
 SHUTDOWN_GRACE_S = 5.0
@@ -59,6 +61,9 @@ def run_nodes(factory, args=None) -> int:
     code = 0
     try:
         try:
+            early = early_signals.take()
+            if early is not None:       # a SIGINT while the process imported, maybe swallowed
+                return 128 + early
             executor = make_executor()
             nodes = list(factory())
             stop["building"] = False
