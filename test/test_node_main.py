@@ -187,7 +187,8 @@ sys.exit(nm.run_nodes(build))
 def test_a_sigint_swallowed_while_importing_still_stops_the_node(ros_domain):
     """A SIGINT whose KeyboardInterrupt the interpreter drops ("Exception ignored in ...") while
     a node process imports: run_nodes sees it was asked and leaves with 130, building nothing
-    (measured: 2 of 53 start-up aborts built their allocator and waited for SIGTERM)."""
+    (2 of 53 start-up aborts had an allocator build its node and wait for SIGTERM; one log
+    showed the dropped KeyboardInterrupt)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
     r = subprocess.run([sys.executable, "-c", SWALLOWED.format(root=str(ROOT))], capture_output=True, text=True,
                        timeout=60, env=env)
