@@ -160,6 +160,9 @@ def test_a_node_that_fails_leaves_alone_and_its_group_goes_on(ros_domain):
 SWALLOWED = """
 import os, signal, sys
 sys.path.insert(0, {root!r})
+# Python's own start, as for run_fleet.py's nodes (a pytest run as a shell's background job
+# would have this process start with SIGINT ignored)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import uav_msgs_py.early_signals                 # what every node module imports first
 
 
