@@ -586,7 +586,7 @@ def test_a_killed_agent_is_declared_lost_at_once(tmp_path, ros_domain):
 @pytest.mark.system
 def test_a_child_dead_at_start_up_stops_the_fleet_with_status_3(tmp_path, ros_domain):
     """An agent killed while the fleet starts: run_fleet.py stops the others and exits 3 within
-    2 s, with one line naming it and its exit status."""
+    5 s (the interrupt's bound), with one line naming it and its exit status."""
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--agents-per-process", "1", "--out", str(out)], tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 1)
@@ -594,7 +594,9 @@ def test_a_child_dead_at_start_up_stops_the_fleet_with_status_3(tmp_path, ros_do
     os.kill(pid, signal.SIGKILL)
     t0 = time.monotonic()
     _, err = proc.communicate(timeout=30)
-    assert time.monotonic() - t0 < 2.0
+    # usually 0.9-1.7 s; a node that dropped its SIGINT's KeyboardInterrupt while importing
+    # (uav_msgs_py.early_signals) leaves only once its imports are done: 2.8 s once in 40
+    assert time.monotonic() - t0 < 5.0
     assert proc.returncode == 3
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("run_fleet.py: error: uav_agent_1 exited with status 137 "
