@@ -194,7 +194,7 @@ def test_a_sigint_swallowed_while_importing_still_stops_the_node(ros_domain):
     showed the dropped KeyboardInterrupt)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
     r = subprocess.run([sys.executable, "-c", SWALLOWED.format(root=str(ROOT))], capture_output=True, text=True,
-                       timeout=60, env=env)
+                       timeout=60, env=env, check=False)
     assert "Exception ignored" in r.stderr and "KeyboardInterrupt" in r.stderr     # it was swallowed
     assert r.stdout.splitlines() == ["imported on"], r.stdout
     assert r.returncode == 130, r.stderr
