@@ -595,7 +595,7 @@ def test_a_child_dead_at_start_up_stops_the_fleet_with_status_3(tmp_path, ros_do
     t0 = time.monotonic()
     _, err = proc.communicate(timeout=30)
     # usually 0.9-1.7 s; a node that dropped its SIGINT's KeyboardInterrupt while importing
-    # (uav_msgs_py.early_signals) leaves only once its imports are done: 2.8 s once in 40
+    # (uav_msgs_py.early_signals) leaves only once its imports are done: 2.8 s once in 80
     assert time.monotonic() - t0 < 5.0
     assert proc.returncode == 3
     lines = err.strip().splitlines()
