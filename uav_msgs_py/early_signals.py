@@ -34,8 +34,10 @@ def take() -> int | None:
     return got
 
 
-# only a process that has not chosen its own SIGINT handling, and only from the main thread
-# (signal.signal refuses others): a test importing a node module keeps pytest's Ctrl-C
+# only over Python's own handler (not over a SIGINT the process was started ignoring, nor over
+# a handler someone chose), and only from the main thread, the one signal.signal accepts.  A
+# process that merely imports a node module (pytest, a benchmark) keeps its Ctrl-C: the
+# handler raises as the default one does, and nothing but run_nodes reads what it kept.
 if threading.current_thread() is threading.main_thread() and \
         signal.getsignal(signal.SIGINT) is signal.default_int_handler:
     signal.signal(signal.SIGINT, _on_signal)
