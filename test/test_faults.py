@@ -575,9 +575,9 @@ def test_a_killed_agent_is_declared_lost_at_once(tmp_path, ros_domain):
     assert [x["vehicle"] for x in s["lost_vehicles"]] == [2]
     log = (out / "logs" / "fleet_sim.log").read_text()
     line = next(x for x in log.splitlines() if "uav_2: its agent's process exited (status 137)" in x)
-    # Usually 0.02-0.09 s.  Fast DDS's shared-memory transport can hold a writer's next push into
-    # the dead process's port for its health check (1 s by default, once per writing process):
-    # 2 of 40 kills here took 1.0 s, spent in run_fleet.py's publish, and one on CI 2.0 s.
+    # Usually 0.02-0.09 s.  Fast DDS's shared-memory transport can hold the first push into the
+    # dead process's port after it was found unhealthy for its health check (1 s by default):
+    # 2 of 45 kills here took 1.0 s (one traced to run_fleet.py's publish), and one on CI 2.0 s.
     # Five seconds still tells the exit report from the 30 s silence.
     assert float(line.split("]")[1].strip(" [")) - killed_at < 5.0 < MissionParams().partition_timeout_s
     assert s["d_exit_m"][2] is None and max(s["d_exit_m"][i] for i in (0, 1)) < 1.5
