@@ -85,6 +85,21 @@ def assignment_log():
     return AssignmentLog
 
 
+def _spin_until(executor, cond, timeout_s: float = 10.0) -> bool:
+    """Spin ``executor`` until ``cond()`` holds or ``timeout_s`` of wall time pass; whether it
+    holds (a test asserts it, or that it never came)."""
+    import time
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return bool(cond())
+
+
+@pytest.fixture
+def spin_until():
+    return _spin_until
+
+
 @pytest.fixture
 def cli(capsys):
     """Call a command's ``main(argv)`` in this process: (exit status, stdout, stderr).

@@ -149,13 +149,11 @@ def test_the_compiled_sqp_flies_the_mission_of_the_virtual_machine(ros_domain, t
     assert (tmp_path / "auto" / "trajectories.csv").read_text() == (tmp_path / "off" / "trajectories.csv").read_text()
 
 
-def test_group_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_domain):
+def test_group_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_domain, spin_until):
     """FleetNode.group_readers from the ROS graph, for the cooperation updates and the status:
     uav_agent_0 and _1 share one process and its one reader of each (uav_agent.group), uav_agent_2
     reads with its own subscriptions, uav_agent_3 writes but shares its process with a viewer's
     readers only, uav_agent_4 is not there."""
-    import time
-
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -194,15 +192,12 @@ def test_group_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_d
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(probe)
         names = {f"uav_agent_{i}" for i in range(5)}
-        deadline = time.monotonic() + 20.0
         want = ({"uav_agent_0", "uav_agent_1", "uav_agent_2"}, 2)
 
         def both():
             return [probe.group_readers(topic, names) for topic in (topics.COOP, topics.STATUS)]
+        spin_until(executor, lambda: both() == [want, want], timeout_s=20.0)
         got = both()
-        while got != [want, want] and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
-            got = both()
         assert got == [want, want]
         # and a little later still: the viewer's readers never count for uav_agent_3
         executor.spin_once(timeout_sec=0.5)
@@ -214,12 +209,10 @@ def test_group_readers_credit_an_agent_for_its_own_reader_or_its_process_s(ros_d
             ctx.try_shutdown()
 
 
-def test_the_simulator_s_tick_writers_count_as_matched_only_with_every_reader_shown(ros_domain):
+def test_the_simulator_s_tick_writers_count_as_matched_only_with_every_reader_shown(ros_domain, spin_until):
     """FleetSim._tick_writers_matched: a reader of the status in another participant counts once
     the writer has matched it; a viewer whose QoS cannot match (transient local against the
     status's volatile writer) keeps it false, as long as it is on the graph."""
-    import time
-
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -245,25 +238,20 @@ def test_the_simulator_s_tick_writers_count_as_matched_only_with_every_reader_sh
     executor.add_node(sim)
     nodes = [sim]
 
-    def settle_until(cond, limit=10.0):
-        deadline = time.monotonic() + limit
-        while not cond() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        return cond()
     try:
         assert sim._tick_writers_matched()            # nobody reads: nothing to wait for
         reader = Node("reader", context=other)
         nodes.append(reader)
         reader.create_subscription(Int32MultiArray, topics.STATUS, lambda m: None, qos.RELIABLE)
-        assert settle_until(lambda: sim.count_subscribers(topics.STATUS) == 1)
-        assert settle_until(sim._tick_writers_matched)
+        assert spin_until(executor, lambda: sim.count_subscribers(topics.STATUS) == 1)
+        assert spin_until(executor, sim._tick_writers_matched)
         viewer = Node("viewer", context=other)
         nodes.append(viewer)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         viewer.create_subscription(Int32MultiArray, topics.STATUS, lambda m: None, latched)
-        assert settle_until(lambda: sim.count_subscribers(topics.STATUS) == 2)
-        assert not settle_until(sim._tick_writers_matched, limit=1.0)
+        assert spin_until(executor, lambda: sim.count_subscribers(topics.STATUS) == 2)
+        assert not spin_until(executor, sim._tick_writers_matched, timeout_s=1.0)
         assert sim.status_pub.get_subscription_count() == 1
     finally:
         for node in nodes:
@@ -277,7 +265,7 @@ class LoneAllocator:
     exits and cost rows, the simulator's status, and every assignment it broadcasts (``log``,
     conftest's AssignmentLog)."""
 
-    def __init__(self, ros_domain, p: MissionParams, assignment_log):
+    def __init__(self, ros_domain, p: MissionParams, assignment_log, spin_until):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -302,13 +290,11 @@ class LoneAllocator:
         self.executor = SingleThreadedExecutor(context=self.ctx)
         for nd in self.nodes:
             self.executor.add_node(nd)
+        self._spin_until = spin_until
         self.spin_until(lambda: self.status_pub.get_subscription_count() >= 1)
 
-    def spin_until(self, done, timeout_s: float = 20.0) -> None:
-        import time
-        deadline = time.monotonic() + timeout_s
-        while not done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
+    def spin_until(self, done, timeout_s: float = 20.0) -> bool:
+        return self._spin_until(self.executor, done, timeout_s)
 
     def status(self, tick: int, live: list[int]) -> None:
         self.status_pub.publish(self.codec.encode_status_cdr(tick, self.codec.RUNNING, live))
@@ -322,7 +308,7 @@ class LoneAllocator:
         self.ctx.try_shutdown()
 
 
-def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_domain, assignment_log):
+def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_domain, assignment_log, spin_until):
     """The allocator joining a configuration-D mission at its round of tick 280 (20 s left):
     each vehicle's eq. 10 row prefers the exit 195 m away, out of reach at v_max = 1 m/s, so
     eq. 11's penalty must swap them.  The positions come only from the rows (the allocator
@@ -330,7 +316,7 @@ def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_
     far from the far exit, and the rows' choice [0, 1] would stand."""
     p = MissionParams(n_vehicles=2, config="D", duration_s=300.0)
     assert p.is_round(280) and p.v_max == 1.0
-    fleet = LoneAllocator(ros_domain, p, assignment_log)
+    fleet = LoneAllocator(ros_domain, p, assignment_log, spin_until)
     try:
         fleet.exits.publish(fleet.codec.encode_exits(np.array([[0.0, 0.0], [200.0, 0.0]]), np.array([1, 1])))
         fleet.status(280, [0, 1])
@@ -342,14 +328,14 @@ def test_the_allocator_tests_reachability_from_the_positions_the_rows_carry(ros_
         fleet.close()
 
 
-def test_a_restarted_allocator_leaves_the_rounds_before_it_alone(ros_domain, assignment_log):
+def test_a_restarted_allocator_leaves_the_rounds_before_it_alone(ros_domain, assignment_log, spin_until):
     """Restarted at tick 33 of a configuration-D mission, the allocator still receives the
     latched rows of round 30, whose assignment the agents already hold from the allocator before
     it: it must not decide that round again (fresh, with no current assignment to keep, it
     could decide otherwise, mid-round), only round 40 and later."""
     p = MissionParams(n_vehicles=2, config="D", duration_s=300.0)
     assert p.is_round(30) and not p.is_round(33) and p.is_round(40)
-    fleet = LoneAllocator(ros_domain, p, assignment_log)
+    fleet = LoneAllocator(ros_domain, p, assignment_log, spin_until)
     try:
         fleet.exits.publish(fleet.codec.encode_exits(np.array([[0.0, 0.0], [200.0, 0.0]]), np.array([1, 1])))
         fleet.status(33, [0, 1])

@@ -123,15 +123,8 @@ def test_a_bag_stores_messages_at_mission_time(tmp_path):
 
 
 # -- the node on its own ----------------------------------------------------------------------
-def _spin_until(ex, cond, timeout_s=10.0):
-    t0 = time.monotonic()
-    while not cond():
-        assert time.monotonic() - t0 < timeout_s, "timed out"
-        ex.spin_once(timeout_sec=0.02)
-
-
 @pytest.mark.ros
-def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(ros_domain, tmp_path):
+def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(ros_domain, tmp_path, spin_until):
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -154,9 +147,9 @@ def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(
         odom = other.create_publisher(Odometry, topics.odom(0), qos.RELIABLE)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(rec)
-        _spin_until(ex, lambda: {topics.CLOCK, "/fleet/markers", topics.odom(0)} <= set(rec.types))
-        _spin_until(ex, lambda: clock.get_subscription_count() == 1 and markers.get_subscription_count() == 1
-                    and odom.get_subscription_count() == 1)
+        assert spin_until(ex, lambda: {topics.CLOCK, "/fleet/markers", topics.odom(0)} <= set(rec.types)), "timed out"
+        assert spin_until(ex, lambda: clock.get_subscription_count() == 1 and markers.get_subscription_count() == 1
+                          and odom.get_subscription_count() == 1), "timed out"
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.5:
             ex.spin_once(timeout_sec=0.02)
