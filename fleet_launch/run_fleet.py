@@ -12,6 +12,10 @@ its process group) and still writes the partial results.
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # first: a Ctrl-C while importing is one line, and not lost
+
+# isort: split
+
 import json
 import math
 import os
@@ -300,6 +304,12 @@ def main(argv=None) -> int:
     def on_signal(signum, _frame):
         stop["sig"] = signum
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    early = uav_msgs_py.early_signals.take()
+    if early is not None:            # a Ctrl-C while importing, whose KeyboardInterrupt Python dropped
+        for s, h in old.items():
+            signal.signal(s, h)
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 128 + early
     procs = []
     t0 = time.monotonic()
     sim_code = None
@@ -375,10 +385,17 @@ def main(argv=None) -> int:
         if stop["sig"] is not None:
             return 128 + int(stop["sig"])
         return 0 if all(c == 0 for c in codes.values()) else 1
+    if sim_code is None:             # still running when a signal ended the watch: stopped since
+        sim_code = sim.returncode
     interrupted = stop["sig"] is not None or sim_code != 0
     summary = finalise(out, p, wall, interrupted, sim_code, plot=plotter is None)
     if plotter is not None:
         plotter.join()
+    if summary is None and stop["sig"] is not None:
+        # Ctrl-C before tick 0: the user's stop, not a failure; the children left, nothing was flown
+        print(f"{prog}: interrupted during start-up, before tick 0: no mission flown (logs in {logs})",
+              file=sys.stderr)
+        return 128 + int(stop["sig"])
     if summary is None:
         return fail(prog, f"the simulator wrote no summary (exit code {sim_code}); see {logs / 'fleet_sim.log'}", 1)
     print_summary(summary, out, p)

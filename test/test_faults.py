@@ -421,8 +421,29 @@ def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain,
     assert _alive(children) == []
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] and 5 <= s["ticks"] < 300
+    assert s["sim_exit_code"] == 130                      # the simulator's own, once stopped (SIGINT first)
     # ticks 0 .. T-1 were flown and recorded; tick T was published but never integrated
     assert len((out / "trajectories.csv").read_text().splitlines()) == 1 + 3 * s["ticks"]
+
+
+@pytest.mark.system
+def test_ctrl_c_during_start_up_is_an_interruption_not_an_error(tmp_path, ros_domain):
+    """Ctrl-C once run_fleet.py has started its children but before tick 0 (the nodes still
+    importing): status 130 and one line saying nothing was flown, every child gone.  It was
+    "error: the simulator wrote no summary (exit code None)" and status 1."""
+    out = tmp_path / "m"
+    proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
+    assert proc.stdout.readline().startswith("started ")         # its handler is in place
+    children = _children(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 5.0 and proc.returncode == 130, err
+    assert _alive(children) == []
+    assert "error" not in err and "Traceback" not in err, err
+    if not (out / "trajectories.csv").exists():                  # as always measured: tick 0 comes 1-2 s later
+        said = f"run_fleet.py: interrupted during start-up, before tick 0: no mission flown (logs in {out / 'logs'})"
+        assert err.strip().splitlines() == [said], err
 
 
 @pytest.mark.system

@@ -2,6 +2,7 @@
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -159,6 +160,31 @@ def test_a_bad_environment_exits_2_with_one_line(env, words, tmp_path, cli, monk
 def test_exit_statuses_read_as_a_shell_reads_them():
     from fleet_launch.supervise import exit_status
     assert [exit_status(c) for c in (0, 1, 3, -9, -15, None)] == [0, 1, 3, 137, 143, 0]
+
+
+@pytest.mark.unit
+def test_ctrl_c_while_run_fleet_imports_is_one_line():
+    """A KeyboardInterrupt nobody catches (Ctrl-C before run_fleet.py's handler is in place) is
+    one line, not the traceback of the import it cut short; the process still ends by SIGINT."""
+    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); sys.argv[0] = 'run_fleet.py'; "
+            "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "import fleet_launch.run_fleet; raise KeyboardInterrupt")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
+    assert r.stderr == "run_fleet.py: interrupted\n" and r.returncode == -signal.SIGINT, r.stderr
+    r = subprocess.run([sys.executable, "-c", code.replace("KeyboardInterrupt", "ValueError('x')")],
+                       capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 1 and r.stderr.startswith("Traceback") and "ValueError: x" in r.stderr
+
+
+@pytest.mark.unit
+def test_a_ctrl_c_python_dropped_while_importing_stops_run_fleet_before_any_node(cli, tmp_path):
+    """A SIGINT whose KeyboardInterrupt the interpreter dropped while run_fleet.py imported
+    (uav_msgs_py.early_signals kept it): main leaves with 130 before starting anything."""
+    import uav_msgs_py.early_signals as early
+    early.asked = signal.SIGINT
+    code, out, err = cli(run_fleet.main, ["--n", "2", "--out", str(tmp_path / "out")])
+    assert code == 130 and out == "" and err == "run_fleet.py: interrupted\n", (out, err)
+    assert early.take() is None and not (tmp_path / "out" / "logs" / "fleet_sim.log").exists()
 
 
 @pytest.mark.unit

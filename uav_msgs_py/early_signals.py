@@ -8,13 +8,18 @@ callback, a ``__del__``) the exception is printed as "Exception ignored in ..." 
 the process carries on starting as if nobody had asked.  run_fleet.py then waits out its
 SIGINT grace (2 s) for a child that is busy building its node, and stops it with SIGTERM.
 
-Each node module imports this module before anything heavy.  Its handler raises
-KeyboardInterrupt as the default one does (an import stops where it is) and also keeps the
-signal, so that run_nodes, once it takes over, sees that the process was asked to stop.
+Each node module, and run_fleet.py, imports this module before anything heavy.  Its handler
+raises KeyboardInterrupt as the default one does (an import stops where it is) and also keeps
+the signal, so that run_nodes (or run_fleet.py's main), once it takes over, sees that the
+process was asked to stop.  A KeyboardInterrupt that nobody catches is printed as one line,
+``<program>: interrupted``, instead of the traceback of the import it cut short; the process
+still ends as Python ends an interrupted one, by SIGINT (status 130 in a shell).
 """
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
 
 asked: int | None = None      # the first SIGINT received before run_nodes took over
@@ -34,10 +39,21 @@ def take() -> int | None:
     return got
 
 
+def _one_line(kind, value, tb) -> None:
+    """sys.excepthook: an uncaught KeyboardInterrupt as one line; anything else as before."""
+    if issubclass(kind, KeyboardInterrupt):
+        print(f"{os.path.basename(sys.argv[0]) or 'python'}: interrupted", file=sys.stderr)
+    else:
+        sys.__excepthook__(kind, value, tb)
+
+
 # only over Python's own handler (not over a SIGINT the process was started ignoring, nor over
 # a handler someone chose), and only from the main thread, the one signal.signal accepts.  A
 # process that merely imports a node module (pytest, a benchmark) keeps its Ctrl-C: the
-# handler raises as the default one does, and nothing but run_nodes reads what it kept.
+# handler raises as the default one does, nothing but run_nodes and run_fleet.py's main reads
+# what it kept, and only an uncaught KeyboardInterrupt loses its traceback.
 if threading.current_thread() is threading.main_thread() and \
         signal.getsignal(signal.SIGINT) is signal.default_int_handler:
     signal.signal(signal.SIGINT, _on_signal)
+    if sys.excepthook is sys.__excepthook__:          # not over a hook someone chose
+        sys.excepthook = _one_line
