@@ -85,7 +85,7 @@ from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 
 from . import tick_trace  # noqa: E402
-from .calibrate import calibration, calibration_line  # noqa: E402
+from .calibrate import calibration, calibration_line, python_loop_ms_per_cpu  # noqa: E402
 from .procfs import run_fleet_measured  # noqa: E402
 
 PROG, ENTRY_POINT = "bench_perf.py", "fleet-bench"
@@ -441,10 +441,14 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"\nfleet mission: config {p.config}, seed {p.seed}, {p.n_vehicles} UAVs, {p.duration_s:g} s, "
           f"{p.n_ticks} ticks", flush=True)
 
+    spells = []                 # the pure-Python calibration per CPU (ms) before and after each mission
+
     def fly(out: Path, numpy: bool = False):
         """One run_fleet.py mission: its measures, solve times (wall, CPU ms) and loop (s)."""
         env = {"FLEET_KERNEL": "numpy"} if numpy else None
+        before = python_loop_ms_per_cpu()
         got = run_fleet_measured(p, out, domain, env_extra=env)
+        spells.append((before, python_loop_ms_per_cpu()))
         if got["exit_code"] != 0 or not (out / "summary.json").exists():
             raise RuntimeError(f"run_fleet.py{' with FLEET_KERNEL=numpy' if numpy else ''} exited "
                                f"{got['exit_code']}; see {tmp}")
@@ -483,6 +487,9 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
                       "peak_rss_mib": inproc["peak_rss_mib"], "ticks": inproc["ticks"],
                       "loop_s_answers_replayed": floor["loop_s"]},
         "cores": cores,
+        # a slow spell of a VM through one mission moves its median by a third: this says which
+        "calibration_per_cpu_before_after_ms": dict(zip(("kernel", "numpy", "numpy_2", "kernel_2"),
+                                                        [[b, e] for b, e in spells])),
     }
     # the issue-14 ratios: the loop against the solving it waits for
     solve_cpu_s = sum(cpu) / 1000.0
@@ -514,10 +521,12 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         print(f"    {name:16s} {_f(rec.get('peak_rss_mib'), 0):>6} MiB  {_f(rec.get('cpu_s'), 1):>6} s CPU")
     print(f"    {'(orchestrator)':16s} {_f(m['orchestrator_peak_rss_mib'], 0):>6} MiB")
     print("  MPC solve time per vehicle-step:")
-    print(stats_line("run_fleet.py agents", wall, cpu))
-    print(stats_line("  the same, FLEET_KERNEL=numpy", ref_wall, ref_cpu))
-    print(stats_line("  numpy again", ref_wall_2, ref_cpu_2))
-    print(stats_line("  kernel again", wall_2, cpu_2))
+    for (label, w, c), (b, e) in zip((("run_fleet.py agents", wall, cpu),
+                                       ("  the same, FLEET_KERNEL=numpy", ref_wall, ref_cpu),
+                                       ("  numpy again", ref_wall_2, ref_cpu_2),
+                                       ("  kernel again", wall_2, cpu_2)), spells):
+        print(f"{stats_line(label, w, c)}  (calibration per CPU before / after, ms: "
+              f"{', '.join(f'{v:.1f}' for v in b.values())} / {', '.join(f'{v:.1f}' for v in e.values())})")
     print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))
     q = report["fleet"]["ratios"]
     pairs = q["run_fleet_cpu_median_numpy_over_kernel_pairs"] or [None, None]

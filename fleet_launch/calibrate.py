@@ -6,6 +6,7 @@ hypot over 10^6 elements), what the cores' vector code scales with.  Medians of 
 """
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -29,6 +30,21 @@ def numpy_ms(runs: int = 5) -> float:
     a, b = rng.random((256, 256)), rng.random((256, 256))
     x, y = rng.random(10 ** 6), rng.random(10 ** 6)
     return _median_ms(lambda: (a @ b, np.hypot(x, y)), runs)
+
+
+def python_loop_ms_per_cpu(runs: int = 3) -> dict[int, float]:
+    """:func:`python_loop_ms` on each CPU this process may use, pinned there in turn (the
+    affinity is restored after).  A VM's vCPUs can differ by 2x within the same minute (seen:
+    30-33 ms on CPU 0 beside 16 ms on CPU 1), and one figure for the machine hides that."""
+    cpus = sorted(os.sched_getaffinity(0))
+    out = {}
+    try:
+        for cpu in cpus:
+            os.sched_setaffinity(0, {cpu})
+            out[cpu] = round(python_loop_ms(runs), 2)
+    finally:
+        os.sched_setaffinity(0, cpus)
+    return out
 
 
 def calibration() -> dict:

@@ -239,6 +239,11 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     for name, node in rf["nodes"].items():
         assert 30.0 < node["peak_rss_mib"] < 2000.0 and node["cpu_s"] > 0.1, name
     assert fleet["run_fleet_numpy"]["kernels"] == ["numpy"]            # the reference path's mission
+    cal = fleet["calibration_per_cpu_before_after_ms"]                  # each mission's machine, both ends
+    assert list(cal) == ["kernel", "numpy", "numpy_2", "kernel_2"]
+    cpus = [str(c) for c in sorted(os.sched_getaffinity(0))]            # the json's keys are strings
+    assert all(len(v) == 2 and list(v[0]) == list(v[1]) == cpus for v in cal.values())
+    assert all(0 < ms < 1000 for v in cal.values() for end in v for ms in end.values())
     assert fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel"] > 0
     assert len(fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel_pairs"]) == 2
     assert fleet["run_fleet_2"]["solve"]["vehicle_steps"] == fleet["run_fleet_numpy"]["solve_2"]["vehicle_steps"] == 20
