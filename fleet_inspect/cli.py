@@ -25,6 +25,10 @@ message within ``echo --timeout``; 2 with one line: bad command line.
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a Ctrl-C while importing is one line, not a traceback
+
+# isort: split
+
 import os
 import signal
 import sys

@@ -62,6 +62,10 @@ A bad argument exits 2 with one line.
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a Ctrl-C while importing is one line, not a traceback
+
+# isort: split
+
 import argparse
 import json
 import math

@@ -44,6 +44,10 @@ Outputs in ``--out`` (default runs/table3), rebuilt from the records at the end 
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a Ctrl-C while importing is one line, not a traceback
+
+# isort: split
+
 import gc
 import os
 import queue

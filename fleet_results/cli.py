@@ -9,6 +9,10 @@ at most 151 frames) at ``--fps`` frames a second.
 """
 from __future__ import annotations
 
+import uav_msgs_py.early_signals  # noqa: F401  first: a Ctrl-C while importing is one line, not a traceback
+
+# isort: split
+
 import argparse
 import sys
 from pathlib import Path

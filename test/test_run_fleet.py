@@ -162,15 +162,19 @@ def test_exit_statuses_read_as_a_shell_reads_them():
     assert [exit_status(c) for c in (0, 1, 3, -9, -15, None)] == [0, 1, 3, 137, 143, 0]
 
 
+@pytest.mark.parametrize("script, module", [
+    ("run_fleet.py", "fleet_launch.run_fleet"), ("benchmark_table3.py", "fleet_launch.table3"),
+    ("bench_perf.py", "fleet_launch.bench"), ("bench_link.py", "fleet_launch.link_bench"),
+    ("ros2", "fleet_inspect.cli"), ("plot_mission.py", "fleet_results.cli")])
 @pytest.mark.unit
-def test_ctrl_c_while_run_fleet_imports_is_one_line():
-    """A KeyboardInterrupt nobody catches (Ctrl-C before run_fleet.py's handler is in place) is
+def test_ctrl_c_while_a_command_imports_is_one_line(script, module):
+    """A KeyboardInterrupt nobody catches (Ctrl-C before the command's handler is in place) is
     one line, not the traceback of the import it cut short; the process still ends by SIGINT."""
-    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); sys.argv[0] = 'run_fleet.py'; "
+    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); sys.argv[0] = {script!r}; "
             "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
-            "import fleet_launch.run_fleet; raise KeyboardInterrupt")
+            f"import {module}; raise KeyboardInterrupt")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
-    assert r.stderr == "run_fleet.py: interrupted\n" and r.returncode == -signal.SIGINT, r.stderr
+    assert r.stderr == f"{script}: interrupted\n" and r.returncode == -signal.SIGINT, r.stderr
     r = subprocess.run([sys.executable, "-c", code.replace("KeyboardInterrupt", "ValueError('x')")],
                        capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 1 and r.stderr.startswith("Traceback") and "ValueError: x" in r.stderr
