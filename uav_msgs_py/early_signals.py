@@ -1,4 +1,4 @@
-"""A stop asked for while a node process is still importing.
+"""A stop asked for while a node process or a command is still importing.
 
 A node process spends its first second or two importing numpy, rclpy and the planner's
 libraries before :func:`uav_msgs_py.node_main.run_nodes` installs its own handlers.  Until
@@ -8,10 +8,10 @@ callback, a ``__del__``) the exception is printed as "Exception ignored in ..." 
 the process carries on starting as if nobody had asked.  run_fleet.py then waits out its
 SIGINT grace (2 s) for a child that is busy building its node, and stops it with SIGTERM.
 
-Each node module, and run_fleet.py, imports this module before anything heavy.  Its handler
-raises KeyboardInterrupt as the default one does (an import stops where it is) and also keeps
-the signal, so that run_nodes (or run_fleet.py's main), once it takes over, sees that the
-process was asked to stop.  A KeyboardInterrupt that nobody catches is printed as one line,
+Each node module and each command's module imports this module before anything heavy.  Its
+handler raises KeyboardInterrupt as the default one does (an import stops where it is) and
+also keeps the signal, so that run_nodes (or run_fleet.py's main), once it takes over, sees
+that the process was asked to stop.  A KeyboardInterrupt that nobody catches is printed as one line,
 ``<program>: interrupted``, instead of the traceback of the import it cut short; the process
 still ends as Python ends an interrupted one, by SIGINT (status 130 in a shell).
 """
@@ -22,7 +22,7 @@ import signal
 import sys
 import threading
 
-asked: int | None = None      # the first SIGINT received before run_nodes took over
+asked: int | None = None      # the first SIGINT received before run_nodes (or a command) took over
 
 
 def _on_signal(signum: int, _frame) -> None:
