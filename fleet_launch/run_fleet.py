@@ -391,10 +391,10 @@ def main(argv=None) -> int:
     summary = finalise(out, p, wall, interrupted, sim_code, plot=plotter is None)
     if plotter is not None:
         plotter.join()
-    if summary is None and stop["sig"] is not None:
-        # Ctrl-C before tick 0: the user's stop, not a failure; the children left, nothing was flown
-        print(f"{prog}: interrupted during start-up, before tick 0: no mission flown (logs in {logs})",
-              file=sys.stderr)
+    if stop["sig"] is not None and (summary is None or not summary.get("ticks")):
+        # Ctrl-C during start-up: the user's stop, not a failure, and no tick to report (the
+        # simulator, if it was up, wrote its empty records)
+        print(f"{prog}: interrupted during start-up: no tick flown (logs in {logs})", file=sys.stderr)
         return 128 + int(stop["sig"])
     if summary is None:
         return fail(prog, f"the simulator wrote no summary (exit code {sim_code}); see {logs / 'fleet_sim.log'}", 1)

@@ -428,9 +428,10 @@ def test_interrupt_stops_every_child_and_keeps_the_results(tmp_path, ros_domain,
 
 @pytest.mark.system
 def test_ctrl_c_during_start_up_is_an_interruption_not_an_error(tmp_path, ros_domain):
-    """Ctrl-C once run_fleet.py has started its children but before tick 0 (the nodes still
-    importing): status 130 and one line saying nothing was flown, every child gone.  It was
-    "error: the simulator wrote no summary (exit code None)" and status 1."""
+    """Ctrl-C once run_fleet.py has started its children but before a tick was flown (the nodes
+    still importing, or waiting for each other): status 130 and one line saying so, every child
+    gone.  It was "error: the simulator wrote no summary (exit code None)" and status 1 (or, once
+    the simulator was up, a summary of no ticks whose MPC line blamed other hosts)."""
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--out", str(out)], tmp_path, ros_domain)
     assert proc.stdout.readline().startswith("started ")         # its handler is in place
@@ -441,8 +442,9 @@ def test_ctrl_c_during_start_up_is_an_interruption_not_an_error(tmp_path, ros_do
     assert time.monotonic() - t0 < 5.0 and proc.returncode == 130, err
     assert _alive(children) == []
     assert "error" not in err and "Traceback" not in err, err
-    if not (out / "trajectories.csv").exists():                  # as always measured: tick 0 comes 1-2 s later
-        said = f"run_fleet.py: interrupted during start-up, before tick 0: no mission flown (logs in {out / 'logs'})"
+    summary = out / "summary.json"                               # the simulator's, if it was up
+    if not summary.exists() or json.loads(summary.read_text())["ticks"] == 0:    # as always measured
+        said = f"run_fleet.py: interrupted during start-up: no tick flown (logs in {out / 'logs'})"
         assert err.strip().splitlines() == [said], err
 
 
