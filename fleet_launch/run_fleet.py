@@ -143,7 +143,9 @@ def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_co
     summary["wall_s"] = wall
     summary["mpc_solve_ms"] = percentile_stats(solve)
     summary["mpc_solve_cpu_ms"] = percentile_stats(solve_cpu)
-    summary["interrupted"] = bool(summary.get("interrupted") or interrupted)
+    # a mission that flew all its ticks is complete, whatever stopped a process after the last
+    # one (a Ctrl-C while the simulator was leaving)
+    summary["interrupted"] = bool(summary.get("interrupted") or (interrupted and summary.get("ticks", 0) < p.n_ticks))
     summary["sim_exit_code"] = sim_code
     write_json(summary, path)
     if plot and _worth_plotting(csv_path):
@@ -292,24 +294,34 @@ def main(argv=None) -> int:
     if a.dump_params:
         print(ros_params_yaml(p.to_dict()), end="")
         return 0
-    out = Path(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}").resolve()
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    for stale in list(out.glob("agent_*.json")) + [out / "summary.json"]:
-        stale.unlink(missing_ok=True)
-    env = child_env(a.discovery, a.peers)
-    partial = a.only is not None
     stop = {"sig": None}
 
     def on_signal(signum, _frame):
         stop["sig"] = signum
+    # in place until main returns: a signal while the results are written is noted, not raised
+    # into the middle of them
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    early = uav_msgs_py.early_signals.take()
-    if early is not None:            # a Ctrl-C while importing, whose KeyboardInterrupt Python dropped
+    try:
+        early = uav_msgs_py.early_signals.take()
+        if early is not None:        # a Ctrl-C while importing, whose KeyboardInterrupt Python dropped
+            print(f"{prog}: interrupted", file=sys.stderr)
+            return 128 + early
+        return _fly(a, p, prog, stop, sim_here, alloc_here, agent_ids, per_process)
+    finally:
         for s, h in old.items():
             signal.signal(s, h)
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return 128 + early
+
+
+def _fly(a, p: MissionParams, prog: str, stop: dict, sim_here: bool, alloc_here: bool, agent_ids: list[int],
+         per_process: int) -> int:
+    """The mission of ``main``, its children and its results; ``stop["sig"]``: a signal received."""
+    out = Path(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}").resolve()
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    for stale in list(out.glob("agent_*.json")) + [out / "summary.json", out / "mission.png"]:
+        stale.unlink(missing_ok=True)
+    env = child_env(a.discovery, a.peers)
+    partial = a.only is not None
     procs = []
     t0 = time.monotonic()
     sim_code = None
@@ -356,6 +368,7 @@ def main(argv=None) -> int:
         watch_mission(sim, procs, stop, out / "trajectories.csv", p.n_ticks, not a.quiet, launcher,
                       started=seen_all and sim is None)
         wall = time.monotonic() - t0
+        cut_short = stop["sig"] is not None        # a signal later (while the others leave) is not the mission's
         sim_code = sim.poll() if sim is not None else 0
         if stop["sig"] is None and sim is not None:
             plotter = EarlyPlot.start_if_ready(out, sim_code)
@@ -364,7 +377,7 @@ def main(argv=None) -> int:
             # they notice its silence within sim_timeout_s
             grace = 5.0 if sim_code == 0 else p.sim_timeout_s + 3.0
             deadline = time.monotonic() + grace
-            while time.monotonic() < deadline and any(q.poll() is None for q in procs):
+            while time.monotonic() < deadline and stop["sig"] is None and any(q.poll() is None for q in procs):
                 time.sleep(0.05)
     except StartupFailure as failed:
         q = failed.proc
@@ -375,8 +388,6 @@ def main(argv=None) -> int:
         stop_all(procs)
         if launcher is not None:
             launcher.close()
-        for s, h in old.items():
-            signal.signal(s, h)
     if sim is None:
         codes = {q.node_name: q.returncode for q in procs}
         print(f"this host's nodes are done in {wall:.1f} s: " +
@@ -387,11 +398,13 @@ def main(argv=None) -> int:
         return 0 if all(c == 0 for c in codes.values()) else 1
     if sim_code is None:             # still running when a signal ended the watch: stopped since
         sim_code = sim.returncode
-    interrupted = stop["sig"] is not None or sim_code != 0
-    summary = finalise(out, p, wall, interrupted, sim_code, plot=plotter is None)
+    interrupted = cut_short or sim_code != 0
+    # a signal from here on waits for the files (on_signal only notes it); one after a complete
+    # mission skips its figure, one that cut the mission short still gets the partial one
+    summary = finalise(out, p, wall, interrupted, sim_code, plot=plotter is None and (cut_short or stop["sig"] is None))
     if plotter is not None:
         plotter.join()
-    if stop["sig"] is not None and (summary is None or not summary.get("ticks")):
+    if cut_short and (summary is None or not summary.get("ticks")):
         # Ctrl-C during start-up: the user's stop, not a failure, and no tick to report (the
         # simulator, if it was up, wrote its empty records)
         print(f"{prog}: interrupted during start-up: no tick flown (logs in {logs})", file=sys.stderr)

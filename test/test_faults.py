@@ -449,6 +449,25 @@ def test_ctrl_c_during_start_up_is_an_interruption_not_an_error(tmp_path, ros_do
 
 
 @pytest.mark.system
+def test_ctrl_c_after_the_last_tick_keeps_the_mission_complete(tmp_path, ros_domain):
+    """Ctrl-C once the simulator has written its summary (it is leaving, the others too, the
+    results are being written): the mission stays complete, its files whole, the status 130.  A
+    signal there had marked a mission of all its ticks interrupted, or, after the watch, raised
+    KeyboardInterrupt into the writing of the results (2 of 30 random start-and-stop runs)."""
+    out = tmp_path / "m"
+    proc = _start(["--n", "3", "--duration", "20", "--out", str(out)], tmp_path, ros_domain)
+    t0 = time.monotonic()
+    while not (out / "summary.json").exists() and proc.poll() is None and time.monotonic() - t0 < 120:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    stdout, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] == 20 and not s["interrupted"]
+    assert "20 s  complete" in stdout and (out / "mission.png").stat().st_size > 0
+
+
+@pytest.mark.system
 def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     """run_fleet.py sees its child die and says so on /fleet/departures: the agents and the
     allocator leave at once, not after sim_timeout_s (45 s) of silence."""
