@@ -362,7 +362,12 @@ def main(argv=None) -> int:
 
     keep_dds_local()              # inherited by the workers
     single_threaded_blas()
+    writing, late = False, []     # late: the signals received once the outputs are being written
+
     def on_signal(signum, _frame):
+        if writing:                   # the table and its figure are written whatever comes now
+            late.append(signum)
+            return
         raise Stop(signum)
     # explicit, also for SIGINT: a shell starts background jobs with SIGINT ignored
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -380,14 +385,19 @@ def main(argv=None) -> int:
     except Stop as exc:
         code = 128 + int(exc.args[0])
     finally:
+        writing = True                # from here a signal is noted, not raised into the outputs
+    try:
+        text, n_rec = write_outputs(plan, out, argv)
+    finally:
         for s, h in old.items():
             signal.signal(s, h)
-    text, n_rec = write_outputs(plan, out, argv)
+    code = code or (128 + late[0] if late else 0)
     print(text, end="")
     total = len(plan["missions"])
     if code:
-        print(f"interrupted after {time.monotonic() - t0:.0f} s: {n_rec} of {total} missions on disk; "
-              f"run the same command again to resume", file=sys.stderr)
+        left = "the outputs written" if n_rec == total else "run the same command again to resume"
+        print(f"interrupted after {time.monotonic() - t0:.0f} s: {n_rec} of {total} missions on disk; {left}",
+              file=sys.stderr)
         return code
     if failures:
         print(f"{len(failures)} missions did not complete (run the same command again to retry): "

@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -176,6 +177,19 @@ def test_campaign_end_to_end_and_resume(tmp_path, ros_domain):
                             f"{100.0 * mean / ceil:.1f} | {danger:.1f} | 11.4 |")
     assert campaign.TABLE_HEADER in again.stdout and row_c in again.stdout      # printed too
     assert (out / "table3.png").stat().st_size > 10_000
+
+    # Ctrl-C while the outputs are written (all that a finished campaign does): they are written
+    # whole all the same, and the status says it was interrupted (it raised into them)
+    (out / "table3.png").unlink()
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "benchmark_table3.py"), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=str(ROOT),
+                            env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert "2 done, 0 to run" in proc.stdout.readline()
+    time.sleep(0.2)                   # in write_outputs: matplotlib's import alone takes longer
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip().endswith("2 of 2 missions on disk; the outputs written"), err
+    assert (out / "table3.png").stat().st_size > 10_000 and row_c in (out / "table3.md").read_text()
 
     # the same --out with other parameters is refused, not mixed in
     other = _run("benchmark_table3.py", *args[:-2], "--out", str(out), "--set", "dt_s=0.5")
