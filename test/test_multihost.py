@@ -55,7 +55,18 @@ def _fleet(args, out, domain, ns=None):
     cmd = [sys.executable, str(SCRIPT), *MISSION, *args, "--out", str(out)]
     if ns is not None:
         cmd = ["ip", "netns", "exec", ns, *cmd]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    proc.out_dir = Path(out)
+    return proc
+
+
+def _node_logs(root: Path, lines: int = 15) -> str:
+    """The last lines of every node's log of this test (both hosts): what a hang left behind."""
+    tails = []
+    for log in sorted(root.glob("*/logs/*.log")):
+        last = log.read_text(errors="replace").splitlines()[-lines:]
+        tails.append(f"\n--- {log.relative_to(root)}:\n" + "\n".join(last))
+    return "".join(tails)
 
 
 def _finish(proc, timeout=240):
@@ -64,7 +75,7 @@ def _finish(proc, timeout=240):
     except subprocess.TimeoutExpired:
         proc.kill()
         out, _ = proc.communicate()
-        pytest.fail(f"timed out:\n{out}")
+        pytest.fail(f"timed out:\n{out}{_node_logs(proc.out_dir.parent)}")
     return proc.returncode, out
 
 
