@@ -445,14 +445,14 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"\nfleet mission: config {p.config}, seed {p.seed}, {p.n_vehicles} UAVs, {p.duration_s:g} s, "
           f"{p.n_ticks} ticks", flush=True)
 
-    spells = []                 # the pure-Python calibration per CPU (ms) before and after each mission
+    spells = {}                 # mission -> the pure-Python calibration per CPU (ms) before and after it
 
-    def fly(out: Path, numpy: bool = False):
+    def fly(name: str, out: Path, numpy: bool = False):
         """One run_fleet.py mission: its measures, solve times (wall, CPU ms) and loop (s)."""
         env = {"FLEET_KERNEL": "numpy"} if numpy else None
         before = python_loop_ms_per_cpu()
         got = run_fleet_measured(p, out, domain, env_extra=env)
-        spells.append((before, python_loop_ms_per_cpu()))
+        spells[name] = [before, python_loop_ms_per_cpu()]
         if got["exit_code"] != 0 or not (out / "summary.json").exists():
             raise RuntimeError(f"run_fleet.py{' with FLEET_KERNEL=numpy' if numpy else ''} exited "
                                f"{got['exit_code']}; see {tmp}")
@@ -463,11 +463,11 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     # missions go kernel, numpy, numpy, kernel: a mission lasts seconds, and a slow spell of a VM
     # through one of them moved a single pair's ratio by a third; the ABBA order cancels a drift,
     # and the ratio is taken between the pooled medians (each pair's is reported too)
-    m, wall, cpu, loop = fly(fleet_dir)
+    m, wall, cpu, loop = fly("kernel", fleet_dir)
     s = json.loads((fleet_dir / "summary.json").read_text())
-    _, ref_wall, ref_cpu, _ = fly(tmp / "fleet_numpy", numpy=True)
-    _, ref_wall_2, ref_cpu_2, _ = fly(tmp / "fleet_numpy_2", numpy=True)
-    _, wall_2, cpu_2, loop_2 = fly(tmp / "fleet_2")
+    _, ref_wall, ref_cpu, _ = fly("numpy", tmp / "fleet_numpy", numpy=True)
+    _, ref_wall_2, ref_cpu_2, _ = fly("numpy_2", tmp / "fleet_numpy_2", numpy=True)
+    _, wall_2, cpu_2, loop_2 = fly("kernel_2", tmp / "fleet_2")
     values = {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "seed": p.seed, "config": p.config}
     plans = str(tmp / "fleet_inprocess_plans.pickle")
     inproc = in_child(inprocess_child, values, str(tmp / "fleet_inprocess"), domain, plans)
@@ -492,8 +492,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
                       "loop_s_answers_replayed": floor["loop_s"]},
         "cores": cores,
         # a slow spell of a VM through one mission moves its median by a third: this says which
-        "calibration_per_cpu_before_after_ms": dict(zip(("kernel", "numpy", "numpy_2", "kernel_2"),
-                                                        [[b, e] for b, e in spells])),
+        "calibration_per_cpu_before_after_ms": spells,
     }
     # the issue-14 ratios: the loop against the solving it waits for
     solve_cpu_s = sum(cpu) / 1000.0
@@ -525,10 +524,11 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         print(f"    {name:16s} {_f(rec.get('peak_rss_mib'), 0):>6} MiB  {_f(rec.get('cpu_s'), 1):>6} s CPU")
     print(f"    {'(orchestrator)':16s} {_f(m['orchestrator_peak_rss_mib'], 0):>6} MiB")
     print("  MPC solve time per vehicle-step:")
-    for (label, w, c), (b, e) in zip((("run_fleet.py agents", wall, cpu),
-                                       ("  the same, FLEET_KERNEL=numpy", ref_wall, ref_cpu),
-                                       ("  numpy again", ref_wall_2, ref_cpu_2),
-                                       ("  kernel again", wall_2, cpu_2)), spells):
+    for name, label, w, c in (("kernel", "run_fleet.py agents", wall, cpu),
+                              ("numpy", "  the same, FLEET_KERNEL=numpy", ref_wall, ref_cpu),
+                              ("numpy_2", "  numpy again", ref_wall_2, ref_cpu_2),
+                              ("kernel_2", "  kernel again", wall_2, cpu_2)):
+        b, e = spells[name]
         print(f"{stats_line(label, w, c)}  (calibration per CPU before / after, ms: "
               f"{', '.join(f'{v:.1f}' for v in b.values())} / {', '.join(f'{v:.1f}' for v in e.values())})")
     print(stats_line("in-process agents", inproc["solve_ms"], inproc["solve_cpu_ms"]))

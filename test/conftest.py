@@ -1,6 +1,7 @@
 import itertools
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -88,7 +89,6 @@ def assignment_log():
 def _spin_until(executor, cond, timeout_s: float = 10.0) -> bool:
     """Spin ``executor`` until ``cond()`` holds or ``timeout_s`` of wall time pass; whether it
     holds (a test asserts it, or that it never came)."""
-    import time
     deadline = time.monotonic() + timeout_s
     while not cond() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
