@@ -8,6 +8,7 @@ Needs root (CI runs as root); otherwise skipped with the reason.
 """
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -60,7 +61,7 @@ def _fleet(args, out, domain, ns=None):
     return proc
 
 
-def _node_logs(root: Path, lines: int = 15) -> str:
+def _node_logs(root: Path, lines: int = 40) -> str:
     """The last lines of every node's log of this test (both hosts): what a hang left behind."""
     tails = []
     for log in sorted(root.glob("*/logs/*.log")):
@@ -69,10 +70,26 @@ def _node_logs(root: Path, lines: int = 15) -> str:
     return "".join(tails)
 
 
+def _dump_stacks(pid: int) -> None:
+    """SIGUSR1 to every process under ``pid``: each node writes its threads' stacks to its log
+    (uav_msgs_py.node_main), so a hang's log tail shows where it waits."""
+    from fleet_launch.procfs import children_of
+    todo = children_of(pid)
+    while todo:
+        kid = todo.pop()
+        todo += children_of(kid)
+        try:
+            os.kill(kid, signal.SIGUSR1)
+        except ProcessLookupError:
+            pass
+    time.sleep(1.0)
+
+
 def _finish(proc, timeout=240):
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
+        _dump_stacks(proc.pid)
         proc.kill()
         out, _ = proc.communicate()
         pytest.fail(f"timed out:\n{out}{_node_logs(proc.out_dir.parent)}")

@@ -198,3 +198,40 @@ def test_a_sigint_swallowed_while_importing_still_stops_the_node(ros_domain):
     assert "Exception ignored" in r.stderr and "KeyboardInterrupt" in r.stderr     # it was swallowed
     assert r.stdout.splitlines() == ["imported on"], r.stdout
     assert r.returncode == 130, r.stderr
+
+
+BUSY = """
+import sys, time
+sys.path.insert(0, {root!r})
+import uav_msgs_py.node_main as nm
+from uav_msgs_py.fleet_node import FleetNode
+
+class Busy(FleetNode):
+    def __init__(self):
+        super().__init__("busy_node")
+        self.t0 = time.monotonic()
+        self.create_timer(0.05, self.inside_a_long_callback)
+
+    def inside_a_long_callback(self):
+        print("spinning", flush=True)
+        time.sleep(0.5)                        # where the stack dump must find the node
+        if time.monotonic() - self.t0 > 3.0:
+            self.exit_code, self.done = 0, True
+
+sys.exit(nm.run_node(Busy))
+"""
+
+
+@pytest.mark.system
+def test_sigusr1_prints_where_a_node_waits_and_the_node_goes_on(ros_domain):
+    """``kill -USR1`` on a node process: every thread's stack on stderr (the node's log), the
+    waiting callback in it, and the node carries on to its own end (status 0, not killed)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    proc = subprocess.Popen([sys.executable, "-c", BUSY.format(root=str(ROOT))], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout.readline().strip() == "spinning"
+    proc.send_signal(signal.SIGUSR1)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "Current thread" in err and "in inside_a_long_callback" in err, err
+    assert out.count("spinning") >= 2                # it went on after the dump

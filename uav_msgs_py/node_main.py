@@ -10,9 +10,15 @@ wait out its SIGINT grace); one received while the process was still importing c
 (:mod:`uav_msgs_py.early_signals`).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
 called from a callback (a node sets ``done`` instead), and ExternalShutdownException is
 handled; the node's exit code is returned (128 + signal number when stopped by one).
+
+SIGUSR1 prints the Python stack of every thread of the process to its stderr (the node's log
+under run_fleet.py) and the process goes on: ``kill -USR1 <pid>`` shows where a node that
+neither ticks nor leaves is waiting (py-spy, the usual tool, needs ptrace, which containers
+often deny).
 """
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import sys
@@ -53,6 +59,7 @@ def run_nodes(factory, args=None) -> int:
         if stop["building"]:
             raise _StoppedWhileBuilding(signum)
 
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
