@@ -230,7 +230,8 @@ class StartupFailure(Exception):
 
 def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, show: bool, launcher,
                   started: bool) -> None:
-    """Wait while the mission runs (the simulator's process, or this host's nodes without one),
+    """Wait while the mission runs (the simulator's process; without one, this host's nodes
+    until one of them leaves with status 0 or all have left),
     with a progress bar of the ticks the simulator has streamed to ``trajectories.csv``.
 
     A child that exits is announced on ``/fleet/departures`` at once (by ``launcher``), so the
@@ -238,7 +239,14 @@ def watch_mission(sim, procs: list, stop: dict, csv_path: Path, n_ticks: int, sh
     false and no tick recorded yet) raises :class:`StartupFailure`.  The bar (on stderr; none
     when stderr is not a terminal or with ``--quiet``) is the only thing this process writes
     meanwhile: every node logs into its own file, so no log line can tear it."""
-    running = (lambda: sim.poll() is None) if sim is not None else (lambda: any(q.poll() is None for q in procs))
+    if sim is not None:
+        running = lambda: sim.poll() is None
+    else:
+        # a fleet node leaves with status 0 only when the mission is over (its final status, or
+        # the simulator leaving cleanly): the others then get the grace they get on the
+        # simulator's host, so that one stuck leaving cannot keep this host waiting for ever
+        running = lambda: (all(q.returncode != 0 for q in procs if q.poll() is not None and q.roles)
+                           and any(q.poll() is None for q in procs))
     bar = Progress(n_ticks, unit="tick", desc="mission", enabled=show and sim is not None,
                    lines_when_not_a_tty=False)
     try:
@@ -301,20 +309,27 @@ def main(argv=None) -> int:
     # in place until main returns: a signal while the results are written is noted, not raised
     # into the middle of them
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    launchers: list = []
+    code = 1
     try:
         early = uav_msgs_py.early_signals.take()
         if early is not None:        # a Ctrl-C while importing, whose KeyboardInterrupt Python dropped
             print(f"{prog}: interrupted", file=sys.stderr)
             return 128 + early
-        return _fly(a, p, prog, stop, sim_here, alloc_here, agent_ids, per_process)
+        code = _fly(a, p, prog, stop, sim_here, alloc_here, agent_ids, per_process, launchers)
+        return code
     finally:
+        for launcher in launchers:
+            launcher.close(code)
         for s, h in old.items():
             signal.signal(s, h)
 
 
 def _fly(a, p: MissionParams, prog: str, stop: dict, sim_here: bool, alloc_here: bool, agent_ids: list[int],
-         per_process: int) -> int:
-    """The mission of ``main``, its children and its results; ``stop["sig"]``: a signal received."""
+         per_process: int, launchers: list) -> int:
+    """The mission of ``main``, its children and its results; ``stop["sig"]``: a signal received.
+    This host's Launcher is left in ``launchers``, flushed, for ``main`` to close after the
+    results (a teardown that hangs is bounded by ending the process: never before them)."""
     out = Path(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}").resolve()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -356,6 +371,7 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, sim_here: bool, alloc_here:
         # after the children: its rclpy start-up overlaps theirs (a child that exits meanwhile is
         # still seen, and announced, by the first look of watch_mission)
         launcher = Launcher(env)
+        launchers.append(launcher)
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
               f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
         seen_all = False
@@ -387,7 +403,7 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, sim_here: bool, alloc_here:
     finally:
         stop_all(procs)
         if launcher is not None:
-            launcher.close()
+            launcher.flush()
     if sim is None:
         codes = {q.node_name: q.returncode for q in procs}
         print(f"this host's nodes are done in {wall:.1f} s: " +

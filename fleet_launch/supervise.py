@@ -9,6 +9,7 @@ from pathlib import Path
 
 from fleet_cli.children import die_with_parent, stop_groups
 from fleet_cli.ros_env import keep_dds_local, single_threaded_blas
+from fleet_cli.teardown import leave_if_stuck
 from fleet_core.params import MissionParams
 from uav_msgs_py import topics
 
@@ -114,13 +115,23 @@ class Launcher:
     def node_names(self) -> set[str]:
         return set(self.node.get_node_names())
 
-    def close(self) -> None:
+    def flush(self) -> None:
+        """Wait (at most 1 s) until what was announced is delivered."""
         from rclpy.duration import Duration
+        self.pub.wait_for_all_acked(Duration(seconds=1.0))
+
+    def close(self, code: int) -> None:
+        """Leave the graph (:meth:`flush` first).  The teardown is bounded as a node's is
+        (fleet_cli.teardown): past its grace the process ends with ``code``, the status it
+        was about to return, or with 1 if Fast DDS hangs holding the GIL; so call it after the
+        results are written."""
+        cancel = leave_if_stuck(code)
         try:
-            self.pub.wait_for_all_acked(Duration(seconds=1.0))     # what was announced is delivered
+            self.flush()
             self.node.destroy_node()
         finally:
             self.rclpy.try_shutdown(context=self.ctx)
+            cancel()
 
 
 def wait_for_peers(p: MissionParams, procs: list, launcher: Launcher, stop: dict, prog: str) -> str:

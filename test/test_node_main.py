@@ -1,4 +1,5 @@
-"""uav_msgs_py.node_main: a node stuck tearing down the middleware still leaves, with its code."""
+"""uav_msgs_py.node_main: a node stuck tearing down the middleware still leaves (fleet_cli.teardown),
+signals while it builds, its executor, a node failing in a group, SIGUSR1's stack dump."""
 import os
 import signal
 import subprocess
@@ -15,7 +16,8 @@ import sys, time
 sys.path.insert(0, {root!r})
 import uav_msgs_py.node_main as nm
 from uav_msgs_py.fleet_node import FleetNode
-nm.SHUTDOWN_GRACE_S = 1.0
+import fleet_cli.teardown
+fleet_cli.teardown.TEARDOWN_GRACE_S = 1.0
 
 class Stuck(FleetNode):
     def __init__(self):
@@ -42,6 +44,23 @@ def test_a_node_stuck_in_teardown_leaves_after_the_grace_with_its_exit_code(ros_
     assert r.returncode == 7, r.stderr
     assert "outputs written" in r.stdout          # on_shutdown ran before the watchdog could fire
     assert took < 15.0                            # not the 60 s the teardown would have taken
+
+
+@pytest.mark.system
+def test_a_teardown_stuck_with_the_gil_held_still_leaves_with_its_stacks(ros_domain):
+    """rclpy's destroy calls hold the GIL, so a Fast DDS hang there stops every Python thread
+    (the timer above could not run): faulthandler's watchdog ends the process, status 1, with
+    the stack of the call it was stuck in."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    stuck_in_c = STUCK.replace("time.sleep(60)", "import ctypes; ctypes.PyDLL(None).sleep(60)  # GIL held")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", stuck_in_c.format(root=str(ROOT))], capture_output=True,
+                       text=True, timeout=90, env=env, check=False)
+    took = time.monotonic() - t0
+    assert r.returncode == 1, r.stderr
+    assert "outputs written" in r.stdout
+    assert "Timeout" in r.stderr and "in destroy_node" in r.stderr, r.stderr
+    assert took < 15.0
 
 
 SLOW_BUILD = """

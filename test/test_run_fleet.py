@@ -1,10 +1,13 @@
-"""``scripts/run_fleet.py``: argument errors, and a real mission in node processes."""
+"""``scripts/run_fleet.py``: argument errors, real missions in node processes, and how it watches
+and leaves them."""
 import csv
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -252,3 +255,85 @@ def test_agents_grouped_per_process_fly_the_same_mission(tmp_path, ros_domain):
         ["exit_allocator.log", "fleet_sim.log", "uav_agents_0-2.log"]
     stats = json.loads((tmp_path / "k3" / "agent_1.json").read_text())
     assert stats["process_agents"] == 3 and stats["ticks_solved"] == 25
+
+
+class _Child:
+    """A stand-in for a started node process: poll() as Popen's, its status set by the test."""
+
+    def __init__(self, code=None, roles=((1, 0),)):
+        self.returncode, self.roles, self.announced = code, list(roles), False
+
+    def poll(self):
+        return self.returncode
+
+
+class _Launcher:
+    def __init__(self):
+        self.told = []
+
+    def announce(self, q):
+        q.announced = True
+        self.told.append(q)
+
+
+@pytest.mark.unit
+def test_a_host_without_the_simulator_stops_watching_when_a_node_has_flown_the_mission(tmp_path):
+    """Without the simulator, status 0 from one of this host's fleet nodes ends the watch (the
+    mission is over: the others then get run_fleet.py's grace, then are stopped), while a node
+    that left with another status (declared lost) leaves the others flying, watched on."""
+    csv_path = tmp_path / "trajectories.csv"
+    flown, stuck = _Child(0), _Child(None)          # one done with the mission, one stuck leaving
+    launcher = _Launcher()
+    stop = {"sig": None}
+    threading.Timer(3.0, lambda: stop.update(sig=signal.SIGINT)).start()      # the watch before: for ever
+    t0 = time.monotonic()
+    run_fleet.watch_mission(None, [flown, stuck], stop, csv_path, 10, False, launcher, True)
+    assert time.monotonic() - t0 < 1.0 and launcher.told == [flown]
+    lost, flying = _Child(4), _Child(None)
+    stop = {"sig": None}
+    threading.Timer(0.5, lambda: stop.update(sig=signal.SIGINT)).start()
+    t0 = time.monotonic()
+    run_fleet.watch_mission(None, [lost, flying], stop, csv_path, 10, False, _Launcher(), True)
+    assert time.monotonic() - t0 >= 0.5             # still watching the one that flies on
+    # a process with no fleet role (the recorder, the RViz view) says nothing of the mission
+    quiet, flying = _Child(0, roles=()), _Child(None)
+    stop = {"sig": None}
+    threading.Timer(0.3, lambda: stop.update(sig=signal.SIGINT)).start()
+    t0 = time.monotonic()
+    run_fleet.watch_mission(None, [quiet, flying], stop, csv_path, 10, False, _Launcher(), True)
+    assert time.monotonic() - t0 >= 0.3
+
+
+LAUNCHER_CLOSE = """
+import os, sys, time
+sys.path.insert(0, {root!r})
+import fleet_cli.teardown
+fleet_cli.teardown.TEARDOWN_GRACE_S = 1.0
+from fleet_launch.supervise import Launcher
+launcher = Launcher(dict(os.environ))
+{hang}
+t0 = time.monotonic()
+launcher.close(7)
+print(f"closed in {{time.monotonic() - t0:.1f}} s", flush=True)
+time.sleep(2.5)                   # past the grace: a bound not taken back would end us with 7
+sys.exit(0)
+"""
+
+
+@pytest.mark.system
+@pytest.mark.parametrize("hang, code, words", [
+    ("", 0, "closed in"),                                                   # the bound is taken back
+    ("launcher.node.destroy_node = lambda: time.sleep(60)", 7, None),       # stuck in Python: its status
+    ("import ctypes\nlauncher.node.destroy_node = lambda: ctypes.PyDLL(None).sleep(60)", 1, "Timeout"),
+])
+def test_run_fleets_own_graph_teardown_is_bounded_as_a_nodes(hang, code, words, ros_domain):
+    """run_fleet.py closes its Launcher after the results: a Fast DDS teardown that hangs ends the
+    process past the grace, with the status main was returning, or 1 with the stacks when the
+    hang holds the GIL (then no Python can run), instead of keeping the host's run for ever."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", LAUNCHER_CLOSE.format(root=str(ROOT), hang=hang)],
+                       capture_output=True, text=True, timeout=90, env=env, check=False)
+    assert r.returncode == code, r.stdout + r.stderr
+    assert words is None or words in r.stdout + r.stderr
+    assert time.monotonic() - t0 < 20.0

@@ -19,10 +19,8 @@ often deny).
 from __future__ import annotations
 
 import faulthandler
-import os
 import signal
 import sys
-import threading
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -30,10 +28,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from fleet_cli.ros_env import executor_choice
+from fleet_cli.teardown import leave_if_stuck
 from uav_msgs_py import early_signals
-
-
-SHUTDOWN_GRACE_S = 5.0
 
 
 def run_node(factory, args=None) -> int:
@@ -105,7 +101,9 @@ def run_nodes(factory, args=None) -> int:
                     if k not in shut:
                         n.on_shutdown(code if stop["sig"] is not None or code == 130 else n.exit_code)
             finally:
-                _exit_if_stuck(code)
+                # everything the nodes owe is written: a teardown that hangs (Fast DDS, once in
+                # some hundreds of missions) must not keep the process, nor run_fleet.py, waiting
+                leave_if_stuck(code)
                 for n in nodes:
                     n.destroy_node()
         rclpy.try_shutdown()
@@ -136,20 +134,3 @@ def make_executor(context=None):
         return SingleThreadedExecutor(context=context)
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
-
-
-def _exit_if_stuck(code: int) -> None:
-    """Leave with ``code`` if tearing the middleware down takes over SHUTDOWN_GRACE_S.
-
-    Everything the node owes is written by then (``on_shutdown``).  Measured once in some
-    hundreds of missions: the simulator spun for minutes inside Fast DDS's participant
-    destruction (``DomainParticipant::set_listener``) after a complete mission, and
-    run_fleet.py waited for it.
-    """
-    def leave():
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    t = threading.Timer(SHUTDOWN_GRACE_S, leave)
-    t.daemon = True
-    t.start()

@@ -1,0 +1,49 @@
+"""A bound on tearing the middleware down, for a process whose outputs are already written.
+
+Measured once in some hundreds of missions: the simulator spun for minutes inside Fast DDS's
+participant destruction (``DomainParticipant::set_listener``, which waits without a timeout
+for a discovery callback in progress to finish) after a complete mission, and run_fleet.py
+waited for it.  rclpy (Jazzy) holds the GIL in its destroy and shutdown calls, so while such a
+call hangs no Python thread can run: a ``threading.Timer`` bounds a teardown stuck in Python or
+in a call that lets the GIL go, and only faulthandler's watchdog, a C thread that needs no
+GIL, bounds one stuck in C with the GIL held.  That watchdog prints every thread's stack to
+stderr (the node's log: where it hung) and ends the process with status 1, the status a
+process that failed to leave cleanly deserves; it cannot choose another.
+"""
+from __future__ import annotations
+
+import faulthandler
+import os
+import sys
+import threading
+from collections.abc import Callable
+
+# what a teardown may take before the process is ended (s); a clean one takes well under 1 s
+TEARDOWN_GRACE_S = 5.0
+# how much longer than the Python timer the GIL-free watchdog waits (s): the timer, which
+# leaves with the process's own status, goes first whenever it can run at all
+WATCHDOG_EXTRA_S = 2.0
+
+
+def leave_if_stuck(code: int, grace_s: float | None = None) -> Callable[[], None]:
+    """From now on, if the process is still here after ``grace_s`` seconds (default
+    TEARDOWN_GRACE_S), end it: with
+    ``code`` if Python can still run, else (the GIL held by a hung call) with status 1 after
+    ``grace_s + WATCHDOG_EXTRA_S``, every thread's stack printed to stderr.  Call it once
+    everything the process owes is written, just before the teardown; the function returned
+    takes the bound back (a process that goes on after the teardown: run_fleet.py in a test)."""
+    grace_s = TEARDOWN_GRACE_S if grace_s is None else grace_s
+
+    def leave():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    t = threading.Timer(grace_s, leave)
+    t.daemon = True
+    t.start()
+    faulthandler.dump_traceback_later(grace_s + WATCHDOG_EXTRA_S, exit=True)
+
+    def cancel() -> None:
+        t.cancel()
+        faulthandler.cancel_dump_traceback_later()
+    return cancel
