@@ -16,6 +16,7 @@ import uav_msgs_py.early_signals  # first: a Ctrl-C while importing is one line,
 
 # isort: split
 
+import faulthandler
 import json
 import math
 import os
@@ -309,6 +310,8 @@ def main(argv=None) -> int:
     # in place until main returns: a signal while the results are written is noted, not raised
     # into the middle of them
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # as in every node process: kill -USR1 prints where this process waits, and it goes on
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     launchers: list = []
     code = 1
     try:
@@ -321,6 +324,7 @@ def main(argv=None) -> int:
     finally:
         for launcher in launchers:
             launcher.close(code)
+        faulthandler.unregister(signal.SIGUSR1)
         for s, h in old.items():
             signal.signal(s, h)
 

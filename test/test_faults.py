@@ -468,6 +468,24 @@ def test_ctrl_c_after_the_last_tick_keeps_the_mission_complete(tmp_path, ros_dom
 
 
 @pytest.mark.system
+def test_sigusr1_shows_where_the_fleet_waits_and_the_mission_goes_on(tmp_path, ros_domain):
+    """kill -USR1 on run_fleet.py and on a node process in mid-mission: each prints its threads'
+    stacks (run_fleet.py on its stderr, the node into its log) and the mission ends complete."""
+    out = tmp_path / "m"
+    proc = _start(["--n", "2", "--duration", "30", "--out", str(out)], tmp_path, ros_domain)
+    _wait_for_ticks(out, 2 * 3)
+    node = _children(proc.pid)[0]
+    for pid in (proc.pid, node):
+        os.kill(pid, signal.SIGUSR1)
+    stdout, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "Current thread" in err and "in watch_mission" in err, err
+    assert "30 s  complete" in stdout
+    logs = "".join(f.read_text() for f in (out / "logs").glob("*.log"))
+    assert logs.count("Current thread") == 1           # the one node signalled, and once
+
+
+@pytest.mark.system
 def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     """run_fleet.py sees its child die and says so on /fleet/departures: the agents and the
     allocator leave at once, not after sim_timeout_s (45 s) of silence."""
