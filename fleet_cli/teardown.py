@@ -41,7 +41,8 @@ def leave_if_stuck(code: int, grace_s: float | None = None) -> Callable[[], None
     t = threading.Timer(grace_s, leave)
     t.daemon = True
     t.start()
-    faulthandler.dump_traceback_later(grace_s + WATCHDOG_EXTRA_S, exit=True)
+    # the process's own stderr: sys.stderr may be a test's StringIO, which has no descriptor
+    faulthandler.dump_traceback_later(grace_s + WATCHDOG_EXTRA_S, exit=True, file=sys.__stderr__)
 
     def cancel() -> None:
         t.cancel()

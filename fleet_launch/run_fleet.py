@@ -310,8 +310,9 @@ def main(argv=None) -> int:
     # in place until main returns: a signal while the results are written is noted, not raised
     # into the middle of them
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    # as in every node process: kill -USR1 prints where this process waits, and it goes on
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    # as in every node process: kill -USR1 prints where this process waits, and it goes on (on
+    # the process's own stderr: sys.stderr may be a test's StringIO, which has no descriptor)
+    faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
     launchers: list = []
     code = 1
     try:
