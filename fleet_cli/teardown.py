@@ -25,14 +25,14 @@ TEARDOWN_GRACE_S = 5.0
 WATCHDOG_EXTRA_S = 2.0
 
 
-def leave_if_stuck(code: int, grace_s: float | None = None) -> Callable[[], None]:
-    """From now on, if the process is still here after ``grace_s`` seconds (default
-    TEARDOWN_GRACE_S), end it: with ``code`` if Python can still run, else (the GIL held by a
-    hung call) with status 1 after ``grace_s + WATCHDOG_EXTRA_S``, every thread's stack
-    printed to stderr.  Call it once everything the process owes is written, just before the
-    teardown; the function returned takes the bound back (for a process that goes on after
-    the teardown: run_fleet.py's main called from a test)."""
-    grace_s = TEARDOWN_GRACE_S if grace_s is None else grace_s
+def leave_if_stuck(code: int) -> Callable[[], None]:
+    """From now on, if the process is still here after TEARDOWN_GRACE_S (read at the call, so
+    a test can shorten it), end it: with ``code`` if Python can still run, else (the GIL held
+    by a hung call) with status 1 after WATCHDOG_EXTRA_S more, every thread's stack printed to
+    stderr.  Call it once everything the process owes is written, just before the teardown;
+    the function returned takes the bound back (for a process that goes on after the
+    teardown: run_fleet.py's main called from a test)."""
+    grace_s = TEARDOWN_GRACE_S
 
     def leave():
         sys.stdout.flush()

@@ -71,13 +71,10 @@ def _node_logs(root: Path, lines: int = 40) -> str:
 
 
 def _dump_stacks(pid: int) -> None:
-    """SIGUSR1 to run_fleet.py ``pid`` and every process under it: each writes its threads'
-    stacks (run_fleet.py to the test's pipe, each node to its log), so a hang shows where it waits."""
+    """SIGUSR1 to run_fleet.py ``pid`` and its node processes: each writes its threads' stacks
+    (run_fleet.py to the test's pipe, each node to its log), so a hang shows where it waits."""
     from fleet_launch.procfs import children_of
-    todo = [pid]
-    while todo:
-        kid = todo.pop()
-        todo += children_of(kid)
+    for kid in [pid, *children_of(pid)]:
         try:
             os.kill(kid, signal.SIGUSR1)
         except ProcessLookupError:
