@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from fleet_cli.args import OneLineParser, fail, prog_name
@@ -221,6 +222,23 @@ def agent_groups(ids: list[int], per_process: int) -> list[list[int]]:
     return [ids[k:k + per_process] for k in range(0, len(ids), per_process)]
 
 
+@dataclass(frozen=True)
+class HostPlan:
+    """What this host runs (``--only``, ``--agents-per-process``): the simulator, the
+    allocator, and its agents grouped per OS process (``agent_groups``)."""
+    sim: bool
+    allocator: bool
+    groups: tuple[tuple[int, ...], ...]
+
+    @classmethod
+    def of(cls, sim: bool, allocator: bool, agent_ids: list[int], per_process: int) -> HostPlan:
+        return cls(sim, allocator, tuple(tuple(g) for g in agent_groups(agent_ids, per_process)))
+
+    def participants(self, record: bool, rviz: bool) -> int:
+        """The DDS participants this host starts, + 1 for run_fleet.py's own (the Launcher)."""
+        return int(self.sim) + int(self.allocator) + len(self.groups) + int(record) + int(rviz) + 1
+
+
 class StartupFailure(Exception):
     """A node process exited before the mission was under way."""
 
@@ -288,11 +306,9 @@ def main(argv=None) -> int:
         sqp_codegen_choice()
         if (a.record or a.rviz) and not sim_here:
             raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
-        per_process = agents_per_process(a.agents_per_process, len(agent_ids))
+        here = HostPlan.of(sim_here, alloc_here, agent_ids, agents_per_process(a.agents_per_process, len(agent_ids)))
         discovery = (a.discovery or os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "localhost").upper()
-        # + 1: this process's own participant (Launcher)
-        participants = (int(sim_here) + int(alloc_here) + len(agent_groups(agent_ids, per_process)) +
-                        int(a.record) + int(a.rviz) + 1)
+        participants = here.participants(a.record, a.rviz)
         if discovery == "LOCALHOST" and participants > LOCALHOST_PARTICIPANTS:
             # the last ones would never discover each other and plan blind (measured with 34)
             raise ValueError(f"{participants} DDS participants on this host, but Fast DDS's localhost discovery "
@@ -320,7 +336,7 @@ def main(argv=None) -> int:
         if early is not None:        # a Ctrl-C while importing, whose KeyboardInterrupt Python dropped
             print(f"{prog}: interrupted", file=sys.stderr)
             return 128 + early
-        code = _fly(a, p, prog, stop, sim_here, alloc_here, agent_ids, per_process, launchers)
+        code = _fly(a, p, prog, stop, here, launchers)
         return code
     finally:
         for launcher in launchers:
@@ -330,8 +346,7 @@ def main(argv=None) -> int:
             signal.signal(s, h)
 
 
-def _fly(a, p: MissionParams, prog: str, stop: dict, sim_here: bool, alloc_here: bool, agent_ids: list[int],
-         per_process: int, launchers: list) -> int:
+def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: list) -> int:
     """The mission of ``main``, its children and its results; ``stop["sig"]``: a signal received.
     This host's Launcher is left in ``launchers``, flushed, for ``main`` to close after the
     results (a teardown that hangs is bounded by ending the process: never before them)."""
@@ -353,17 +368,17 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, sim_here: bool, alloc_here:
         if a.record:      # first, so that it is there when the simulator looks for it
             procs.append(start(topics.RECORDER_NODE, "fleet_record.node", ros_args(p, pf, {"out_dir": str(out)}),
                                logs, env))
-        if sim_here:
+        if here.sim:
             sim = start(topics.SIM_NODE, "fleet_sim.node", ros_args(p, pf, {
                 "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}), logs, env,
                 [(codec.SIMULATOR, 0)])
             procs.append(sim)
-        if alloc_here:
+        if here.allocator:
             procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {}), logs, env,
                                [(codec.ALLOCATOR, 0)]))
         if a.rviz:
             procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, {}), logs, env))
-        for ids in agent_groups(agent_ids, per_process):
+        for ids in here.groups:
             names = [topics.agent_node_name(i) for i in ids]
             if len(ids) == 1:            # one node per process: the node's own executable
                 procs.append(start(names[0], "uav_agent.node",

@@ -18,6 +18,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_core.params import MissionParams
+from fleet_launch.procfs import children_of
 from fleet_sim.records import summary_from_trajectories
 from uav_msgs_py import codec, topics
 
@@ -366,8 +367,8 @@ def test_summary_can_be_rebuilt_from_the_trajectories(ros_domain, tmp_path, run_
 
 
 def _children(pid: int) -> list[int]:
-    r = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
-    return [int(x) for x in r.stdout.split()]
+    """pid's child processes, in ascending pid order."""
+    return sorted(children_of(pid))
 
 
 def _alive(pids: list[int]) -> list[int]:

@@ -226,6 +226,10 @@ def test_agents_per_process_and_the_participant_ceiling(cli, tmp_path):
     assert run_fleet.agents_per_process("auto", 3, cpus=8) == 1
     assert run_fleet.agents_per_process("3", 64) == 3
     assert run_fleet.agent_groups([0, 1, 2, 3, 4], 2) == [[0, 1], [2, 3], [4]]
+    # an agents' host (--only agents): three agent processes and run_fleet.py's own participant
+    here = run_fleet.HostPlan.of(False, False, [0, 1, 2, 3, 4], 2)
+    assert here.groups == ((0, 1), (2, 3), (4,)) and here.participants(record=False, rviz=False) == 4
+    assert run_fleet.HostPlan.of(True, True, [7], 1).participants(record=True, rviz=True) == 6
     assert parse_ids("0,2,5-6") == [0, 2, 5, 6] and parse_ids("3") == [3]
     for bad in ("0", "-2", "many"):
         with pytest.raises(ValueError, match="--agents-per-process"):
