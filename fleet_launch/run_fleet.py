@@ -21,6 +21,7 @@ import json
 import math
 import os
 import signal
+import statistics
 import sys
 import threading
 import time
@@ -155,6 +156,12 @@ def finalise(out: Path, p: MissionParams, wall: float, interrupted: bool, sim_co
     return summary
 
 
+# a fleet larger than this gets the per-vehicle and per-exit lines of the summary as figures over
+# the fleet (summary.json keeps every value): at n = 64 each line ran to some 1500 characters
+SUMMARY_LIST_MAX = 8
+D_EXIT_FAR_M = 1.0        # the summary names the vehicles that ended farther than this from their exit
+
+
 def print_summary(s: dict, out: Path, p: MissionParams) -> None:
     m = s["mpc_solve_ms"]
     fmt = lambda v: "n/a" if v is None else f"{v:.2f}"
@@ -163,14 +170,26 @@ def print_summary(s: dict, out: Path, p: MissionParams) -> None:
     print(f"Expl     {s['expl_pct']:.1f} %")
     print(f"min sep  {fmt(s['min_separation_m'])} m  (danger below {s['d_danger_m']} m: "
           f"{'YES' if s['danger'] else 'no'})")
-    print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +
-          f"   mean {fmt(s['d_exit_mean_m'])} m")
+    listed = s["n_vehicles"] <= SUMMARY_LIST_MAX
+    if listed:
+        print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +
+              f"   mean {fmt(s['d_exit_mean_m'])} m")
+    else:
+        print("d_exit   " + _d_exit_figures(s["d_exit_m"]) + f"   mean {fmt(s['d_exit_mean_m'])} m")
     if p.reallocates or max(s.get("exit_occupancy_final", [1])) > 1:
-        print("exits    " + "  ".join(f"#{j} {e['x']:.0f},{e['y']:.0f} cap {e['capacity']} holds "
-                                      f"{s['exit_occupancy_final'][j]} (max {s['exit_occupancy_max'][j]})"
-                                      for j, e in enumerate(s["exits"])))
-        print("reassign " + "  ".join(f"uav_{i} {c}" for i, c in enumerate(s["reassignments"])) +
-              f"   capacity exceeded: {'YES' if s['capacity_exceeded'] else 'never'}")
+        if listed:
+            print("exits    " + "  ".join(f"#{j} {e['x']:.0f},{e['y']:.0f} cap {e['capacity']} holds "
+                                          f"{s['exit_occupancy_final'][j]} (max {s['exit_occupancy_max'][j]})"
+                                          for j, e in enumerate(s["exits"])))
+            moves = "  ".join(f"uav_{i} {c}" for i, c in enumerate(s["reassignments"]))
+        else:
+            final = s["exit_occupancy_final"]
+            print(f"exits    {len(final)}, room for {sum(e['capacity'] for e in s['exits'])}: "
+                  f"{sum(1 for h in final if h)} occupied at the end, {final.count(0)} empty; most at one "
+                  f"exit {max(final)} (at any tick {max(s['exit_occupancy_max'])})")
+            moved = [c for c in s["reassignments"] if c]
+            moves = f"{len(moved)} of {len(s['reassignments'])} vehicles moved, {sum(moved)} moves"
+        print(f"reassign {moves}   capacity exceeded: {'YES' if s['capacity_exceeded'] else 'never'}")
     if s.get("lost_vehicles"):
         print("lost     " + ", ".join(f"uav_{x['vehicle']} at tick {x['tick']}" for x in s["lost_vehicles"]))
     c = s["mpc_solve_cpu_ms"]
@@ -181,6 +200,18 @@ def print_summary(s: dict, out: Path, p: MissionParams) -> None:
         print(f"MPC      per vehicle-step, wall ms: median {fmt(m['median'])}  p95 {fmt(m['p95'])}  "
               f"max {fmt(m['max'])};  CPU ms: median {fmt(c['median'])}  p95 {fmt(c['p95'])}")
     print(f"output   {out}")
+
+
+def _d_exit_figures(d_exit: list) -> str:
+    """A large fleet's final distances to the exits in one line: median, the farthest, and the
+    vehicles beyond D_EXIT_FAR_M (the first few named); None for a vehicle that was lost."""
+    known = [(d, i) for i, d in enumerate(d_exit) if d is not None]
+    if not known:
+        return "n/a"
+    far = sorted(((d, i) for d, i in known if d > D_EXIT_FAR_M), reverse=True)
+    named = ", ".join(f"uav_{i} {d:.2f}" for d, i in far[:4]) + (", ..." if len(far) > 4 else "")
+    return (f"median {statistics.median(d for d, _ in known):.2f}  {len(far)} of {len(known)} beyond "
+            f"{D_EXIT_FAR_M:g} m" + (f" ({named})" if far else ""))
 
 
 def usable_cpus() -> int:

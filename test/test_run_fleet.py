@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from fleet_core.params import MissionParams
 from fleet_launch import run_fleet
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -184,6 +185,23 @@ def test_ctrl_c_while_a_command_imports_is_one_line(script, module):
 
 
 @pytest.mark.unit
+def test_a_node_module_interrupted_while_importing_names_its_module(tmp_path):
+    """``python -m uav_agent.node`` has argv[0] ``.../node.py``, as every node package's module
+    is called: the one line names the module instead (here a stand-in package, run with -m)."""
+    pkg = tmp_path / "fleetprobe"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "node.py").write_text(
+        f"import sys; sys.path.insert(0, {str(ROOT)!r})\n"
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        "import uav_msgs_py.early_signals\n"
+        "raise KeyboardInterrupt\n")
+    r = subprocess.run([sys.executable, "-m", "fleetprobe.node"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=60, check=False)
+    assert r.stderr == "fleetprobe.node: interrupted\n" and r.returncode == -signal.SIGINT, r.stderr
+
+
+@pytest.mark.unit
 def test_a_ctrl_c_python_dropped_while_importing_stops_run_fleet_before_any_node(cli, tmp_path):
     """A SIGINT whose KeyboardInterrupt the interpreter dropped while run_fleet.py imported
     (uav_msgs_py.early_signals kept it): main leaves with 130 before starting anything."""
@@ -214,6 +232,35 @@ def test_link_bench_refuses_unknown_cases_in_one_line(cli):
     for bad in ("loss0", "loss100", "flood", "kill,,pause"):
         code, out, err = cli(link_bench.main, ["--cases", bad])
         assert code == 2 and len(err.strip().splitlines()) == 1 and "--cases" in err, (bad, err)
+
+
+def _summary(n: int, d_exit: list, reassignments: list, final: list, occ_max: list) -> dict:
+    """A summary.json's fields that print_summary reads, for a mission of config D."""
+    return {"config": "D", "seed": 3, "n_vehicles": n, "duration_s": 300.0, "interrupted": False,
+            "expl_pct": 50.0, "min_separation_m": 5.0, "d_danger_m": 4.0, "danger": False,
+            "d_exit_m": d_exit, "d_exit_mean_m": 1.0, "exits": [{"x": 1.0, "y": 2.0, "capacity": 2}] * len(final),
+            "exit_occupancy_final": final, "exit_occupancy_max": occ_max, "reassignments": reassignments,
+            "capacity_exceeded": False, "lost_vehicles": [], "wall_s": 1.0,
+            "mpc_solve_ms": {"median": None}, "mpc_solve_cpu_ms": {"median": None}}
+
+
+@pytest.mark.unit
+def test_the_summary_of_a_large_fleet_gives_figures_not_a_line_per_vehicle(capsys):
+    p = MissionParams(config="D")
+    run_fleet.print_summary(_summary(2, [0.5, 3.25], [0, 2], [1, 1], [2, 1]), Path("x"), p)
+    lines = {ln[:8].strip(): ln[9:] for ln in capsys.readouterr().out.splitlines()}
+    assert lines["d_exit"] == "uav_0 0.50  uav_1 3.25   mean 1.00 m"
+    assert lines["reassign"] == "uav_0 0  uav_1 2   capacity exceeded: never"
+    assert lines["exits"].startswith("#0 1,2 cap 2 holds 1 (max 2)  #1 1,2 cap 2 holds 1 (max 1)")
+    # 12 vehicles, one lost (None), six beyond 1 m: the four farthest named, farthest first
+    d_exit = [0.1, 7.0, None, 0.2, 2.0, 1.5, 0.3, 9.0, 0.0, 3.0, 1.2, 0.4]
+    final, occ_max = [2, 2, 0, 1, 2, 2, 0, 1, 0, 1], [2, 2, 1, 1, 2, 2, 0, 2, 0, 1]
+    run_fleet.print_summary(_summary(12, d_exit, [0, 1, 0, 0, 3, 0, 0, 0, 0, 1, 0, 0], final, occ_max), Path("x"), p)
+    lines = {ln[:8].strip(): ln[9:] for ln in capsys.readouterr().out.splitlines()}
+    assert lines["d_exit"] == ("median 1.20  6 of 11 beyond 1 m (uav_7 9.00, uav_1 7.00, uav_9 3.00, uav_4 2.00, "
+                               "...)   mean 1.00 m")
+    assert lines["exits"] == "10, room for 20: 7 occupied at the end, 3 empty; most at one exit 2 (at any tick 2)"
+    assert lines["reassign"] == "3 of 12 vehicles moved, 5 moves   capacity exceeded: never"
 
 
 @pytest.mark.unit

@@ -39,10 +39,20 @@ def take() -> int | None:
     return got
 
 
+def program() -> str:
+    """The name the process was started by: the module of ``python -m uav_agent.node`` (its
+    argv[0] is only the file, ``node.py``, which every node package has), else the script's or
+    entry point's file name."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is not None and spec.name and spec.name != "__main__":
+        return spec.name
+    return os.path.basename(sys.argv[0]) or "python"
+
+
 def _one_line(kind, value, tb) -> None:
     """sys.excepthook: an uncaught KeyboardInterrupt as one line; anything else as before."""
     if issubclass(kind, KeyboardInterrupt):
-        print(f"{os.path.basename(sys.argv[0]) or 'python'}: interrupted", file=sys.stderr)
+        print(f"{program()}: interrupted", file=sys.stderr)
     else:
         sys.__excepthook__(kind, value, tb)
 
