@@ -22,6 +22,8 @@ from fleet_launch.procfs import children_of
 from fleet_sim.records import summary_from_trajectories
 from uav_msgs_py import codec, topics
 
+from test_multihost import _node_logs
+
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_fleet.py"
 FAST = dict(partition_timeout_s=1.0, peer_timeout_s=0.5, sim_timeout_s=3.0)
@@ -395,13 +397,31 @@ def _start(args, tmp_path, domain):
 
 
 def _wait_for_ticks(out: Path, ticks: int, timeout: float = 60.0) -> None:
+    """Until the mission in ``out`` has recorded more than ``ticks`` rows of trajectories.csv."""
     t0 = time.monotonic()
     csv_path = out / "trajectories.csv"
     while time.monotonic() - t0 < timeout:
         if csv_path.exists() and len(csv_path.read_text().splitlines()) > ticks:
             return
         time.sleep(0.1)
-    raise AssertionError("the mission did not start")
+    rows = len(csv_path.read_text().splitlines()) - 1 if csv_path.exists() else "no"
+    raise AssertionError(f"the mission did not start: {rows} rows after {timeout:.0f} s" +
+                         (_node_logs(out.parent) if (out / "logs").is_dir() else ""))
+
+
+def _rows_recorded(out: Path) -> int:
+    """Rows in the mission's trajectories.csv so far (one per live vehicle and tick)."""
+    return len((out / "trajectories.csv").read_text().splitlines()) - 1
+
+
+def _csv_difference(a: Path, b: Path) -> str | None:
+    """None if two missions' trajectories.csv are equal, else their first differing rows."""
+    rows_a = (a / "trajectories.csv").read_text().splitlines()
+    rows_b = (b / "trajectories.csv").read_text().splitlines()
+    for k, (x, y) in enumerate(zip(rows_a, rows_b)):
+        if x != y:
+            return f"row {k}: {x!r} against {y!r}"
+    return None if len(rows_a) == len(rows_b) else f"{len(rows_a)} rows against {len(rows_b)}"
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
@@ -594,7 +614,13 @@ def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
         if pid is not None:
             return pid
         time.sleep(0.02)
-    raise AssertionError(f"uav_agent_{i} never started")
+    started = []
+    for kid in children_of(orchestrator):
+        try:
+            started.append(Path(f"/proc/{kid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200])
+        except OSError:
+            pass
+    raise AssertionError(f"uav_agent_{i} never started; run_fleet.py's children: {started}")
 
 
 @pytest.mark.system
@@ -602,21 +628,26 @@ def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
     """An agent process stopped for 4 s (SIGSTOP) and continued: the virtual time waits, nobody
     is declared lost, the trajectories are those of the undisturbed run."""
     # one process per vehicle: the pause stops one vehicle's computer, not a group of them
-    mission = ["--n", "3", "--duration", "30", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
+    # 120 ticks (about a second of loop): the stop lands mid-mission, not in the teardown
+    mission = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
     ref = _start([*mission, "--out", str(tmp_path / "ref")], tmp_path, ros_domain)
-    ref.communicate(timeout=120)
+    _, err = ref.communicate(timeout=120)
+    assert ref.returncode == 0, err
     out = tmp_path / "m"
     proc = _start([*mission, "--out", str(out)], tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 1)
     _wait_for_ticks(out, 3 * 10)
     os.kill(pid, signal.SIGSTOP)
+    rows = _rows_recorded(out)
     time.sleep(4.0)
     os.kill(pid, signal.SIGCONT)
-    proc.communicate(timeout=120)
-    assert proc.returncode == 0
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert rows < 3 * 120, rows                          # it was stopped before the end
     s = json.loads((out / "summary.json").read_text())
-    assert s["lost_vehicles"] == [] and s["ticks"] == 30
-    assert (out / "trajectories.csv").read_text() == (tmp_path / "ref" / "trajectories.csv").read_text()
+    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (s["lost_vehicles"], s["ticks"], _node_logs(tmp_path))
+    diff = _csv_difference(out, tmp_path / "ref")
+    assert diff is None, f"stopped after {rows} rows: {diff}{_node_logs(tmp_path)}"
 
 
 @pytest.mark.system
