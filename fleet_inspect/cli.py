@@ -150,9 +150,10 @@ class Session:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.parameter import Parameter
         from rclpy.signals import SignalHandlerOptions
+
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         self.rclpy = rclpy
         self.spin_time = spin_time
         try:
@@ -162,9 +163,9 @@ class Session:
         self.ctx = Context()
         try:
             rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
-            self.node = Node(f"_ros2cli_{os.getpid()}", context=self.ctx, start_parameter_services=False,
-                             enable_rosout=False,
-                             parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+            self.node = NoQosEventsNode(f"_ros2cli_{os.getpid()}", context=self.ctx, start_parameter_services=False,
+                                        enable_rosout=False,
+                                        parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         except Exception as exc:             # a bad ROS_DOMAIN_ID, mostly: rcl says which
             rclpy.try_shutdown(context=self.ctx)
             text = " ".join(str(exc).split(", at ")[0].split())

@@ -17,7 +17,6 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.context import Context
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Int32MultiArray
 
@@ -27,6 +26,7 @@ from fleet_sim.node import FleetSim
 from uav_agent.group import SharedReaders
 from uav_agent.node import UavAgent
 from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.fleet_node import NoQosEventsNode
 from uav_msgs_py.node_main import make_executor
 
 # after the simulator is done: how long the others get to read the final status (wall s)
@@ -69,7 +69,7 @@ class Fleet:
         self.shared = SharedReaders(self.agents) if shared_readers else None
         self.dead: list = []
         # what run_fleet.py's Launcher is to a host: says which node's "process" is gone
-        self.launcher = Node("fleet_launcher", context=ctx, start_parameter_services=False)
+        self.launcher = NoQosEventsNode("fleet_launcher", context=ctx, start_parameter_services=False)
         self._departures = self.launcher.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
         for n in [self.sim, *self.agents]:
             self.executor.add_node(n)

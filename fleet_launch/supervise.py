@@ -90,17 +90,17 @@ class Launcher:
     def __init__(self, env: dict):
         import rclpy
         from rclpy.context import Context
-        from rclpy.node import Node
         from std_msgs.msg import Int32MultiArray
 
         from uav_msgs_py import qos
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         self.rclpy = rclpy
         os.environ.update({k: env[k] for k in GRAPH_ENVS if k in env})
         self.domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=self.domain)
-        self.node = Node(f"fleet_launcher_{os.getpid()}", context=self.ctx, start_parameter_services=False,
-                         enable_rosout=False)
+        self.node = NoQosEventsNode(f"fleet_launcher_{os.getpid()}", context=self.ctx,
+                                    start_parameter_services=False, enable_rosout=False)
         self.pub = self.node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
 
     def announce(self, proc: subprocess.Popen) -> None:

@@ -68,11 +68,11 @@ class AssignmentLog:
         self.rounds: list[tuple[int, list[int]]] = []
 
     def nodes(self, ctx):
-        from rclpy.node import Node
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         from std_msgs.msg import Int32MultiArray
 
         from uav_msgs_py import codec, qos, topics
-        node = Node("assignment_log", context=ctx)
+        node = NoQosEventsNode("assignment_log", context=ctx)
 
         def heard(msg):
             rnd, exit_of = codec.decode_assignment(msg, self.n_vehicles, self.n_exits)

@@ -123,10 +123,10 @@ class Stranger:
     """Publishes malformed traffic on every topic the fleet uses, 10 bursts a second."""
 
     def __init__(self, ctx, n):
-        from rclpy.node import Node
+        from uav_msgs_py.fleet_node import NoQosEventsNode
 
         from uav_msgs_py import qos
-        self.node = Node("stranger", context=ctx)
+        self.node = NoQosEventsNode("stranger", context=ctx)
         self.n = n
         nd = self.node
         self.pubs = {

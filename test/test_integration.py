@@ -89,10 +89,10 @@ def test_every_node_reports_on_diagnostics(ros_domain, run_inprocess):
 
     def listener(ctx):
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.node import Node
 
         from uav_msgs_py import qos, topics
-        node = Node("diag_listener", context=ctx)
+        from uav_msgs_py.fleet_node import NoQosEventsNode
+        node = NoQosEventsNode("diag_listener", context=ctx)
         node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                  lambda m: heard.update({s.name: s for s in m.status}), qos.DIAGNOSTICS)
         return [node]
@@ -107,6 +107,38 @@ def test_every_node_reports_on_diagnostics(ros_domain, run_inprocess):
     assert heard["/uav_agent_0"].hardware_id == "uav_0" and heard["/uav_agent_0"].level in (b"\x00", b"\x01")
     sim = {kv.key: kv.value for kv in heard["/fleet_sim"].values}
     assert int(sim["ticks_done"]) > 0 and sim["live"] == "2"
+
+
+def test_no_node_of_the_fleet_carries_a_qos_event_handler(ros_domain, run_inprocess):
+    """rclpy's default incompatible-QoS and incompatible-type handlers are what the EventsExecutor
+    deadlocked on with Fast DDS (uav_msgs_py.qos.NO_PUBLISHER_EVENTS): none on any publisher or
+    subscription of any node, /parameter_events and the shared readers included; the same call
+    on a plain rclpy Node makes them."""
+    from rclpy.event_handler import EventHandler
+    from rclpy.node import Node
+    from std_msgs.msg import Int32MultiArray
+
+    from uav_msgs_py import qos
+    handlers, entities = {}, {}
+
+    def look(sim, allocator, agents):
+        for node in [sim, allocator, *agents]:
+            ends = [*node.publishers, *node.subscriptions]
+            entities[node.get_name()] = len(ends)
+            handlers[node.get_name()] = [w for w in node.waitables if isinstance(w, EventHandler)] + \
+                [h for e in ends for h in e.event_handlers]
+
+    def plain(ctx):
+        node = Node("plain_probe", context=ctx)
+        handlers["plain_probe"] = node.create_publisher(Int32MultiArray, "/probe", qos.RELIABLE).event_handlers
+        return [node]
+
+    run_inprocess(MissionParams(n_vehicles=2, duration_s=3.0), domain_id=ros_domain, inspect=look,
+                  extra_nodes=plain)
+    assert len(handlers.pop("plain_probe")) >= 1          # what rclpy does by default
+    assert set(handlers) == {"fleet_sim", "exit_allocator", "uav_agent_0", "uav_agent_1"}
+    assert min(entities.values()) >= 5 and all(h == [] for h in handlers.values()), \
+        {name: len(h) for name, h in handlers.items()}
 
 
 def test_a_shared_reader_gives_every_agent_the_same_map_and_plans(ros_domain, tmp_path, run_inprocess):
@@ -269,7 +301,7 @@ class LoneAllocator:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
         from exit_allocator.node import ExitAllocator
@@ -280,7 +312,7 @@ class LoneAllocator:
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=ros_domain)
         self.allocator = ExitAllocator(context=self.ctx, parameter_overrides=_overrides(p, {}))
-        self.peer = Node("fake_fleet", context=self.ctx)
+        self.peer = NoQosEventsNode("fake_fleet", context=self.ctx)
         self.log = assignment_log(n, p.exits_count)
         self.nodes = [self.allocator, self.peer, *self.log.nodes(self.ctx)]
         self.exits = self.peer.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)

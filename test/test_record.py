@@ -128,7 +128,7 @@ def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
+    from uav_msgs_py.fleet_node import NoQosEventsNode
     from rclpy.parameter import Parameter
 
     from fleet_record.node import FleetRecorder
@@ -140,7 +140,7 @@ def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(
         p = MissionParams(n_vehicles=1)
         rec = FleetRecorder(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in
                                                               {**p.to_dict(), "out_dir": str(tmp_path)}.items()])
-        other = Node("stand_in", context=ctx)
+        other = NoQosEventsNode("stand_in", context=ctx)
         clock = other.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         markers = other.create_publisher(MarkerArray, "/fleet/markers", qos.RELIABLE)   # a topic added later
         stranger = other.create_publisher(Odometry, "/uav_1/odom", qos.RELIABLE)        # not this fleet's

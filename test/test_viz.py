@@ -196,11 +196,11 @@ class Probe:
     """Keeps every MarkerArray published on /fleet/markers."""
 
     def __init__(self, ctx):
-        from rclpy.node import Node
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         from visualization_msgs.msg import MarkerArray
 
         from uav_msgs_py import qos, topics
-        self.node = Node("marker_probe", context=ctx)
+        self.node = NoQosEventsNode("marker_probe", context=ctx)
         self.arrays = []
         self.node.create_subscription(MarkerArray, topics.MARKERS, self.arrays.append, qos.RELIABLE)
 

@@ -25,13 +25,13 @@ import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing 
 import sys
 import traceback
 
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_cli.args import OneLineParser, parse_ids
 from uav_msgs_py import codec, qos, topics
+from uav_msgs_py.fleet_node import NoQosEventsNode
 from uav_msgs_py.node_main import run_nodes
 
 from .node import UavAgent
@@ -52,12 +52,11 @@ class SharedReaders:
         p = host.p
         self._n = p.n_vehicles
         self._decode_args = (p.n_vehicles, p.hp_steps + 1, host.core.grid.n_cells)
-        # rclpy's own create_subscription: not the host node's guarded one, which would fall
-        # silent with the host
+        # not the host node's guarded create_subscription, which would fall silent with the host
         self.subs = [
-            Node.create_subscription(host, Float64MultiArray, topics.COOP, self._on_update,
+            NoQosEventsNode.create_subscription(host, Float64MultiArray, topics.COOP, self._on_update,
                                      qos.fleet_reliable(p.n_vehicles), raw=True),
-            Node.create_subscription(host, Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)]
+            NoQosEventsNode.create_subscription(host, Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)]
         self._take = [a._guarded(a.take_update) for a in agents]
         self._solve = [a._guarded(a._try_solve) for a in agents]
         self._take_status = [a._guarded(a.take_status) for a in agents]

@@ -60,7 +60,21 @@ def decode_payload(fn, msg, *args, other: bool = True):
         return fn(typed, *args)
 
 
-class FleetNode(Node):
+class NoQosEventsNode(Node):
+    """A Node whose publishers and subscriptions (its own ``/parameter_events`` and rclpy's
+    ``/clock`` one included) carry no QoS event handlers unless given some: what every node of
+    the fleet and of its tools is built on (why: :data:`uav_msgs_py.qos.NO_PUBLISHER_EVENTS`)."""
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        kwargs.setdefault("event_callbacks", qos.NO_PUBLISHER_EVENTS)
+        return super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        kwargs.setdefault("event_callbacks", qos.NO_SUBSCRIPTION_EVENTS)
+        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+
+
+class FleetNode(NoQosEventsNode):
     """A Node with ``done`` / ``exit_code`` for :func:`uav_msgs_py.node_main.run_node`.
 
     No fleet node uses rclpy's ``use_sim_time``: with it, rclpy subscribes to ``/clock`` itself

@@ -5,6 +5,7 @@ RELIABLE; a depth of 50 ticks absorbs a slow subscriber without dropping.  State
 late joiner must see (exits, the assignment, the map) is LATCHED: RELIABLE +
 TRANSIENT_LOCAL with depth 1, as ROS users expect for maps.
 """
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
@@ -43,3 +44,18 @@ CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 LATCHED_READER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# No QoS event handlers on the fleet's publishers and subscriptions.  rclpy gives each one, by
+# default, handlers for the incompatible-QoS and incompatible-type events (they log a warning), and
+# the EventsExecutor registers a middleware callback for each.  In rmw_fastrtps 8.4.3 (these Jazzy
+# wheels) registering one holds the event's mutex while it reads the DataReader's (DataWriter's)
+# status, and a Fast DDS thread reporting a status change (a peer matched or lost) holds the
+# reader's mutex and waits for the event's: an AB-BA deadlock, with the GIL held on our side
+# (ros2/rmw_fastrtps#890, fixed upstream in June 2026).  A hung agent's stack, caught by
+# fleet_cli.teardown's watchdog as it left beside a dying simulator, ended in rclpy's
+# EventHandler.__exit__ as the EventsExecutor let go of the handler.  The fleet's topics all take
+# their QoS from this module, so the handlers had nothing to report; a user's tool with a
+# mismatched QoS still warns on its side.  uav_msgs_py.fleet_node.NoQosEventsNode applies these.
+NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+NO_SUBSCRIPTION_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
