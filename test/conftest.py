@@ -68,10 +68,10 @@ class AssignmentLog:
         self.rounds: list[tuple[int, list[int]]] = []
 
     def nodes(self, ctx):
-        from uav_msgs_py.fleet_node import NoQosEventsNode
         from std_msgs.msg import Int32MultiArray
 
         from uav_msgs_py import codec, qos, topics
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         node = NoQosEventsNode("assignment_log", context=ctx)
 
         def heard(msg):

@@ -10,19 +10,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
-from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
+from test_multihost import _node_logs
 
 from fleet_core.params import MissionParams
 from fleet_launch.procfs import children_of
 from fleet_sim.records import summary_from_trajectories
 from uav_msgs_py import codec, topics
-
-from test_multihost import _node_logs
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "run_fleet.py"
@@ -123,9 +122,8 @@ class Stranger:
     """Publishes malformed traffic on every topic the fleet uses, 10 bursts a second."""
 
     def __init__(self, ctx, n):
-        from uav_msgs_py.fleet_node import NoQosEventsNode
-
         from uav_msgs_py import qos
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         self.node = NoQosEventsNode("stranger", context=ctx)
         self.n = n
         nd = self.node
@@ -218,7 +216,8 @@ class Stranger:
         self.departures.publish(Int32MultiArray(data=[codec.AGENT, n + 3, 9]))      # unknown vehicle
         self.departures.publish(Int32MultiArray(data=[codec.SIMULATOR, 0]))         # too short
         if k % 10 == 1:
-            from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+            from rcl_interfaces.msg import Parameter as ParameterMsg
+            from rcl_interfaces.msg import ParameterType, ParameterValue
             from rcl_interfaces.srv import SetParameters
             req = SetParameters.Request(parameters=[ParameterMsg(
                 name="use_sim_time", value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=True))])
@@ -331,6 +330,7 @@ def test_a_status_repeated_fast_gets_one_resend(ros_domain, monkeypatch):
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
+
     from uav_agent import node as agent_node
     ctx = Context()
     rclpy.init(context=ctx, domain_id=ros_domain)

@@ -301,12 +301,12 @@ class LoneAllocator:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from uav_msgs_py.fleet_node import NoQosEventsNode
         from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
         from exit_allocator.node import ExitAllocator
         from fleet_launch.inprocess import _overrides
         from uav_msgs_py import codec, qos, topics
+        from uav_msgs_py.fleet_node import NoQosEventsNode
 
         self.codec, n = codec, p.n_vehicles
         self.ctx = Context()

@@ -128,11 +128,11 @@ def test_the_recorder_finds_new_topics_ignores_other_fleets_and_drains_on_close(
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
-    from uav_msgs_py.fleet_node import NoQosEventsNode
     from rclpy.parameter import Parameter
 
     from fleet_record.node import FleetRecorder
     from uav_msgs_py import qos
+    from uav_msgs_py.fleet_node import NoQosEventsNode
     ctx = Context()
     rclpy.init(context=ctx, domain_id=ros_domain)
     other = None

@@ -196,10 +196,10 @@ class Probe:
     """Keeps every MarkerArray published on /fleet/markers."""
 
     def __init__(self, ctx):
-        from uav_msgs_py.fleet_node import NoQosEventsNode
         from visualization_msgs.msg import MarkerArray
 
         from uav_msgs_py import qos, topics
+        from uav_msgs_py.fleet_node import NoQosEventsNode
         self.node = NoQosEventsNode("marker_probe", context=ctx)
         self.arrays = []
         self.node.create_subscription(MarkerArray, topics.MARKERS, self.arrays.append, qos.RELIABLE)
