@@ -150,10 +150,9 @@ class Session:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
         from rclpy.parameter import Parameter
         from rclpy.signals import SignalHandlerOptions
-
-        from uav_msgs_py.fleet_node import NoQosEventsNode
         self.rclpy = rclpy
         self.spin_time = spin_time
         try:
@@ -163,9 +162,12 @@ class Session:
         self.ctx = Context()
         try:
             rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
-            self.node = NoQosEventsNode(f"_ros2cli_{os.getpid()}", context=self.ctx, start_parameter_services=False,
-                                        enable_rosout=False,
-                                        parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+            # a plain Node, unlike the fleet's (uav_msgs_py.fleet_node.NoQosEventsNode): rclpy's
+            # incompatible-QoS warning is what a user echoing with the wrong QoS needs, and the
+            # SingleThreadedExecutor spun here never registers the callbacks that deadlocked
+            self.node = Node(f"_ros2cli_{os.getpid()}", context=self.ctx, start_parameter_services=False,
+                             enable_rosout=False,
+                             parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         except Exception as exc:             # a bad ROS_DOMAIN_ID, mostly: rcl says which
             rclpy.try_shutdown(context=self.ctx)
             text = " ".join(str(exc).split(", at ")[0].split())

@@ -62,8 +62,8 @@ def decode_payload(fn, msg, *args, other: bool = True):
 
 class NoQosEventsNode(Node):
     """A Node whose publishers and subscriptions (its own ``/parameter_events`` and rclpy's
-    ``/clock`` one included) carry no QoS event handlers unless given some: what every node of
-    the fleet and of its tools is built on (why: :data:`uav_msgs_py.qos.NO_PUBLISHER_EVENTS`)."""
+    ``/clock`` one included) carry no QoS event handlers unless given some: what every fleet node, run_fleet.py's own and
+    the in-process harness's are built on (why: :data:`uav_msgs_py.qos.NO_PUBLISHER_EVENTS`)."""
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         kwargs.setdefault("event_callbacks", qos.NO_PUBLISHER_EVENTS)
