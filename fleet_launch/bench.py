@@ -495,13 +495,14 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         "calibration_per_cpu_before_after_ms": spells,
     }
     # the issue-14 ratios: the loop against the solving it waits for
-    solve_cpu_s = sum(cpu) / 1000.0
+    def total_s(cpu_ms):
+        return sum(cpu_ms) / 1000.0
 
     def per_core(loop_s, cpu_ms):
-        return loop_s / (sum(cpu_ms) / 1000.0 / cores) if loop_s and sum(cpu_ms) else None
+        return loop_s / (total_s(cpu_ms) / cores) if loop_s and total_s(cpu_ms) else None
     med = {name: percentiles(c)["median"] if c else None
            for name, c in (("k1", cpu), ("n1", ref_cpu), ("n2", ref_cpu_2), ("k2", cpu_2))}
-    inproc_cpu_s = sum(inproc["solve_cpu_ms"]) / 1000.0
+    inproc_cpu_s = total_s(inproc["solve_cpu_ms"])
     report["fleet"]["ratios"] = {
         "run_fleet_loop_over_solve_cpu_per_core": per_core(loop, cpu),
         "inprocess_loop_over_solve_cpu": inproc["loop_s"] / inproc_cpu_s if inproc["loop_s"] and inproc_cpu_s else None,
@@ -536,7 +537,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     pairs = q["run_fleet_cpu_median_numpy_over_kernel_pairs"] or [None, None]
     print(f"  CPU median numpy / kernel through run_fleet.py (missions kernel, numpy, numpy, kernel; pooled): "
           f"{_f(q['run_fleet_cpu_median_numpy_over_kernel'])}x (pair by pair {_f(pairs[0])}x, {_f(pairs[1])}x)")
-    print(f"  the loop against the agents' total solve CPU ({solve_cpu_s:.2f} s through run_fleet.py, "
+    print(f"  the loop against the agents' total solve CPU ({total_s(cpu):.2f} s through run_fleet.py, "
           f"{inproc_cpu_s:.2f} s in-process):")
     print(f"    run_fleet.py: loop / (solve CPU / {cores} cores) {_f(q['run_fleet_loop_over_solve_cpu_per_core'])} "
           f"(the second kernel mission: {_f(q['run_fleet_2_loop_over_solve_cpu_per_core'])})")
