@@ -45,7 +45,7 @@ from fleet_sim.records import last_recorded_tick
 
 from .calibrate import calibration, calibration_line
 from .netns import NetnsUnavailable, TwoHosts
-from .procfs import children_of
+from .procfs import children_of, node_name
 from .supervise import ROOT
 
 PROG, ENTRY_POINT = "bench_link.py", "fleet-bench-link"
@@ -105,14 +105,7 @@ def _run_fleet(prefix: list[str], args: list[str], out: Path, domain: int, log: 
 
 def agent_pid(orchestrator: int, i: int) -> int | None:
     """The pid of uav_agent_<i>'s process among an orchestrator's children."""
-    for kid in children_of(orchestrator):
-        try:
-            args = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if f"__node:=uav_agent_{i}".encode() in args:
-            return kid
-    return None
+    return next((kid for kid in children_of(orchestrator) if node_name(kid) == f"uav_agent_{i}"), None)
 
 
 def run_case(case: str, a, hosts: TwoHosts, domain: int, tmp: Path, ref_csv: Path, diag: dict) -> dict:

@@ -19,7 +19,7 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from test_multihost import _node_logs
 
 from fleet_core.params import MissionParams
-from fleet_launch.procfs import children_of
+from fleet_launch.procfs import children_of, node_name
 from fleet_sim.records import summary_from_trajectories
 from uav_msgs_py import codec, topics
 
@@ -397,21 +397,22 @@ def _start(args, tmp_path, domain):
 
 
 def _wait_for_ticks(out: Path, ticks: int, timeout: float = 60.0) -> None:
-    """Until the mission in ``out`` has recorded more than ``ticks`` rows of trajectories.csv."""
+    """Until the mission in ``out`` has recorded at least ``ticks`` rows of trajectories.csv."""
     t0 = time.monotonic()
-    csv_path = out / "trajectories.csv"
     while time.monotonic() - t0 < timeout:
-        if csv_path.exists() and len(csv_path.read_text().splitlines()) > ticks:
+        rows = _rows_recorded(out)
+        if rows is not None and rows >= ticks:
             return
         time.sleep(0.1)
-    rows = len(csv_path.read_text().splitlines()) - 1 if csv_path.exists() else "no"
-    raise AssertionError(f"the mission did not start: {rows} rows after {timeout:.0f} s" +
+    raise AssertionError(f"the mission did not start: {_rows_recorded(out)} rows after {timeout:.0f} s" +
                          (_node_logs(out.parent) if (out / "logs").is_dir() else ""))
 
 
-def _rows_recorded(out: Path) -> int:
-    """Rows in the mission's trajectories.csv so far (one per live vehicle and tick)."""
-    return len((out / "trajectories.csv").read_text().splitlines()) - 1
+def _rows_recorded(out: Path) -> int | None:
+    """Rows in the mission's trajectories.csv so far (one per live vehicle and tick); None
+    before the file exists."""
+    csv_path = out / "trajectories.csv"
+    return len(csv_path.read_text().splitlines()) - 1 if csv_path.exists() else None
 
 
 def _csv_difference(a: Path, b: Path) -> str | None:
@@ -614,12 +615,7 @@ def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
         if pid is not None:
             return pid
         time.sleep(0.02)
-    started = []
-    for kid in children_of(orchestrator):
-        try:
-            started.append(Path(f"/proc/{kid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200])
-        except OSError:
-            pass
+    started = [node_name(kid) for kid in children_of(orchestrator)]
     raise AssertionError(f"uav_agent_{i} never started; run_fleet.py's children: {started}")
 
 

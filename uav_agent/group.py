@@ -55,8 +55,9 @@ class SharedReaders:
         # not the host node's guarded create_subscription, which would fall silent with the host
         self.subs = [
             NoQosEventsNode.create_subscription(host, Float64MultiArray, topics.COOP, self._on_update,
-                                     qos.fleet_reliable(p.n_vehicles), raw=True),
-            NoQosEventsNode.create_subscription(host, Int32MultiArray, topics.STATUS, self._on_status, qos.RELIABLE, raw=True)]
+                                                qos.fleet_reliable(p.n_vehicles), raw=True),
+            NoQosEventsNode.create_subscription(host, Int32MultiArray, topics.STATUS, self._on_status,
+                                                qos.RELIABLE, raw=True)]
         self._take = [a._guarded(a.take_update) for a in agents]
         self._solve = [a._guarded(a._try_solve) for a in agents]
         self._take_status = [a._guarded(a.take_status) for a in agents]
