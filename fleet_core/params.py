@@ -19,6 +19,7 @@ Choices made where the paper is silent (see READING_NOTES):
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
@@ -389,11 +390,20 @@ def preset(name: str | None) -> dict[str, Any]:
 
 
 def spec(name: str) -> ParamSpec:
-    """The spec of parameter ``name``; ValueError naming the known ones if it does not exist."""
+    """The spec of parameter ``name``; ValueError if it does not exist (:func:`unknown`)."""
     try:
         return _SPECS[name]
     except KeyError:
-        raise ValueError(f"unknown parameter {name!r}; known: {', '.join(_SPECS)}") from None
+        raise ValueError(unknown(name)) from None
+
+
+def unknown(name: str) -> str:
+    """The one line for a parameter name that does not exist: the closest known names, not all
+    of them (the 70-odd names made a line of some 900 characters)."""
+    close = difflib.get_close_matches(name, _SPECS, n=3, cutoff=0.6)
+    hint = (f"did you mean {' or '.join(repr(c) for c in close)}?" if close
+            else f"no known name is close; run_fleet.py --list-params prints all {len(_SPECS)}")
+    return f"unknown parameter {name!r} ({hint})"
 
 
 def all_specs() -> Mapping[str, ParamSpec]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fleet_core.params import MissionParams, all_specs, parse_overrides, preset
+from fleet_core.params import MissionParams, all_specs, parse_overrides, preset, unknown
 
 
 def parse_only(text: str | None, n: int) -> tuple[bool, bool, list[int]]:
@@ -54,7 +54,7 @@ def read_params_file(path: str) -> dict:
             continue                      # set per node by the orchestrator
         s = all_specs().get(name)
         if s is None:
-            raise ValueError(f"params file {path!r}: unknown parameter {name!r}")
+            raise ValueError(f"params file {path!r}: {unknown(name)}")
         out[name] = s.check(value)
     return out
 

@@ -168,8 +168,8 @@ def print_summary(s: dict, out: Path, p: MissionParams) -> None:
     print(f"mission  config {s['config']}  seed {s['seed']}  {s['n_vehicles']} UAVs  "
           f"{s['duration_s']:.0f} s  {'INTERRUPTED' if s['interrupted'] else 'complete'}")
     print(f"Expl     {s['expl_pct']:.1f} %")
-    print(f"min sep  {fmt(s['min_separation_m'])} m  (danger below {s['d_danger_m']} m: "
-          f"{'YES' if s['danger'] else 'no'})")
+    sep = "n/a (one vehicle)" if s["min_separation_m"] is None else f"{s['min_separation_m']:.2f} m"
+    print(f"min sep  {sep}  (danger below {s['d_danger_m']} m: {'YES' if s['danger'] else 'no'})")
     listed = s["n_vehicles"] <= SUMMARY_LIST_MAX
     if listed:
         print("d_exit   " + "  ".join(f"uav_{i} {fmt(d)}" for i, d in enumerate(s["d_exit_m"])) +

@@ -36,6 +36,12 @@ def test_parse_overrides_types_and_errors():
         {"v_opt": 0.8, "n_vehicles": 6, "config": "B", "mpc_refine": False}
     with pytest.raises(ValueError, match="unknown parameter 'speed'"):
         parse_overrides(["speed=3"])
+    # a near miss names the parameter meant, in a line of its own length, not the 70-odd names
+    with pytest.raises(ValueError) as e:
+        parse_overrides(["wcoll=1"])
+    assert str(e.value) == "unknown parameter 'wcoll' (did you mean 'w_coll'?)"
+    with pytest.raises(ValueError, match=r"no known name is close; run_fleet.py --list-params prints all \d+\)$"):
+        parse_overrides(["zzzq=1"])
     with pytest.raises(ValueError, match="expected a number"):
         parse_overrides(["v_opt=fast"])
     with pytest.raises(ValueError, match="expected name=value"):

@@ -138,7 +138,7 @@ def test_a_single_vehicle_mission_has_no_separation_and_still_reports(tmp_path, 
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "one" / "summary.json").read_text())
     assert s["min_separation_m"] is None and not s["danger"] and s["ticks"] == 5
-    assert "min sep  n/a m" in r.stdout and (tmp_path / "one" / "mission.png").stat().st_size > 1000
+    assert "min sep  n/a (one vehicle)" in r.stdout and (tmp_path / "one" / "mission.png").stat().st_size > 1000
 
 
 
