@@ -64,6 +64,9 @@ class ExitAllocator(FleetNode):
         if got is None:
             return
         exits, caps = got
+        held = None if self.exits is None else (self.exits, self.capacities)
+        if not self.unchanged("exitschanged", "exits", held, (exits, caps)):
+            return
         self.exits, self.capacities = exits, caps
         self._try_solve()
 

@@ -34,6 +34,7 @@ from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
 from fleet_results.figure import plot_mission
 from fleet_results.solve_times import agent_solve_times
+from fleet_sim.exit_status import REASONS as SIM_EXIT_REASONS
 from fleet_sim.records import last_recorded_tick, summary_from_trajectories, write_json
 from fleet_sim.scenario import make_scenario
 from uav_msgs_py import codec, topics
@@ -449,8 +450,9 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     except StartupFailure as failed:
         q = failed.proc
         stop_all(procs)
+        why = SIM_EXIT_REASONS.get(q.returncode) if q is sim else None
         return fail(prog, f"{q.node_name} exited with status {exit_status(q.returncode)} during start-up "
-                    f"(see {logs / (q.node_name + '.log')}); stopped the others", 3)
+                    f"({why + ': ' if why else ''}see {logs / (q.node_name + '.log')}); stopped the others", 3)
     finally:
         stop_all(procs)
         if launcher is not None:
@@ -483,6 +485,8 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
         return 128 + int(stop["sig"])
     if sim_code != 0:
         why = f"killed by signal {-sim_code}" if sim_code is not None and sim_code < 0 else f"exit code {sim_code}"
+        if sim_code in SIM_EXIT_REASONS:
+            why += f": {SIM_EXIT_REASONS[sim_code]}, see {logs / 'fleet_sim.log'}"
         return fail(prog, f"the simulator failed ({why}); results up to tick {summary.get('ticks')} written, "
                     f"marked interrupted", 1)
     return 0

@@ -13,6 +13,14 @@ dead, so this is long).  A mission with no live vehicle left ends at once (exit 
 An allocator reported gone is not waited for at allocation rounds; a silent one is, for
 ``partition_timeout_s``.  With ``realtime`` the ticks are also paced to the wall clock.  The
 node uses wall-clock (steady) timers itself, since it is the one producing sim time.
+
+A mission is one simulator's: two on one ROS domain would mix their fleets' topics (the same
+names, the same vehicle ids), each mission flying partly on the other's commands, exits and
+departures.  So each simulator announces itself on the latched ``/fleet/simulator`` (a random id,
+its host and pid) and ends its mission at once, with exit status 6 and the other's identity in
+its log, when it hears another; both do, so a clash is reported by both, never as a complete
+mission.  Being latched and delivered only by a live writer, the announcement of a simulator
+killed a moment ago (whose participant Fast DDS still lists for its lease) does not count.
 """
 from __future__ import annotations
 
@@ -21,6 +29,9 @@ import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing 
 # isort: split
 
 import collections
+import os
+import secrets
+import socket
 import statistics
 import time
 from pathlib import Path
@@ -32,7 +43,7 @@ from rclpy.duration import Duration
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64MultiArray, Int32MultiArray
+from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 
 from fleet_core.capacity import within_capacity
 from uav_msgs_py import codec, qos, topics
@@ -40,6 +51,7 @@ from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
 from uav_msgs_py.ros_params import declare_mission_params
 
+from .exit_status import ANOTHER_SIMULATOR, NO_VEHICLE_LEFT, START_UP_FAILED
 from .records import TrajectoryWriter, mission_summary, write_json
 from .scenario import make_scenario
 from .world import FleetWorld
@@ -98,6 +110,11 @@ class FleetSim(FleetNode):
         if self.out_dir:
             Path(self.out_dir).mkdir(parents=True, exist_ok=True)
             self._csv = TrajectoryWriter(Path(self.out_dir) / "trajectories.csv")
+        self.sim_id = secrets.token_hex(8)
+        self.identity_pub = self.create_publisher(String, topics.SIMULATOR, qos.LATCHED)
+        self.create_subscription(String, topics.SIMULATOR, self._on_simulator, qos.LATCHED_READER)
+        self.identity_pub.publish(codec.encode_simulator(
+            self.sim_id, socket.gethostname(), os.getpid(), time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())))
         self.exits_pub.publish(codec.encode_exits(self.scenario.exits, self.scenario.capacities))
         self.initial_pub.publish(codec.encode_states(self.scenario.states))
         self._publish_map()
@@ -209,6 +226,19 @@ class FleetSim(FleetNode):
         """The latest assignment received (None before the first)."""
         return self.assignments[max(self.assignments)] if self.assignments else None
 
+    def _on_simulator(self, msg: String) -> None:
+        """Another simulator's identity: this mission cannot be told apart from its mission."""
+        other = self.decode("simulator", "simulator identity", codec.decode_simulator, msg)
+        if other is None or other["id"] == self.sim_id or self.phase == "done":
+            return
+        when = "during start-up" if self.phase == "startup" else f"at tick {self.world.tick}"
+        self.get_logger().error(
+            f"another simulator is on ROS_DOMAIN_ID={self.context.get_domain_id()} (host {other['host']}, pid "
+            f"{other['pid']}, started {other['started']}): two missions on one domain mix their topics, so this "
+            f"one ends {when}; give each mission its own ROS_DOMAIN_ID")
+        self.exit_code = ANOTHER_SIMULATOR
+        self._finish(interrupted=True)
+
     def _on_cmd(self, vehicle: int, msg: bytes) -> None:
         """A tick's commands arrive together: take every one already queued, then try the tick
         (FleetNode.drain: one executor wake-up for the burst, not one per vehicle)."""
@@ -260,7 +290,7 @@ class FleetSim(FleetNode):
             return
         if not w.live:
             self.get_logger().error(f"no live vehicle left at tick {w.tick}: the mission ends")
-            self.exit_code = 5
+            self.exit_code = NO_VEHICLE_LEFT
             self._finish(interrupted=True)
             return
         if self.p.realtime:
@@ -277,7 +307,7 @@ class FleetSim(FleetNode):
                 if now - self._t_start > self.p.startup_timeout_s:
                     self.get_logger().error(f"startup timeout: still missing {', '.join(missing)}")
                     self._finish(interrupted=True)
-                    self.exit_code = 3
+                    self.exit_code = START_UP_FAILED
                 return
             if self._ready_since is None:
                 self._ready_since = now
@@ -313,7 +343,7 @@ class FleetSim(FleetNode):
                 if now - self._t_run > self.p.startup_timeout_s:
                     self.get_logger().error(f"no assignment from {topics.ALLOCATOR_NODE} within "
                                             f"{self.p.startup_timeout_s} s: aborting the mission")
-                    self.exit_code = 3
+                    self.exit_code = START_UP_FAILED
                     self._finish(interrupted=True)
                 else:
                     self.warn("noassign", "no assignment yet; waiting for the allocator")
@@ -331,7 +361,7 @@ class FleetSim(FleetNode):
             if self.phase == "startup":
                 self.get_logger().error(f"{topics.agent_node_name(index)} left during start-up "
                                         f"(exit status {status}): aborting the mission")
-                self.exit_code = 3
+                self.exit_code = START_UP_FAILED
                 self._finish(interrupted=True)
             elif self.phase == "running" and index in w.live and index not in w.lost:
                 self.get_logger().error(f"uav_{index}: its agent's process exited (status {status}) at tick "

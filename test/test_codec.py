@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from std_msgs.msg import Float64MultiArray, Int32MultiArray
+from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 
 from fleet_core.dynamics import yaw_quaternion
 from uav_msgs_py import codec
@@ -130,6 +130,20 @@ def test_departures_round_trip_and_validation():
     for bad in ([0, 3, 0], [1, 1, 0], [5, 0, 0], [0, 0], [0, 0, 0, 0], [0, -1, 0], [0, 0, 999]):
         with pytest.raises(codec.MessageError):
             codec.decode_departure(Int32MultiArray(data=bad), 3)
+
+
+
+def test_simulator_identity_round_trip_and_validation():
+    msg = codec.encode_simulator("0123456789abcdef", "ground station#2", 4321, "2026-12-22T12:30:00Z")
+    # readable as ros2 topic echo shows it; a character a hostname cannot hold is replaced
+    assert msg.data == "fleet_sim id=0123456789abcdef host=ground_station_2 pid=4321 started=2026-12-22T12:30:00Z"
+    assert codec.decode_simulator(msg) == {"id": "0123456789abcdef", "host": "ground_station_2", "pid": "4321",
+                                           "started": "2026-12-22T12:30:00Z"}
+    for bad in ("", "fleet_sim", msg.data.replace("0123456789abcdef", "0123"),
+                msg.data.replace("0123456789abcdef", "0123456789ABCDEF"), msg.data + " extra",
+                msg.data.replace("fleet_sim", "fleet_simulator"), msg.data.replace("4321", "-1"), "x" * 1000):
+        with pytest.raises(codec.MessageError):
+            codec.decode_simulator(String(data=bad))
 
 
 # --- the per-tick topics as serialized bytes (uav_msgs_py.cdr; test_cdr holds them to rclpy's) ---

@@ -15,7 +15,7 @@ from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray, Int32MultiArray
+from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from test_multihost import _node_logs
 
 from fleet_core.params import MissionParams
@@ -141,6 +141,7 @@ class Stranger:
         self.clock = nd.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         self.map = nd.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
         self.departures = nd.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+        self.simulator = nd.create_publisher(String, topics.SIMULATOR, qos.LATCHED)
         from rcl_interfaces.srv import SetParameters
         # a parameter service call that would turn rclpy's own /clock subscription on
         self.set_params = [nd.create_client(SetParameters, f"/{topics.agent_node_name(i)}/set_parameters")
@@ -215,6 +216,11 @@ class Stranger:
         self.departures.publish(Int32MultiArray(data=[7, 0, 0]))                    # unknown role
         self.departures.publish(Int32MultiArray(data=[codec.AGENT, n + 3, 9]))      # unknown vehicle
         self.departures.publish(Int32MultiArray(data=[codec.SIMULATOR, 0]))         # too short
+        # identities no simulator sends: a short id, a name with a space, one run on after a good one
+        good = codec.encode_simulator("0123456789abcdef", "stranger", 1, "2026-01-01T00:00:00Z").data
+        for text in ("fleet_sim id=0123 host=h pid=1 started=x", good.replace("host=stranger", "host=a b"),
+                     good + " more", "", "x" * 100_000):
+            self.simulator.publish(String(data=text))
         if k % 10 == 1:
             from rcl_interfaces.msg import Parameter as ParameterMsg
             from rcl_interfaces.msg import ParameterType, ParameterValue
@@ -241,6 +247,73 @@ def test_malformed_traffic_changes_nothing(ros_domain, tmp_path, run_inprocess):
     assert min(seen["dropped"]) > 0, seen                 # every node heard the garbage, and dropped it
     assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
         (tmp_path / "clean" / "trajectories.csv").read_text()
+
+
+@pytest.mark.ros
+def test_exits_and_starts_that_change_in_flight_are_dropped(ros_domain, tmp_path, run_inprocess):
+    """Well-formed exits and initial states unlike the mission's (what a second simulator on the
+    domain publishes as it starts) do not redirect the fleet: the trajectories are the clean run's."""
+    from uav_msgs_py import qos
+    from uav_msgs_py.fleet_node import NoQosEventsNode
+    p = MissionParams(config="D", n_vehicles=3, duration_s=25.0, seed=4, realloc_period_s=10.0)
+    held = {}
+
+    def other_simulator(ctx):
+        node = NoQosEventsNode("other_sim", context=ctx)
+        held["exits"] = node.create_publisher(Float64MultiArray, topics.EXITS, qos.LATCHED)
+        held["starts"] = node.create_publisher(Float64MultiArray, topics.INITIAL_STATES, qos.LATCHED)
+        return [node]
+
+    def publish(fleet):
+        if fleet.tick == 5 and "sent" not in held:
+            held["sent"] = True
+            held["exits"].publish(codec.encode_exits(np.array([[5.0, 5.0], [70.0, 70.0], [5.0, 70.0]]),
+                                                     np.ones(3)))
+            held["starts"].publish(codec.encode_states(np.ones((3, 5))))
+
+    def grab(sim, alloc, agents):
+        held["exits_used"] = [a.exits for a in agents] + [alloc.exits]
+        held["sim_exits"] = sim.scenario.exits
+
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    moved = run_inprocess(p, out_dir=str(tmp_path / "moved"), domain_id=ros_domain, extra_nodes=other_simulator,
+                          during=publish, inspect=grab)
+    assert held.get("sent") and moved["ticks"] == clean["ticks"] == 25 and not moved["interrupted"]
+    for exits in held["exits_used"]:
+        np.testing.assert_array_equal(exits, held["sim_exits"])
+    assert _csv_difference(tmp_path / "clean", tmp_path / "moved") is None
+
+
+@pytest.mark.ros
+def test_a_second_simulator_on_the_domain_ends_the_mission(ros_domain, tmp_path, run_inprocess):
+    """Another simulator's identity heard mid-mission: the mission ends at once with status 6 and
+    partial results marked interrupted; its own identity, heard back, and malformed ones do not."""
+    from uav_msgs_py import qos
+    from uav_msgs_py.fleet_node import NoQosEventsNode
+    p = MissionParams(config="C", n_vehicles=3, duration_s=60.0, seed=5)
+    held = {}
+
+    def other_simulator(ctx):
+        node = NoQosEventsNode("other_sim", context=ctx)
+        held["pub"] = node.create_publisher(String, topics.SIMULATOR, qos.LATCHED)
+        return [node]
+
+    def announce(fleet):
+        if fleet.tick == 3 and "bad" not in held:
+            held["bad"] = True              # dropped as malformed: the mission goes on
+            held["pub"].publish(String(data="fleet_sim id=nothex host=h pid=1 started=x"))
+        if fleet.tick == 12 and "good" not in held:
+            held["good"] = fleet.tick
+            held["pub"].publish(codec.encode_simulator("00000000deadbeef", "elsewhere", 4242, "2026-12-22T00:00:00Z"))
+
+    def grab(sim, alloc, agents):
+        held["code"], held["dropped"] = sim.exit_code, sim.dropped
+
+    s = run_inprocess(p, out_dir=str(tmp_path / "m"), domain_id=ros_domain, extra_nodes=other_simulator,
+                      during=announce, inspect=grab)
+    assert held["code"] == 6 and held["dropped"] >= 1
+    assert s["interrupted"] and 12 <= s["ticks"] <= 16, s["ticks"]
+    assert json.loads((tmp_path / "m" / "summary.json").read_text())["interrupted"]
 
 
 @pytest.mark.ros
@@ -532,6 +605,25 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
         assert "the simulator's process exited (status 137): leaving" in \
             (out / "logs" / f"{name}.log").read_text(), name
     assert _alive(children) == []
+
+
+@pytest.mark.system
+def test_two_missions_on_one_domain_both_say_so(tmp_path, ros_domain):
+    """A second run_fleet.py on the ROS domain of a mission in flight: the two fleets would fly on
+    each other's messages, so both simulators end their missions, and each run_fleet.py says why
+    in its last line; neither reports a complete mission."""
+    first = _start(["--n", "3", "--duration", "60", "--realtime", "--quiet", "--out", str(tmp_path / "a")],
+                   tmp_path, ros_domain)
+    _wait_for_ticks(tmp_path / "a", 3 * 3)
+    second = _start(["--n", "3", "--seed", "2", "--quiet", "--out", str(tmp_path / "b")], tmp_path, ros_domain)
+    _, err_b = second.communicate(timeout=60)
+    _, err_a = first.communicate(timeout=60)
+    why = "another mission's simulator is on the same ROS_DOMAIN_ID"
+    assert first.returncode == 1 and why in err_a.strip().splitlines()[-1], err_a
+    assert second.returncode == 3 and why in err_b.strip().splitlines()[-1], err_b
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert s["interrupted"] and 3 <= s["ticks"] < 60
+    assert "another simulator is on ROS_DOMAIN_ID" in (tmp_path / "a" / "logs" / "fleet_sim.log").read_text()
 
 
 @pytest.mark.system

@@ -223,7 +223,8 @@ def test_a_recorded_mission_reads_back_as_flown(ros_domain, tmp_path, run_inproc
     rows_per_vehicle = [int(np.sum(cols["vehicle"] == i)) for i in range(n)]
     assert rows_per_vehicle == [ticks + 1] * n
     want = {topics.CLOCK: ticks + 1, topics.STATUS: ticks + 1, topics.EXITS: 1, topics.ASSIGNMENT: 1,
-            topics.INITIAL_STATES: 1, topics.MAP: 1 + math.ceil(ticks / 10), topics.COOP: n * ticks}
+            topics.INITIAL_STATES: 1, topics.SIMULATOR: 1, topics.MAP: 1 + math.ceil(ticks / 10),
+            topics.COOP: n * ticks}
     for i in range(n):
         want |= {topics.odom(i): rows_per_vehicle[i], topics.exit_costs(i): 1}
         # the agent's own topics (command, plan): one per tick it solved

@@ -74,6 +74,7 @@ class UavAgent(FleetNode):
         self.own: dict[int, np.ndarray] = {}
         self.status: dict[int, list[int]] = {}
         self.peer_states: dict[int, np.ndarray] = {}
+        self._starts: tuple[np.ndarray] | None = None           # the initial states as received
         self.updates: dict[int, dict[int, tuple]] = {}          # peer -> tick -> (xy, idx, levels)
         self.last_path: dict[int, tuple[int, np.ndarray]] = {}
         self.row_sent: set[int] = set()                         # rounds whose row was sent
@@ -183,6 +184,8 @@ class UavAgent(FleetNode):
         if got is None:
             return
         exits, _ = got
+        if not self.unchanged("exitschanged", "exits", None if self.exits is None else (self.exits,), (exits,)):
+            return
         self.exits = exits
         self._try_solve()
 
@@ -196,8 +199,9 @@ class UavAgent(FleetNode):
 
     def _on_initial_states(self, msg: Float64MultiArray) -> None:
         got = self.decode("initial", "initial states", codec.decode_states, msg, self.p.n_vehicles)
-        if got is None:
+        if got is None or not self.unchanged("startschanged", "initial states", self._starts, (got,)):
             return
+        self._starts = (got,)
         self.peer_states = {j: got[j] for j in range(self.p.n_vehicles) if j != self.i}
         self._try_solve()
 

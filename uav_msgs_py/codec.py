@@ -27,6 +27,9 @@ message.  Encodings of the multi-array topics (all indices 0-based):
 * departure, ``Int32MultiArray``: ``[role, index, exit_status]``, ``data_offset = 0``; role
   :data:`AGENT` (index = vehicle), :data:`SIMULATOR` or :data:`ALLOCATOR` (index 0); the exit
   status as a shell gives it (128 + n for signal n; 0 for a clean leave).
+* simulator identity, ``std_msgs/String`` (readable with ``ros2 topic echo``):
+  ``fleet_sim id=<16 hex digits> host=<hostname> pid=<pid> started=<UTC time>``; ``id`` is
+  drawn at random by each simulator, so two of them on one domain tell each other apart.
 
 Times are sim time: tick k is stamped ``k * dt``.
 
@@ -39,12 +42,13 @@ a ``raw=True`` subscription delivers (bytes in another representation raise
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import AccelStamped, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
-from std_msgs.msg import Float64MultiArray, Int32MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, Int32MultiArray, MultiArrayDimension, String
 
 from fleet_core.dynamics import yaw_quaternion
 
@@ -469,6 +473,25 @@ def decode_departure(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, i
             not -255 <= status <= 255:
         raise MessageError(f"departure {data.tolist()} names an unknown role, index or exit status")
     return role, index, status
+
+
+_SIMULATOR_ID = re.compile(r"fleet_sim id=(?P<id>[0-9a-f]{16}) host=(?P<host>[A-Za-z0-9._-]{1,253}) "
+                           r"pid=(?P<pid>[0-9]{1,10}) started=(?P<started>[0-9T:Z-]{1,32})")
+
+
+def encode_simulator(sim_id: str, host: str, pid: int, started: str) -> String:
+    """A simulator's identity (``topics.SIMULATOR``); ``started`` e.g. ``2026-12-22T12:30:00Z``."""
+    host = re.sub(r"[^A-Za-z0-9._-]", "_", host)[:253] or "unknown"
+    return String(data=f"fleet_sim id={sim_id} host={host} pid={int(pid)} started={started}")
+
+
+def decode_simulator(msg: String) -> dict[str, str]:
+    """The fields of a simulator identity (``id``, ``host``, ``pid``, ``started``)."""
+    got = _SIMULATOR_ID.fullmatch(msg.data) if len(msg.data) <= 400 else None
+    if got is None:
+        raise MessageError(f"simulator identity {msg.data[:80]!r} is not 'fleet_sim id=... host=... pid=... "
+                           f"started=...'")
+    return got.groupdict()
 
 
 def departed_node(role: int, index: int) -> str:

@@ -6,6 +6,7 @@ import re
 import time
 import traceback
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -132,6 +133,18 @@ class FleetNode(NoQosEventsNode):
         if now - self._warned.get(key, -1e9) >= every_s:
             self._warned[key] = now
             self.get_logger().warning(text)
+
+    def unchanged(self, key: str, what: str, held, got) -> bool:
+        """Whether ``got`` may be taken for the mission's ``what``, which a mission never changes
+        (its exits, its vehicles' starts): yes for the first (``held`` None) and for the same
+        again (a latched message read anew); a different one is dropped with a warning.  It can
+        only come from another simulator on the domain (which the simulators report and end
+        their missions for) or a stranger, and would redirect a fleet in flight."""
+        if held is None or all(np.array_equal(a, b) for a, b in zip(held, got, strict=True)):
+            return True
+        self.warn(key, f"dropped {what} unlike the ones this mission started with (another simulator "
+                  f"on the ROS domain?)")
+        return False
 
     def decode(self, key: str, what: str, fn, *args):
         """``fn(*args)`` (:func:`decode_payload`), or None after a rate-limited warning if the

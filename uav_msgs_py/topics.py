@@ -21,6 +21,7 @@ Fleet-wide:
 /fleet/coop_update         std_msgs/Float64MultiArray        uav_agent     qos.fleet_reliable(n)
 /fleet/map                 nav_msgs/OccupancyGrid            fleet_sim     LATCHED
 /fleet/assignment          std_msgs/Int32MultiArray          exit_allocator LATCHED
+/fleet/simulator           std_msgs/String                   fleet_sim     LATCHED
 /fleet/markers             visualization_msgs/MarkerArray    fleet_viz     RELIABLE
 =========================  ================================  ============  =============
 """
@@ -39,6 +40,9 @@ ASSIGNMENT = "/fleet/assignment"
 # who left the mission and how: the orchestrator of the host that ran a node when it sees the
 # process exit, or the node itself when it leaves cleanly (codec.encode_departure)
 DEPARTURES = "/fleet/departures"
+# each simulator's identity (codec.encode_simulator): a mission is one simulator's, and two on
+# one domain would mix their topics, so each that hears another ends its mission (fleet_sim.node)
+SIMULATOR = "/fleet/simulator"
 DIAGNOSTICS = "/diagnostics"        # diagnostic_msgs/DiagnosticArray, about 1 Hz (wall) per node
 MARKERS = "/fleet/markers"          # RViz view of the fleet (fleet_viz.node), one array per tick
 
