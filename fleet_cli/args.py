@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
+from pathlib import Path
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -24,6 +26,37 @@ def fail(prog: str, text: str, code: int = 2) -> int:
     """Print ``prog: error: text`` on one line (whitespace folded) and return ``code``."""
     print(f"{prog}: error: {' '.join(str(text).split())}", file=sys.stderr)
     return code
+
+
+def writable_dir(path: str | os.PathLike, flag: str) -> Path:
+    """``path`` resolved and created with its parents, checked writable before any work whose
+    results go there; ValueError naming ``flag`` otherwise (a mission that flew for minutes then
+    failed to write its files, with a traceback, was what happened before)."""
+    out = Path(path).resolve()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{flag} {path}: cannot write there ({exc.strerror or exc})") from None
+    return out
+
+
+def writable_file(path: str | os.PathLike, flag: str) -> Path:
+    """``path`` resolved, checked writable (its directory must exist) without leaving a file
+    behind; ValueError naming ``flag`` otherwise."""
+    out = Path(path).resolve()
+    existed = out.exists()
+    try:
+        if out.is_dir():
+            raise IsADirectoryError(21, "it is a directory")
+        with open(out, "ab"):
+            pass
+        if not existed:
+            out.unlink()
+    except OSError as exc:
+        raise ValueError(f"{flag} {path}: cannot write it ({exc.strerror or exc})") from None
+    return out
 
 
 def _number(kind, text: str, ok, what: str):

@@ -83,7 +83,7 @@ from fleet_cli.ros_env import keep_dds_local, single_threaded_blas
 single_threaded_blas()         # before numpy loads; inherited by every child
 keep_dds_local()
 
-from fleet_cli.args import OneLineParser, fail, prog_name  # noqa: E402
+from fleet_cli.args import OneLineParser, fail, prog_name, writable_file  # noqa: E402
 from fleet_cli.ros_env import check_domain, check_domain_range  # noqa: E402
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
@@ -147,8 +147,8 @@ def check_args(a) -> dict:
                               duration_s=a.scaling_duration, seed=a.seed, config=a.config)
             make_scenario(p)
             out["scaling"].append(p)
-    if a.out and not Path(a.out).resolve().parent.is_dir():
-        raise ValueError(f"--out {a.out}: directory {Path(a.out).resolve().parent} does not exist")
+    if a.out:
+        writable_file(a.out, "--out")
     return out
 
 

@@ -39,7 +39,8 @@ import threading
 import time
 from pathlib import Path
 
-from fleet_cli.args import OneLineParser, fail, positive_int, positive_seconds, prog_name, split_list
+from fleet_cli.args import (OneLineParser, fail, positive_int, positive_seconds, prog_name, split_list,
+                            writable_dir, writable_file)
 from fleet_cli.ros_env import check_domain, check_domain_range
 from fleet_sim.records import last_recorded_tick
 
@@ -225,11 +226,12 @@ def main(argv=None) -> int:
                          if a.paper_density else {}))
         if any(c != "clean" for c in cases) and TwoHosts.faults_available() is not None:
             raise ValueError(TwoHosts.faults_available())
+        if a.out:
+            writable_file(a.out, "--out")
+        tmp = writable_dir(a.runs_dir, "--runs-dir") if a.runs_dir else Path(tempfile.mkdtemp(prefix="bench_link_"))
         hosts = TwoHosts(str(os.getpid() % 10000))
     except (ValueError, NetnsUnavailable) as exc:
         return fail(prog, str(exc))
-    tmp = Path(a.runs_dir).resolve() if a.runs_dir else Path(tempfile.mkdtemp(prefix="bench_link_"))
-    tmp.mkdir(parents=True, exist_ok=True)
     print(f"bench_link: {len(cases)} cases, {a.n} UAVs, config {a.config}, seed {a.seed}, {a.duration:g} s; "
           f"ROS domain {domain}; missions in {tmp}", flush=True)
     cal = calibration()

@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleet_cli.args import OneLineParser, fail, prog_name
+from fleet_cli.args import OneLineParser, fail, prog_name, writable_dir
 from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, sqp_codegen_choice
 from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
@@ -346,6 +346,8 @@ def main(argv=None) -> int:
             raise ValueError(f"{participants} DDS participants on this host, but Fast DDS's localhost discovery "
                              f"reaches {LOCALHOST_PARTICIPANTS}: use a larger --agents-per-process, split the fleet "
                              f"across hosts, or --discovery subnet")
+        if not a.dump_params:
+            mission_dir(a, p)            # last: nothing is made for a command line refused above
     except ValueError as exc:
         return fail(prog, str(exc))
     if a.dump_params:
@@ -378,13 +380,20 @@ def main(argv=None) -> int:
             signal.signal(s, h)
 
 
+def mission_dir(a, p: MissionParams) -> Path:
+    """``--out`` (default ``runs/<config>_seed<seed>_n<n>``), made with its ``logs`` and checked
+    writable: ValueError before any node starts if it cannot be."""
+    out = writable_dir(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}", "--out")
+    writable_dir(out / "logs", "--out")
+    return out
+
+
 def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: list) -> int:
     """The mission of ``main``, its children and its results; ``stop["sig"]``: a signal received.
     This host's Launcher is left in ``launchers``, flushed, for ``main`` to close after the
     results (a teardown that hangs is bounded by ending the process: never before them)."""
-    out = Path(a.out or f"runs/{p.config}_seed{p.seed}_n{p.n_vehicles}").resolve()
+    out = mission_dir(a, p)
     logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
     for stale in list(out.glob("agent_*.json")) + [out / "summary.json", out / "mission.png"]:
         stale.unlink(missing_ok=True)
     env = child_env(a.discovery, a.peers)

@@ -57,7 +57,7 @@ import time
 import traceback
 from pathlib import Path
 
-from fleet_cli.args import OneLineParser, fail, prog_name, split_list
+from fleet_cli.args import OneLineParser, fail, prog_name, split_list, writable_dir
 from fleet_cli.children import die_with_parent, stop_groups
 from fleet_cli.ros_env import check_domain, check_domain_range, keep_dds_local, single_threaded_blas
 from fleet_results import campaign
@@ -332,11 +332,11 @@ def main(argv=None) -> int:
     a = parse_args(argv)
     try:
         plan = plan_campaign(a)
+        out = writable_dir(a.out, "--out")
+        for d in ("missions", "logs"):
+            writable_dir(out / d, "--out")
     except ValueError as exc:
         return fail(prog, str(exc))
-    out = Path(a.out).resolve()
-    for d in ("missions", "logs"):
-        (out / d).mkdir(parents=True, exist_ok=True)
     for stale in (out / "missions").glob(".*.tmp"):
         stale.unlink(missing_ok=True)            # a worker killed while writing
     n_done, todo = 0, []

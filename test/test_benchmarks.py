@@ -227,7 +227,7 @@ def test_a_campaign_whose_workers_cannot_start_ends_with_one_line(tmp_path, ros_
 
 
 @pytest.mark.parametrize("bad", [["--configs", "C,Q"], ["--set", "seed=4"], ["--missions", "0"],
-                                 ["--set", "duration_s=-3"], ["--workers", "two"]])
+                                 ["--set", "duration_s=-3"], ["--workers", "two"], ["--out", "/proc/x"]])
 @pytest.mark.unit
 def test_campaign_bad_arguments_exit_2_with_one_line(tmp_path, bad, cli):
     from fleet_launch import table3
@@ -307,7 +307,11 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
 @pytest.mark.unit
 def test_bench_perf_bad_arguments_exit_2_with_one_line(cli):
     from fleet_launch import bench
-    for bad in (["--sizes", "4,0"], ["--sizes", "a"], ["--domain-id", "400"], ["--config", "Q"]):
+    for bad in (["--sizes", "4,0"], ["--sizes", "a"], ["--domain-id", "400"], ["--config", "Q"],
+                ["--out", "/nonexistent_dir/perf.json"], ["--out", "/"]):
         code, out, err = cli(bench.main, ["--skip-fleet", *bad])
         assert code == 2 and len(err.strip().splitlines()) == 1, (bad, err)
         assert err.startswith("bench_perf.py: error: ")
+    # an --out that cannot be written is refused before the minutes of measuring, not after
+    code, out, err = cli(bench.main, ["--skip-fleet", "--out", "/"])
+    assert err.strip() == "bench_perf.py: error: --out /: cannot write it (it is a directory)"

@@ -46,6 +46,15 @@ def test_bad_arguments_exit_2_with_one_line(args, words, tmp_path, cli):
     assert not (tmp_path / "out").exists()           # nothing started, nothing written
 
 
+@pytest.mark.unit
+def test_an_output_directory_that_cannot_be_made_exits_2_before_any_node(tmp_path, cli):
+    (tmp_path / "file").write_text("")
+    code, out, err = cli(run_fleet.main, ["--out", str(tmp_path / "file" / "run")])
+    assert code == 2 and err.strip() == (f"run_fleet.py: error: --out {tmp_path / 'file' / 'run'}: cannot write "
+                                         f"there (Not a directory)"), err
+    assert "started" not in out
+
+
 @pytest.mark.system
 def test_a_short_mission_across_processes(tmp_path, ros_domain):
     out = tmp_path / "mission"
@@ -232,6 +241,10 @@ def test_link_bench_refuses_unknown_cases_in_one_line(cli):
     for bad in ("loss0", "loss100", "flood", "kill,,pause"):
         code, out, err = cli(link_bench.main, ["--cases", bad])
         assert code == 2 and len(err.strip().splitlines()) == 1 and "--cases" in err, (bad, err)
+    # where the figures or the missions cannot be written, before any mission flies
+    for flag, bad, says in (("--out", "/proc/x.json", "cannot write it"), ("--runs-dir", "/proc/x", "cannot write there")):
+        code, out, err = cli(link_bench.main, ["--cases", "clean", flag, bad])
+        assert code == 2 and err.strip().startswith(f"bench_link.py: error: {flag} {bad}: {says}"), err
 
 
 def _summary(n: int, d_exit: list, reassignments: list, final: list, occ_max: list) -> dict:
