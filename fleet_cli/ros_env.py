@@ -57,6 +57,22 @@ def _choice(var: str, allowed: tuple[str, ...]) -> str:
     return choice
 
 
+# the middleware the ROS 2 wheels link rclpy against (ldd rclpy/_rclpy_pybind11*.so): rcl ends a
+# process whose RMW_IMPLEMENTATION names another one as soon as it loads (status 102, a line of C)
+RMW = "rmw_fastrtps_cpp"
+
+
+def rmw_choice() -> str:
+    """``$RMW_IMPLEMENTATION`` checked before rclpy loads: unset or :data:`RMW`; ValueError with one
+    line otherwise (a user's ``rmw_cyclonedds_cpp`` from a full ROS install, for example).  The
+    fleet's Fast DDS profile (``config/fastdds_fleet.xml``) needs that middleware anyway."""
+    value = os.environ.get("RMW_IMPLEMENTATION", "").strip()
+    if value and value != RMW:
+        raise ValueError(f"RMW_IMPLEMENTATION={value!r}: the fleet runs on {RMW}, the one middleware the ROS 2 "
+                         f"wheels link and the one its Fast DDS profile is for: unset it or set {RMW}")
+    return RMW
+
+
 def executor_choice() -> str:
     """``$FLEET_EXECUTOR`` checked: ``events`` (the default: rclpy's EventsExecutor) or
     ``single`` (SingleThreadedExecutor); ValueError otherwise.  Every node process and the

@@ -35,7 +35,7 @@ import sys
 import time
 
 from fleet_cli.args import OneLineParser, non_negative_int, positive_int, positive_seconds
-from fleet_cli.ros_env import check_domain
+from fleet_cli.ros_env import check_domain, rmw_choice
 from uav_msgs_py.types import message_class as _message_class
 
 from . import fmt  # no rclpy here: --help and usage errors stay fast
@@ -147,6 +147,11 @@ class Session:
 
     def __init__(self, spin_time: float, use_sim_time: bool = False):
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        try:
+            check_domain(os.environ.get("ROS_DOMAIN_ID"))    # else Fast DDS ends the process from C++
+            rmw_choice()                                     # else rcl does, as rclpy loads
+        except ValueError as exc:
+            raise Failure(str(exc), code=2) from None
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -155,10 +160,6 @@ class Session:
         from rclpy.signals import SignalHandlerOptions
         self.rclpy = rclpy
         self.spin_time = spin_time
-        try:
-            check_domain(os.environ.get("ROS_DOMAIN_ID"))    # else Fast DDS ends the process from C++
-        except ValueError as exc:
-            raise Failure(str(exc), code=2) from None
         self.ctx = Context()
         try:
             rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)

@@ -84,7 +84,7 @@ single_threaded_blas()         # before numpy loads; inherited by every child
 keep_dds_local()
 
 from fleet_cli.args import OneLineParser, fail, prog_name, writable_file  # noqa: E402
-from fleet_cli.ros_env import check_domain, check_domain_range  # noqa: E402
+from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice  # noqa: E402
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 
@@ -134,6 +134,7 @@ def check_args(a) -> dict:
     """Validated missions (MissionParams) of the run; ValueError names the bad value."""
     from fleet_core.params import MissionParams
     from fleet_sim.scenario import make_scenario
+    rmw_choice()
     env_domain = check_domain(os.environ.get("ROS_DOMAIN_ID"))
     domain = a.domain_id if a.domain_id is not None else (212 if env_domain is None else env_domain)
     check_domain_range(domain, 1)

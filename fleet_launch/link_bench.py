@@ -41,7 +41,7 @@ from pathlib import Path
 
 from fleet_cli.args import (OneLineParser, fail, positive_int, positive_seconds, prog_name, split_list,
                             writable_dir, writable_file)
-from fleet_cli.ros_env import check_domain, check_domain_range
+from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice
 from fleet_sim.records import last_recorded_tick
 
 from .calibrate import calibration, calibration_line
@@ -217,6 +217,7 @@ def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         cases = check_cases(a.cases)
+        rmw_choice()
         env_domain = check_domain(os.environ.get("ROS_DOMAIN_ID"))
         domain = a.domain_id if a.domain_id is not None else (214 if env_domain is None else env_domain)
         check_domain_range(domain, 1)

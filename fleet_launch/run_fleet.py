@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet_cli.args import OneLineParser, fail, prog_name, writable_dir
-from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, sqp_codegen_choice
+from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, rmw_choice, sqp_codegen_choice
 from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
 from fleet_results.figure import plot_mission
@@ -333,6 +333,7 @@ def main(argv=None) -> int:
         make_scenario(p)               # an impossible scenario fails here, before any node starts
         sim_here, alloc_here, agent_ids = parse_only(a.only, p.n_vehicles)
         check_domain(os.environ.get("ROS_DOMAIN_ID"))
+        rmw_choice()
         executor_choice()              # the same checks every node makes, once, before any starts
         kernel_choice()
         sqp_codegen_choice()

@@ -59,7 +59,7 @@ from pathlib import Path
 
 from fleet_cli.args import OneLineParser, fail, prog_name, split_list, writable_dir
 from fleet_cli.children import die_with_parent, stop_groups
-from fleet_cli.ros_env import check_domain, check_domain_range, keep_dds_local, single_threaded_blas
+from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice, keep_dds_local, single_threaded_blas
 from fleet_results import campaign
 
 from .progress import Progress
@@ -123,6 +123,7 @@ def plan_campaign(a) -> dict:
     seed_spec = spec("seed")
     for s in (seeds[0], seeds[-1]):
         seed_spec.check(s)
+    rmw_choice()
     env_domain = check_domain(os.environ.get("ROS_DOMAIN_ID"))
     base = a.domain_base if a.domain_base is not None else (210 if env_domain is None else env_domain)
     check_domain_range(base, a.workers)

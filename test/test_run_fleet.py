@@ -157,6 +157,7 @@ def test_a_single_vehicle_mission_has_no_separation_and_still_reports(tmp_path, 
     ({"FLEET_EXECUTOR": "multi"}, "FLEET_EXECUTOR='multi': expected events or single"),
     ({"FLEET_KERNEL": "fortran"}, "FLEET_KERNEL='fortran': expected numba or numpy"),
     ({"FLEET_SQP_CODEGEN": "always"}, "FLEET_SQP_CODEGEN='always': expected auto or off"),
+    ({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}, "RMW_IMPLEMENTATION='rmw_cyclonedds_cpp': the fleet runs on rmw_fastrtps_cpp"),
 ])
 @pytest.mark.unit
 def test_a_bad_environment_exits_2_with_one_line(env, words, tmp_path, cli, monkeypatch):
