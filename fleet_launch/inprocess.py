@@ -165,6 +165,7 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
             n.on_shutdown(code if n is sim else n.exit_code)
         summary = sim.summary(interrupted=timed_out or not sim.world.finished)
         summary["wall_s"] = wall
+        summary["sim_exit_code"] = sim.exit_code      # as run_fleet.py records its simulator's status
         summary["solve_ms"] = [t for a in fleet.agents for t in a.core.solve_ms]
         summary["solve_cpu_ms"] = [t for a in fleet.agents for t in a.core.solve_cpu_ms]
         summary["refined_ticks"] = sum(a.core.refined for a in fleet.agents)

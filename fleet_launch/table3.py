@@ -59,8 +59,9 @@ from pathlib import Path
 
 from fleet_cli.args import OneLineParser, fail, prog_name, split_list, writable_dir
 from fleet_cli.children import die_with_parent, stop_groups
-from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice, keep_dds_local, single_threaded_blas
+from fleet_cli.ros_env import check_domain, check_domain_range, keep_dds_local, rmw_choice, single_threaded_blas
 from fleet_results import campaign
+from fleet_sim.exit_status import ANOTHER_SIMULATOR, REASONS as SIM_EXIT_REASONS
 
 from .progress import Progress
 
@@ -172,8 +173,12 @@ def worker_main(index: int, domain: int, tasks, results, out: str, keep_runs: bo
             summary = run_inprocess(p, str(run_dir), domain_id=domain, wall_timeout_s=timeout)
             rec = campaign.mission_record(summary)
             if rec["interrupted"] or rec["ticks"] != p.n_ticks:
+                code = summary.get("sim_exit_code")
+                why = f": {SIM_EXIT_REASONS[code]}" if code in SIM_EXIT_REASONS else ""
+                if code == ANOTHER_SIMULATOR:
+                    why += f" ({domain}; --domain-base gives the workers others)"
                 results.put(("fail", index, config, seed,
-                             f"incomplete after {rec['wall_s']:.0f} s wall (tick {rec['ticks']} of {p.n_ticks})"))
+                             f"incomplete after {rec['wall_s']:.0f} s wall (tick {rec['ticks']} of {p.n_ticks}){why}"))
                 continue
             campaign.write_json_atomic(rec, out_dir / "missions" / campaign.record_name(config, seed))
             results.put(("done", index, config, seed, None))

@@ -311,7 +311,7 @@ def test_a_second_simulator_on_the_domain_ends_the_mission(ros_domain, tmp_path,
 
     s = run_inprocess(p, out_dir=str(tmp_path / "m"), domain_id=ros_domain, extra_nodes=other_simulator,
                       during=announce, inspect=grab)
-    assert held["code"] == 6 and held["dropped"] >= 1
+    assert held["code"] == s["sim_exit_code"] == 6 and held["dropped"] >= 1
     assert s["interrupted"] and 12 <= s["ticks"] <= 16, s["ticks"]
     assert json.loads((tmp_path / "m" / "summary.json").read_text())["interrupted"]
 
