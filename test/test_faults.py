@@ -620,7 +620,9 @@ def test_two_missions_on_one_domain_both_say_so(tmp_path, ros_domain):
     _, err_a = first.communicate(timeout=60)
     why = "another mission's simulator is on the same ROS_DOMAIN_ID"
     assert first.returncode == 1 and why in err_a.strip().splitlines()[-1], err_a
-    assert second.returncode == 3 and why in err_b.strip().splitlines()[-1], err_b
+    # 3: it heard the first during its start-up (as it does here within 0.1-0.7 s, long before its own
+    # agents are up); 1 if a loaded machine ever let it reach its tick 0 first
+    assert second.returncode in (1, 3) and why in err_b.strip().splitlines()[-1], err_b
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert s["interrupted"] and 3 <= s["ticks"] < 60
     assert "another simulator is on ROS_DOMAIN_ID" in (tmp_path / "a" / "logs" / "fleet_sim.log").read_text()
