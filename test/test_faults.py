@@ -720,10 +720,13 @@ def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
     # one process per vehicle: the pause stops one vehicle's computer, not a group of them
     # 120 ticks (about a second of loop): the stop lands mid-mission, not in the teardown
     mission = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
+    t0 = time.monotonic()
     ref = _start([*mission, "--out", str(tmp_path / "ref")], tmp_path, ros_domain)
     _, err = ref.communicate(timeout=120)
-    assert ref.returncode == 0, err
+    # it fails about once in 5-8 full suites, never alone yet: every assert says what it can
+    assert ref.returncode == 0, f"reference: {err}{_node_logs(tmp_path)}"
     out = tmp_path / "m"
+    t1 = time.monotonic()
     proc = _start([*mission, "--out", str(out)], tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 1)
     _wait_for_ticks(out, 3 * 10)
@@ -732,12 +735,13 @@ def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
     time.sleep(4.0)
     os.kill(pid, signal.SIGCONT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert rows < 3 * 120, rows                          # it was stopped before the end
+    took = f"reference {t1 - t0:.1f} s, paused mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
+    assert proc.returncode == 0, f"{took}: {err}{_node_logs(tmp_path)}"
+    assert rows < 3 * 120, took                          # it was stopped before the end
     s = json.loads((out / "summary.json").read_text())
-    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (s["lost_vehicles"], s["ticks"], _node_logs(tmp_path))
+    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (took, s["lost_vehicles"], s["ticks"], _node_logs(tmp_path))
     diff = _csv_difference(out, tmp_path / "ref")
-    assert diff is None, f"stopped after {rows} rows: {diff}{_node_logs(tmp_path)}"
+    assert diff is None, f"{took}: {diff}{_node_logs(tmp_path)}"
 
 
 @pytest.mark.system
