@@ -27,7 +27,10 @@ It prints, and writes as JSON with ``--out``:
    every agent's answer replayed from that mission instead of solved: the same messages with no
    planning, so its loop is what the nodes and the middleware cost by themselves.  Printed with
    them: the loop against the agents' total solve CPU (through run_fleet.py spread over the
-   cores, in-process as it is).  Last, the mission once more through run_fleet.py with its node
+   cores, in-process as it is), and the middleware alone (``fleet_launch.msg_floor``: the tick's
+   messages in lockstep with no work, in one process and across run_fleet.py's processes)
+   against what each loop target leaves per tick besides the solves.  Last, the mission once
+   more through run_fleet.py with its node
    processes traced (``fleet_launch.tick_trace``): a tick's wall time link by link, from the
    simulator sending it through the agents' solves to the simulator stepping the world.
 2. **micro**: ``uav_agent.core.AgentCore`` planning alone on one core (the process pinned to one
@@ -88,7 +91,7 @@ from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice  # no
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 
-from . import tick_trace  # noqa: E402
+from . import msg_floor, tick_trace  # noqa: E402
 from .calibrate import calibration, calibration_line, python_loop_ms_per_cpu  # noqa: E402
 from .procfs import run_fleet_measured  # noqa: E402
 
@@ -545,8 +548,55 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"    in-process:   loop / solve CPU {_f(q['inprocess_loop_over_solve_cpu'])}; the same mission with "
           f"every answer replayed (no planning) loops in {_f(floor['loop_s'])} s, "
           f"{_f(q['inprocess_replayed_loop_over_solve_cpu'])} x the solve CPU by itself")
+    bench_floor(p, domain, report, cores, {"run_fleet": (loop, total_s(cpu)),
+                                           "inprocess": (inproc["loop_s"], inproc_cpu_s, floor["loop_s"])})
     bench_tick_trace(p, tmp, domain, report)
     return fleet_dir
+
+
+# the issue-14 targets: loop / solve CPU in-process, loop / (solve CPU / cores) through run_fleet.py
+INPROCESS_TARGET, RUN_FLEET_TARGET = 1.2, 1.5
+FLOOR_TICKS = 1000
+
+
+def bench_floor(p, domain: int, report: dict, cores: int, loops: dict) -> None:
+    """The middleware floor (fleet_launch.msg_floor) in both layouts, and what each loop target
+    leaves per tick besides the solves, against it.
+
+    In-process the target allows a tick 1.2 S (S: the agents' solve CPU per tick): 0.2 S besides
+    the solves, for the middleware and all of the nodes' Python.  Through run_fleet.py it
+    allows 1.5 S / cores of wall time, in which the cores give at most 1.5 S of CPU: 0.5 S besides
+    the solves, for every process's middleware and Python, and only if no core ever waits."""
+    one = in_child(msg_floor.floor, p.n_vehicles, FLOOR_TICKS, domain, "one")
+    procs = msg_floor.floor(p.n_vehicles, FLOOR_TICKS, domain, "processes")
+    print("  the middleware alone: the tick's messages in lockstep with no work (fleet_launch.msg_floor)")
+    print(msg_floor.floor_line(one).replace("  ", "    ", 1))
+    print(msg_floor.floor_line(procs).replace("  ", "    ", 1))
+    ticks = report["fleet"]["ticks"]
+    loop, solve_s, replayed = loops["inprocess"]
+    rf_loop, rf_solve_s = loops["run_fleet"]
+    budget = {"one": one, "processes": procs}
+    if ticks and loop and solve_s and one["ok"]:
+        s_ms, l_ms = 1000.0 * solve_s / ticks, 1000.0 * loop / ticks
+        r_ms = 1000.0 * replayed / ticks if replayed else None
+        allow = (INPROCESS_TARGET - 1.0) * s_ms
+        budget["inprocess_ms_per_tick"] = {"solve_cpu": s_ms, "loop": l_ms, "replayed_loop": r_ms,
+                                           "besides_solves_allowed": allow, "middleware": one["ms_per_tick"]}
+        print(f"  per tick, in-process: solves {s_ms:.2f} ms of CPU, loop {l_ms:.2f} ms; the {INPROCESS_TARGET:g}x target "
+              f"leaves {allow:.2f} ms besides the solves, the middleware takes {one['ms_per_tick']:.2f} of it"
+              + (f" and the nodes' Python outside AgentCore.plan takes {r_ms - one['ms_per_tick']:.2f} now "
+                 f"(the replayed loop, {r_ms:.2f} ms, less the middleware)" if r_ms else ""))
+    if ticks and rf_loop and rf_solve_s and procs["ok"]:
+        s_ms = 1000.0 * rf_solve_s / ticks
+        allow = (RUN_FLEET_TARGET - 1.0) * s_ms
+        budget["run_fleet_ms_per_tick"] = {"solve_cpu": s_ms, "loop": 1000.0 * rf_loop / ticks,
+                                           "target_loop": RUN_FLEET_TARGET * s_ms / cores,
+                                           "besides_solves_cpu_allowed": allow, "middleware_cpu": procs["cpu_ms_per_tick"]}
+        print(f"  per tick, run_fleet.py: solves {s_ms:.2f} ms of CPU, loop {1000.0 * rf_loop / ticks:.2f} ms; the "
+              f"{RUN_FLEET_TARGET:g}x target allows a {RUN_FLEET_TARGET * s_ms / cores:.2f} ms tick, in which {cores} cores "
+              f"give {RUN_FLEET_TARGET * s_ms:.2f} ms of CPU: {allow:.2f} ms besides the solves, if no core ever waits; "
+              f"the middleware alone uses {procs['cpu_ms_per_tick']:.2f} ms of CPU")
+    report["fleet"]["middleware_floor"] = budget
 
 
 def bench_tick_trace(p, tmp: Path, domain: int, report: dict) -> None:

@@ -315,3 +315,29 @@ def test_bench_perf_bad_arguments_exit_2_with_one_line(cli):
     # an --out that cannot be written is refused before the minutes of measuring, not after
     code, out, err = cli(bench.main, ["--skip-fleet", "--out", "/"])
     assert err.strip() == "bench_perf.py: error: --out /: cannot write it (it is a directory)"
+
+
+@pytest.mark.system
+def test_the_middleware_floor_keeps_lockstep_in_both_layouts(ros_domain):
+    from fleet_launch import msg_floor
+    ticks, n = msg_floor.WARM_TICKS + 70, 3
+    one = msg_floor.floor(n, ticks, ros_domain, "one")
+    # groups of two, as run_fleet.py would put 3 agents on 2 CPUs: agents 0-1 and 2
+    procs = msg_floor.floor(n, ticks, ros_domain, "processes", per_process=2)
+    assert one["ok"] and procs["ok"], (one, procs)
+    assert [r["role"] for r in one["roles"]] == ["simulator", "agents 0-2"]
+    assert sorted(r["role"] for r in procs["roles"]) == ["agents 0-1", "agents 2-2", "simulator"]
+    assert procs["agent_processes"] == 2 and one["agent_processes"] == 0
+    for f in (one, procs):
+        # every role went through every measured tick: no tick ran ahead of its messages
+        assert f["ticks"] == 70 and all(r["ticks"] == 70 for r in f["roles"])
+        assert f["ms_per_tick"] == pytest.approx(1000.0 * f["roles"][[r["role"] for r in f["roles"]].index(
+            "simulator")]["wall_s"] / 70)
+        assert 0.0 < f["ms_per_tick"] < 1000.0 and f["cpu_ms_per_tick"] > 0.0
+    # in all, the CPU of every process; in one process, counted once
+    assert procs["cpu_ms_per_tick"] == pytest.approx(1000.0 * sum(r["cpu_s"] for r in procs["roles"]) / 70)
+    assert one["cpu_ms_per_tick"] == pytest.approx(1000.0 * one["roles"][0]["cpu_s"] / 70)
+    with pytest.raises(ValueError, match="more than 50"):
+        msg_floor.floor(n, msg_floor.WARM_TICKS, ros_domain, "one")
+    with pytest.raises(ValueError, match="layout 'two'"):
+        msg_floor.floor(n, ticks, ros_domain, "two")
