@@ -59,6 +59,13 @@ def node_name(pid: int) -> str | None:
     return None
 
 
+def _comm(pid: int) -> str | None:
+    try:
+        return Path(f"/proc/{pid}/comm").read_text().strip() or None
+    except OSError:
+        return None
+
+
 def children_of(pid: int) -> list[int]:
     kids = []
     for entry in os.listdir("/proc"):
@@ -89,6 +96,7 @@ def run_fleet_measured(p, out_dir: Path, domain: int, extra: tuple[str, ...] = (
                 rec = nodes.setdefault(kid, {"name": None})
                 if rec["name"] is None:
                     rec["name"] = node_name(kid)
+                    rec["program"] = _comm(kid) or rec.get("program")
                 vm, st = _vm(kid), _stat(kid)
                 if "VmHWM" in vm:
                     rec["peak_rss_mib"] = vm["VmHWM"] / 1024.0
@@ -104,7 +112,8 @@ def run_fleet_measured(p, out_dir: Path, domain: int, extra: tuple[str, ...] = (
             proc.wait(10)
         log.close()
     total = time.monotonic() - t0
-    per_node = {r["name"] or f"pid {pid}": {k: v for k, v in r.items() if k != "name"}
-                for pid, r in sorted(nodes.items())}
+    # a child that is no node (seen: a 4 MiB one with no CPU time) is named by its program
+    per_node = {r["name"] or f"pid {pid} ({r.get('program') or '?'})":
+                {k: v for k, v in r.items() if k not in ("name", "program")} for pid, r in sorted(nodes.items())}
     return {"exit_code": proc.returncode, "subprocess_wall_s": total, "nodes": per_node,
             "orchestrator_peak_rss_mib": orchestrator.get("peak_rss_mib")}
