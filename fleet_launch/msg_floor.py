@@ -152,9 +152,12 @@ class _AgentsStandIn:
 
 
 def _fly(roles: list[tuple[str, list[int]]], n: int, ticks: int, domain: int, groups: int,
-         ready=None, start=None) -> list[RoleResult]:
+         ready=None, start=None, finish=None, out=None) -> list[RoleResult]:
     """Build ``roles`` (("sim", []) or ("agents", ids)) in one context and spin them until each
-    is done; ``ready``/``start`` (multiprocessing events) line up separate processes."""
+    is done; ``ready``/``start``/``finish`` (multiprocessing events) line up separate processes,
+    which put their results on ``out`` and go on spinning until ``finish``: an agent process
+    that left at once could take its last commands' repairs with it, and the simulator would
+    wait for them in vain."""
     import rclpy
     from rclpy.context import Context
 
@@ -189,8 +192,13 @@ def _fly(roles: list[tuple[str, list[int]]], n: int, ticks: int, domain: int, gr
                 x.send()
         while any(x.result is None for x in parts) and time.monotonic() < t_end:
             executor.spin_once(timeout_sec=0.1)
-        return [x.result or RoleResult("simulator" if isinstance(x, _SimStandIn) else f"agents {x.ids[0]}",
-                                       x.tick, 0.0, 0.0, False) for x in parts]
+        results = [x.result or RoleResult("simulator" if isinstance(x, _SimStandIn) else
+                                          f"agents {x.ids[0]}-{x.ids[-1]}", x.tick, 0.0, 0.0, False) for x in parts]
+        if out is not None:
+            out.put([r.__dict__ for r in results])
+            while not finish.is_set() and time.monotonic() < t_end:
+                executor.spin_once(timeout_sec=0.05)
+        return results
     finally:
         executor.shutdown(timeout_sec=1.0)
         for node in nodes:
@@ -198,8 +206,8 @@ def _fly(roles: list[tuple[str, list[int]]], n: int, ticks: int, domain: int, gr
         rclpy.try_shutdown(context=ctx)
 
 
-def _child(roles, n, ticks, domain, groups, ready, start, out) -> None:
-    out.put([r.__dict__ for r in _fly(roles, n, ticks, domain, groups, ready, start)])
+def _child(roles, n, ticks, domain, groups, ready, start, finish, out) -> None:
+    _fly(roles, n, ticks, domain, groups, ready, start, finish, out)
 
 
 def floor(n: int, ticks: int, domain: int, layout: str, per_process: int | None = None) -> dict:
@@ -223,10 +231,10 @@ def floor(n: int, ticks: int, domain: int, layout: str, per_process: int | None 
         ctx = mp.get_context("spawn")          # rclpy and fork do not mix
         groups = agent_groups(list(range(n)), per_process or agents_per_process("auto", n))
         roles = [[("sim", [])]] + [[("agents", g)] for g in groups]
-        start, out = ctx.Event(), ctx.Queue()
+        start, finish, out = ctx.Event(), ctx.Event(), ctx.Queue()
         readies = [ctx.Event() for _ in roles]
-        procs = [ctx.Process(target=_child, args=(r, n, ticks, domain, len(groups), e, start, out), daemon=True)
-                 for r, e in zip(roles, readies)]
+        procs = [ctx.Process(target=_child, args=(r, n, ticks, domain, len(groups), e, start, finish, out),
+                             daemon=True) for r, e in zip(roles, readies)]
         for pr in procs:
             pr.start()
         t_end = time.monotonic() + LIMIT_S
@@ -240,6 +248,7 @@ def floor(n: int, ticks: int, domain: int, layout: str, per_process: int | None 
                 results += out.get(timeout=max(1.0, t_end - time.monotonic()))
             except Exception:                # noqa: BLE001 - queue.Empty: a process stuck or gone
                 break
+        finish.set()
         for pr in procs:
             pr.join(timeout=5.0)
             if pr.is_alive():
@@ -260,7 +269,8 @@ def floor(n: int, ticks: int, domain: int, layout: str, per_process: int | None 
 def floor_line(f: dict) -> str:
     where = "one process" if f["layout"] == "one" else f"1 + {f['agent_processes']} processes"
     if not f["ok"]:
-        return f"  middleware floor, {where}: did not complete ({f['roles']})"
+        done = ", ".join(f"{r['role']} {'done' if r['ok'] else 'stopped at tick %d' % r['ticks']}" for r in f["roles"])
+        return f"  middleware floor, {where}: did not complete ({done or 'no process reported'})"
     return (f"  middleware floor, {where} ({f['n_vehicles']} vehicles, {f['ticks']} ticks): "
             f"{f['ms_per_tick']:.3f} ms a tick, CPU {f['cpu_ms_per_tick']:.3f} ms a tick in all")
 

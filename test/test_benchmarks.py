@@ -324,7 +324,7 @@ def test_the_middleware_floor_keeps_lockstep_in_both_layouts(ros_domain):
     one = msg_floor.floor(n, ticks, ros_domain, "one")
     # groups of two, as run_fleet.py would put 3 agents on 2 CPUs: agents 0-1 and 2
     procs = msg_floor.floor(n, ticks, ros_domain, "processes", per_process=2)
-    assert one["ok"] and procs["ok"], (one, procs)
+    assert one["ok"] and procs["ok"], (msg_floor.floor_line(one), msg_floor.floor_line(procs))
     assert [r["role"] for r in one["roles"]] == ["simulator", "agents 0-2"]
     assert sorted(r["role"] for r in procs["roles"]) == ["agents 0-1", "agents 2-2", "simulator"]
     assert procs["agent_processes"] == 2 and one["agent_processes"] == 0

@@ -463,8 +463,8 @@ def _alive(pids: list[int]) -> list[int]:
     return out
 
 
-def _start(args, tmp_path, domain):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+def _start(args, tmp_path, domain, **env_extra):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), **env_extra)
     return subprocess.Popen([sys.executable, str(SCRIPT), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env, cwd=str(tmp_path))
 
@@ -713,35 +713,87 @@ def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
     raise AssertionError(f"uav_agent_{i} never started; run_fleet.py's children: {started}")
 
 
+# one process per vehicle: a pause stops one vehicle's computer, not a group of them;
+# 120 ticks (about a second of loop): a stop lands mid-mission, not in the teardown
+PAUSED_MISSION = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
+
+
+@pytest.fixture(scope="module")
+def paused_reference(tmp_path_factory):
+    """PAUSED_MISSION flown undisturbed, once for the tests that pause one of its agents:
+    (its directory, how long it took)."""
+    tmp = tmp_path_factory.mktemp("paused_reference")
+    t0 = time.monotonic()
+    ref = _start([*PAUSED_MISSION, "--out", str(tmp / "ref")], tmp, 1 + (os.getpid() * 17) % 200)
+    _, err = ref.communicate(timeout=120)
+    assert ref.returncode == 0, f"reference: {err}{_node_logs(tmp)}"
+    return tmp / "ref", time.monotonic() - t0
+
+
+def _stopped(pid: int) -> bool:
+    """Whether process ``pid`` is stopped (state T in /proc/<pid>/stat)."""
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "T"
+
+
+def _paused_outcome(out: Path, ref: Path, took: str, tmp_path: Path, proc) -> None:
+    """The checks of a mission one of whose agents was paused: it ends well, nobody lost, the
+    reference's trajectories."""
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, f"{took}: {err}{_node_logs(tmp_path)}"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (took, s["lost_vehicles"], s["ticks"], _node_logs(tmp_path))
+    diff = _csv_difference(out, ref)
+    assert diff is None, f"{took}: {diff}{_node_logs(tmp_path)}"
+
+
 @pytest.mark.system
-def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain):
+def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain, paused_reference):
     """An agent process stopped for 4 s (SIGSTOP) and continued: the virtual time waits, nobody
     is declared lost, the trajectories are those of the undisturbed run."""
-    # one process per vehicle: the pause stops one vehicle's computer, not a group of them
-    # 120 ticks (about a second of loop): the stop lands mid-mission, not in the teardown
-    mission = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
-    t0 = time.monotonic()
-    ref = _start([*mission, "--out", str(tmp_path / "ref")], tmp_path, ros_domain)
-    _, err = ref.communicate(timeout=120)
-    # it fails about once in 5-8 full suites, never alone yet: every assert says what it can
-    assert ref.returncode == 0, f"reference: {err}{_node_logs(tmp_path)}"
+    ref, ref_s = paused_reference
     out = tmp_path / "m"
     t1 = time.monotonic()
-    proc = _start([*mission, "--out", str(out)], tmp_path, ros_domain)
+    proc = _start([*PAUSED_MISSION, "--out", str(out)], tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 1)
     _wait_for_ticks(out, 3 * 10)
     os.kill(pid, signal.SIGSTOP)
     rows = _rows_recorded(out)
     time.sleep(4.0)
     os.kill(pid, signal.SIGCONT)
-    _, err = proc.communicate(timeout=120)
-    took = f"reference {t1 - t0:.1f} s, paused mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
-    assert proc.returncode == 0, f"{took}: {err}{_node_logs(tmp_path)}"
+    # it fails about once in 5-8 full suites, never alone yet: every assert says what it can
+    took = f"reference {ref_s:.1f} s, paused mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
     assert rows < 3 * 120, took                          # it was stopped before the end
-    s = json.loads((out / "summary.json").read_text())
-    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (took, s["lost_vehicles"], s["ticks"], _node_logs(tmp_path))
-    diff = _csv_difference(out, tmp_path / "ref")
-    assert diff is None, f"{took}: {diff}{_node_logs(tmp_path)}"
+    _paused_outcome(out, ref, took, tmp_path, proc)
+
+
+@pytest.mark.system
+def test_an_agent_stopped_between_its_command_and_its_update_holds_the_fleet(tmp_path, ros_domain,
+                                                                            paused_reference):
+    """The narrowest pause: uav_1's process stops itself right after the first of its two
+    publications of tick 30 (its command; test/stop_site) for 4 s.  The simulator may take tick
+    30's command and send tick 31, but the peers wait for uav_1's update of tick 30 rather than
+    plan without it (peer data is waited for up to partition_timeout_s, not peer_timeout_s): the
+    reference's trajectories, nobody lost."""
+    ref, ref_s = paused_reference
+    out = tmp_path / "m"
+    site = Path(__file__).resolve().parent / "stop_site"
+    path = os.pathsep.join([str(site)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
+    t1 = time.monotonic()
+    proc = _start([*PAUSED_MISSION, "--out", str(out)], tmp_path, ros_domain, FLEET_TEST_STOP_AT="1:30", PYTHONPATH=path)
+    pid = _agent_pid(proc.pid, 1)
+    deadline = time.monotonic() + 60.0
+    while not _stopped(pid):
+        assert time.monotonic() < deadline and proc.poll() is None, f"uav_1 never stopped{_node_logs(tmp_path)}"
+        time.sleep(0.01)
+    rows = _rows_recorded(out)
+    time.sleep(4.0)
+    os.kill(pid, signal.SIGCONT)
+    took = f"reference {ref_s:.1f} s, stopped mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
+    # stopped at tick 30 with the command out: the simulator may have recorded tick 30 (3 rows a tick)
+    assert rows in (3 * 30, 3 * 31), took
+    _paused_outcome(out, ref, took, tmp_path, proc)
+    sim_log = (out / "logs" / "fleet_sim.log").read_text()
+    assert "tick 31: no command from uav_0, uav_1, uav_2" in sim_log, sim_log    # tick 31 waited for all
 
 
 @pytest.mark.system
