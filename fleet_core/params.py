@@ -199,8 +199,8 @@ class MissionParams:
     mpc_levels_omega: int = _p(5, "", "candidate levels per step for u_omega in the coarse search", 1, 15)
     # --- lockstep / infrastructure ---------------------------------------------------------
     partition_timeout_s: float = _p(30.0, "s", "wall time a silent node is waited for when no exit of "
-                                    "its process was reported: past it a vehicle is declared lost, a "
-                                    "peer's update or a round's assignment no longer waited for", 0.05, 3600.0)
+                                    "its process was reported: past it a vehicle is declared lost; a "
+                                    "peer's update or a round's assignment is waited for half of it", 0.05, 3600.0)
     startup_timeout_s: float = _p(60.0, "s", "wall time the simulator waits for every node "
                                   "before tick 0", 1.0, 3600.0)
     peer_timeout_s: float = _p(2.0, "s", "wall time an agent waits at tick 0 for the simulator and its "
@@ -238,6 +238,21 @@ class MissionParams:
             problems.append(f"realloc_period_s={self.realloc_period_s} must be at least dt_s={self.dt_s}")
         if problems:
             raise ValueError("; ".join(problems))
+
+    @property
+    def agent_wait_s(self) -> float:
+        """How long an agent waits for a live peer's cooperation update of the tick before, or for
+        a round's assignment, before it plans without (the peer's last prediction, the last
+        assignment): half of ``partition_timeout_s`` (wall s).
+
+        Why not all of it: the simulator declares lost every vehicle whose command has not come
+        within partition_timeout_s of the tick going out.  A vehicle waiting for a peer whose
+        command got through but whose update did not, or for an allocator that fell silent at a
+        round, sends no command either; with both waits equal, those agents were declared lost
+        together with the one really silent, or every one of them with the allocator (measured:
+        the allocator stopped 5 s at a round with partition_timeout_s = 3 ended the mission,
+        "no live vehicle left").  With half, they have answered by then."""
+        return 0.5 * self.partition_timeout_s
 
     @property
     def exits_count(self) -> int:

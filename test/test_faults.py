@@ -2,6 +2,7 @@
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -701,16 +702,20 @@ def test_a_stranger_cannot_kill_or_change_the_node_processes(tmp_path, ros_domai
         (tmp_path / "clean" / "trajectories.csv").read_text()
 
 
-def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
-    from fleet_launch.link_bench import agent_pid
+def _child_pid(orchestrator: int, name: str, timeout: float = 30.0) -> int:
+    """The pid of the orchestrator's child that runs node ``name``, once it has started."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
-        pid = agent_pid(orchestrator, i)
+        pid = next((kid for kid in children_of(orchestrator) if node_name(kid) == name), None)
         if pid is not None:
             return pid
         time.sleep(0.02)
     started = [node_name(kid) for kid in children_of(orchestrator)]
-    raise AssertionError(f"uav_agent_{i} never started; run_fleet.py's children: {started}")
+    raise AssertionError(f"{name} never started; run_fleet.py's children: {started}")
+
+
+def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
+    return _child_pid(orchestrator, f"uav_agent_{i}", timeout)
 
 
 # one process per vehicle: a pause stops one vehicle's computer, not a group of them;
@@ -772,19 +777,14 @@ def test_an_agent_stopped_between_its_command_and_its_update_holds_the_fleet(tmp
     """The narrowest pause: uav_1's process stops itself right after the first of its two
     publications of tick 30 (its command; test/stop_site) for 4 s.  The simulator may take tick
     30's command and send tick 31, but the peers wait for uav_1's update of tick 30 rather than
-    plan without it (peer data is waited for up to partition_timeout_s, not peer_timeout_s): the
-    reference's trajectories, nobody lost."""
+    plan without it (for up to MissionParams.agent_wait_s, 15 s): the reference's trajectories,
+    nobody lost."""
     ref, ref_s = paused_reference
     out = tmp_path / "m"
-    site = Path(__file__).resolve().parent / "stop_site"
-    path = os.pathsep.join([str(site)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
     t1 = time.monotonic()
-    proc = _start([*PAUSED_MISSION, "--out", str(out)], tmp_path, ros_domain, FLEET_TEST_STOP_AT="1:30", PYTHONPATH=path)
+    proc = _start([*PAUSED_MISSION, "--out", str(out)], tmp_path, ros_domain, **_stop_site_env())
     pid = _agent_pid(proc.pid, 1)
-    deadline = time.monotonic() + 60.0
-    while not _stopped(pid):
-        assert time.monotonic() < deadline and proc.poll() is None, f"uav_1 never stopped{_node_logs(tmp_path)}"
-        time.sleep(0.01)
+    _wait_stopped(pid, proc, tmp_path)
     rows = _rows_recorded(out)
     time.sleep(4.0)
     os.kill(pid, signal.SIGCONT)
@@ -794,6 +794,71 @@ def test_an_agent_stopped_between_its_command_and_its_update_holds_the_fleet(tmp
     _paused_outcome(out, ref, took, tmp_path, proc)
     sim_log = (out / "logs" / "fleet_sim.log").read_text()
     assert "tick 31: no command from uav_0, uav_1, uav_2" in sim_log, sim_log    # tick 31 waited for all
+
+
+def _stop_site_env() -> dict:
+    """What makes uav_1 stop itself between its two publications of tick 30 (test/stop_site)."""
+    site = Path(__file__).resolve().parent / "stop_site"
+    path = os.pathsep.join([str(site)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
+    return {"FLEET_TEST_STOP_AT": "1:30", "PYTHONPATH": path}
+
+
+def _wait_stopped(pid: int, proc, tmp_path: Path, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not _stopped(pid):
+        assert time.monotonic() < deadline and proc.poll() is None, f"never stopped{_node_logs(tmp_path)}"
+        time.sleep(0.01)
+
+
+@pytest.mark.system
+def test_a_peer_cut_off_after_its_command_is_lost_alone(tmp_path, ros_domain):
+    """uav_1 stops between its command and its update of tick 30 for longer than
+    partition_timeout_s (2.5 s here): its peers plan tick 31 without its update after
+    agent_wait_s (half of it) and answer, so that the simulator declares uav_1 lost, and only
+    it; resumed, uav_1 reads that it is out and leaves.  (When the peers waited all of
+    partition_timeout_s, the three were declared lost together: "no live vehicle left".)"""
+    out = tmp_path / "m"
+    proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=2.5", "--out", str(out)], tmp_path, ros_domain,
+                  **_stop_site_env())
+    pid = _agent_pid(proc.pid, 1)
+    _wait_stopped(pid, proc, tmp_path)
+    time.sleep(4.0)
+    os.kill(pid, signal.SIGCONT)
+    _, err = proc.communicate(timeout=120)
+    logs = _node_logs(tmp_path)
+    assert proc.returncode == 0, f"{err}{logs}"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["lost_vehicles"] == [{"vehicle": 1, "tick": 31}] and s["ticks"] == 120 and not s["interrupted"], logs
+    assert s["d_exit_m"][1] is None and max(s["d_exit_m"][i] for i in (0, 2)) < 1.5, s["d_exit_m"]
+    for i in (0, 2):
+        agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
+        assert "tick 31: planning without fresh data from ['uav_1']" in agent_log, agent_log
+    assert "the simulator no longer counts uav_1 (declared lost): leaving" in (out / "logs" / "uav_agent_1.log").read_text()
+
+
+@pytest.mark.system
+def test_an_allocator_stopped_at_a_round_loses_nobody(tmp_path, ros_domain):
+    """The allocator's process stopped for 5 s, over a round, with partition_timeout_s 3 s: the
+    agents keep their last assignment after agent_wait_s (1.5 s) and the mission flies on with
+    every vehicle.  (When they waited all of partition_timeout_s, the simulator declared the
+    whole fleet lost at that round and the mission ended.)"""
+    out = tmp_path / "m"
+    proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=3.0", "--out", str(out)], tmp_path, ros_domain)
+    pid = _child_pid(proc.pid, "exit_allocator")
+    # rounds every 10 ticks: stopped at tick 21 or later, it misses the round of tick 30 (or the next)
+    _wait_for_ticks(out, 3 * 21)
+    os.kill(pid, signal.SIGSTOP)
+    rows = _rows_recorded(out)
+    time.sleep(5.0)
+    os.kill(pid, signal.SIGCONT)
+    _, err = proc.communicate(timeout=120)
+    logs = _node_logs(tmp_path)
+    assert proc.returncode == 0, f"stopped after {rows} rows: {err}{logs}"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["lost_vehicles"] == [] and s["ticks"] == 120 and not s["interrupted"], (rows, logs)
+    for i in range(3):
+        agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
+        assert re.search(r"no assignment for round \d+; keeping the last one", agent_log), (rows, agent_log)
 
 
 @pytest.mark.system

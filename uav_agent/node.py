@@ -7,7 +7,8 @@ initial state, latched on ``/fleet/initial_states``, and the first assignment). 
 belongs to the tick being solved is used, so the outcome does not depend on message
 arrival order, nor on how long the link takes to deliver it: a peer's late update is waited
 for (it exists: the simulator only lists a peer whose previous command it has), for up to
-``partition_timeout_s``, and a peer reported gone on ``/fleet/departures`` is not waited for;
+``MissionParams.agent_wait_s`` (half of ``partition_timeout_s``, after which the simulator
+declares the silent ones lost), and a peer reported gone on ``/fleet/departures`` is not waited for;
 either way it is then planned around with its last known prediction.  The same holds for the
 allocator at an allocation round.  The simulator's departure ends the agent at once.  After solving, the agent publishes its cooperation update (its predicted
 positions and its own map update of tick k), its command, and its predicted path as a
@@ -141,6 +142,10 @@ class UavAgent(FleetNode):
             self.heard_tick(tick)
             self._send_again(tick)
             return
+        if phase == codec.RUNNING and tick > self.next_tick and self.i not in live:
+            # declared lost while this agent was stopped or cut off: the fleet flew on without it
+            self._leave_lost(tick)
+            return
         if tick != self.next_tick:
             if tick > self.next_tick:
                 self.warn("statusfuture", f"dropped status for tick {tick}: expected {self.next_tick}")
@@ -151,10 +156,7 @@ class UavAgent(FleetNode):
             self.done = True
             return
         if self.i not in live:
-            # declared lost while unreachable (partition_timeout_s): out of the mission for good
-            self.get_logger().error(f"tick {tick}: the simulator no longer counts uav_{self.i} (declared lost): "
-                                    f"leaving")
-            self.exit_code, self.done = 4, True
+            self._leave_lost(tick)
             return
         if tick in self.status:
             # asked again for a tick this agent still waits for: a peer may be waiting for the same
@@ -162,6 +164,11 @@ class UavAgent(FleetNode):
             self._send_again(tick)
         self.status[tick] = live
         self._try_solve()
+
+    def _leave_lost(self, tick: int) -> None:
+        """Declared lost while unreachable (partition_timeout_s): out of the mission for good."""
+        self.get_logger().error(f"tick {tick}: the simulator no longer counts uav_{self.i} (declared lost): leaving")
+        self.exit_code, self.done = 4, True
 
     def _send_again(self, tick: int) -> None:
         """For the simulator asking for ``tick`` again: this agent's update of the tick before
@@ -271,8 +278,8 @@ class UavAgent(FleetNode):
 
         Before its first publication the agent also waits (up to ``peer_timeout_s``) until the
         simulator and its live peers are matched, so that none of tick 0's messages is lost.
-        After tick 0, an allocator reported gone, or silent for ``partition_timeout_s``, is not
-        waited for: the agent keeps the assignment it has.
+        After tick 0, an allocator reported gone, or silent for ``MissionParams.agent_wait_s``, is
+        not waited for: the agent keeps the assignment it has.
         """
         if k == 0 and not self._linked:
             # checked until it holds, then never again: each check reads the ROS graph, and a
@@ -298,7 +305,7 @@ class UavAgent(FleetNode):
         if rnd in self.assignments:
             self.exit_of = self.assignments[rnd]
         elif k > 0 and self.exit_of is not None and (
-                self.gone(codec.ALLOCATOR) or time.monotonic() - self._round_since > self.p.partition_timeout_s):
+                self.gone(codec.ALLOCATOR) or time.monotonic() - self._round_since > self.p.agent_wait_s):
             self.warn("noassign", f"tick {k}: no assignment for round {rnd}; keeping the last one")
         else:
             return False
@@ -405,7 +412,7 @@ class UavAgent(FleetNode):
         # waits that only time can end: links at tick 0, a silent allocator at a round
         if (self.next_tick == 0 and self._links_since is not None) or self.next_tick in self.row_sent:
             self._try_solve()
-        if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.partition_timeout_s:
+        if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.agent_wait_s:
             self._try_solve(force=True)
 
     def on_departure(self, role: int, index: int, status: int) -> None:
