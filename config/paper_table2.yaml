@@ -66,7 +66,7 @@
     mpc_refine: true    # refine the best candidate with a CasADi local solve
     mpc_levels_v: 3    # candidate levels per step for u_v in the coarse search
     mpc_levels_omega: 5    # candidate levels per step for u_omega in the coarse search
-    partition_timeout_s: 30.0    # wall time a silent node is waited for when no exit of its process was reported: past it a vehicle is declared lost, a peer's update or a round's assignment no longer waited for [s]
+    partition_timeout_s: 30.0    # wall time a silent node is waited for when no exit of its process was reported: past it a vehicle is declared lost; a peer's update or a round's assignment is waited for half of it [s]
     startup_timeout_s: 60.0    # wall time the simulator waits for every node before tick 0 [s]
     peer_timeout_s: 2.0    # wall time an agent waits at tick 0 for the simulator and its peers to be matched before it publishes anyway [s]
     sim_timeout_s: 45.0    # wall time without a tick after which agents and allocator take the simulator for gone and leave (an exit of its process, when reported, is acted on at once) [s]
