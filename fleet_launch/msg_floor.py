@@ -269,7 +269,8 @@ def floor(n: int, ticks: int, domain: int, layout: str, per_process: int | None 
 def floor_line(f: dict) -> str:
     where = "one process" if f["layout"] == "one" else f"1 + {f['agent_processes']} processes"
     if not f["ok"]:
-        done = ", ".join(f"{r['role']} {'done' if r['ok'] else 'stopped at tick %d' % r['ticks']}" for r in f["roles"])
+        done = ", ".join(f"{r['role']} done" if r["ok"] else f"{r['role']} stopped at tick {r['ticks']}"
+                         for r in f["roles"])
         return f"  middleware floor, {where}: did not complete ({done or 'no process reported'})"
     return (f"  middleware floor, {where} ({f['n_vehicles']} vehicles, {f['ticks']} ticks): "
             f"{f['ms_per_tick']:.3f} ms a tick, CPU {f['cpu_ms_per_tick']:.3f} ms a tick in all")

@@ -6,7 +6,8 @@ import os
 import signal
 
 _AT = os.environ.get("FLEET_TEST_STOP_AT", "")
-_CMDLINE = open("/proc/self/cmdline", "rb").read().split(b"\0")
+with open("/proc/self/cmdline", "rb") as _f:
+    _CMDLINE = _f.read().split(b"\0")
 if _AT and f"__node:=uav_agent_{_AT.split(':')[0]}".encode() in _CMDLINE:
     import rclpy.publisher
 
