@@ -740,13 +740,19 @@ def _stopped(pid: int) -> bool:
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "T"
 
 
+def _ended_well(proc, out: Path, tmp_path: Path, took: str = "") -> tuple[dict, str]:
+    """Waits for run_fleet.py and checks that it exited 0; its summary and the nodes' log tails."""
+    _, err = proc.communicate(timeout=120)
+    logs = _node_logs(tmp_path)
+    assert proc.returncode == 0, f"{took}: {err}{logs}"
+    return json.loads((out / "summary.json").read_text()), logs
+
+
 def _paused_outcome(out: Path, ref: Path, took: str, tmp_path: Path, proc) -> None:
     """The checks of a mission one of whose agents was paused: it ends well, nobody lost, the
     reference's trajectories."""
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, f"{took}: {err}{_node_logs(tmp_path)}"
-    s = json.loads((out / "summary.json").read_text())
-    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (took, s["lost_vehicles"], s["ticks"], _node_logs(tmp_path))
+    s, logs = _ended_well(proc, out, tmp_path, took)
+    assert s["lost_vehicles"] == [] and s["ticks"] == 120, (took, s["lost_vehicles"], s["ticks"], logs)
     diff = _csv_difference(out, ref)
     assert diff is None, f"{took}: {diff}{_node_logs(tmp_path)}"
 
@@ -824,10 +830,7 @@ def test_a_peer_cut_off_after_its_command_is_lost_alone(tmp_path, ros_domain):
     _wait_stopped(pid, proc, tmp_path)
     time.sleep(4.0)
     os.kill(pid, signal.SIGCONT)
-    _, err = proc.communicate(timeout=120)
-    logs = _node_logs(tmp_path)
-    assert proc.returncode == 0, f"{err}{logs}"
-    s = json.loads((out / "summary.json").read_text())
+    s, logs = _ended_well(proc, out, tmp_path)
     assert s["lost_vehicles"] == [{"vehicle": 1, "tick": 31}] and s["ticks"] == 120 and not s["interrupted"], logs
     assert s["d_exit_m"][1] is None and max(s["d_exit_m"][i] for i in (0, 2)) < 1.5, s["d_exit_m"]
     for i in (0, 2):
@@ -851,10 +854,7 @@ def test_an_allocator_stopped_at_a_round_loses_nobody(tmp_path, ros_domain):
     rows = _rows_recorded(out)
     time.sleep(5.0)
     os.kill(pid, signal.SIGCONT)
-    _, err = proc.communicate(timeout=120)
-    logs = _node_logs(tmp_path)
-    assert proc.returncode == 0, f"stopped after {rows} rows: {err}{logs}"
-    s = json.loads((out / "summary.json").read_text())
+    s, logs = _ended_well(proc, out, tmp_path, f"stopped after {rows} rows")
     assert s["lost_vehicles"] == [] and s["ticks"] == 120 and not s["interrupted"], (rows, logs)
     for i in range(3):
         agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
