@@ -822,16 +822,21 @@ def test_a_peer_cut_off_after_its_command_is_lost_alone(tmp_path, ros_domain):
     partition_timeout_s (2.5 s here): its peers plan tick 31 without its update after
     agent_wait_s (half of it) and answer, so that the simulator declares uav_1 lost, and only
     it; resumed, uav_1 reads that it is out and leaves.  (When the peers waited all of
-    partition_timeout_s, the three were declared lost together: "no live vehicle left".)"""
+    partition_timeout_s, the three were declared lost together: "no live vehicle left".)
+    300 ticks, and uav_1 continued as soon as it is declared lost: the mission is still flying
+    when it reads its next status (with 120 ticks, once, the mission was over by then)."""
     out = tmp_path / "m"
-    proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=2.5", "--out", str(out)], tmp_path, ros_domain,
-                  **_stop_site_env())
+    proc = _start([*PAUSED_MISSION, "--duration", "300", "--set", "partition_timeout_s=2.5", "--out", str(out)],
+                  tmp_path, ros_domain, **_stop_site_env())
     pid = _agent_pid(proc.pid, 1)
     _wait_stopped(pid, proc, tmp_path)
-    time.sleep(4.0)
+    sim_log = out / "logs" / "fleet_sim.log"
+    deadline = time.monotonic() + 30.0
+    while "uav_1 silent for 2.5 s" not in sim_log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.01)
     os.kill(pid, signal.SIGCONT)
     s, logs = _ended_well(proc, out, tmp_path)
-    assert s["lost_vehicles"] == [{"vehicle": 1, "tick": 31}] and s["ticks"] == 120 and not s["interrupted"], logs
+    assert s["lost_vehicles"] == [{"vehicle": 1, "tick": 31}] and s["ticks"] == 300 and not s["interrupted"], logs
     assert s["d_exit_m"][1] is None and max(s["d_exit_m"][i] for i in (0, 2)) < 1.5, s["d_exit_m"]
     for i in (0, 2):
         agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
