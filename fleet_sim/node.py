@@ -86,10 +86,13 @@ class FleetSim(FleetNode):
         self._ready_since = None
         self._t_start = time.monotonic()
         self._tick_wall = None
-        self._sent_at = None               # when the current tick's messages last went out
+        self._sent_at = None               # when the current tick's messages last went out (awake_time)
+        self._tick_awake = None            # when the current tick went out (awake_time)
         self._tick_s: collections.deque = collections.deque(maxlen=9)   # wall s of the last ticks, all in
         self._cmds: dict[int, np.ndarray] = {}
         self.assignments: dict[int, np.ndarray] = {}      # allocation round -> exit of every vehicle
+        # rounds whose first tick was recorded without their assignment: not waited for again
+        self._late_rounds: set[int] = set()
         self._ready_at = None                              # when tick k's commands were all in
         self._pending_publish = False
 
@@ -182,7 +185,8 @@ class FleetSim(FleetNode):
         now = time.monotonic()
         if self._tick_wall is not None:
             self._tick_s.append(now - self._tick_wall)
-        self._tick_wall = self._sent_at = now
+        self._tick_wall = now
+        self._tick_awake = self._sent_at = self.awake_time()
         self.heard_tick(self.world.tick)   # its own tick: the diagnostics' longest wait between ticks
         self._cmds = {}
 
@@ -207,7 +211,7 @@ class FleetSim(FleetNode):
         self.warn("resend", f"tick {self.world.tick}: no command from {', '.join(f'uav_{i}' for i in silent)} "
                   f"after {RESEND_S:.0f} s; sending the tick again")
         self._send_state()
-        self._sent_at = time.monotonic()
+        self._sent_at = self.awake_time()
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_assignment(self, msg: Int32MultiArray) -> None:
@@ -261,22 +265,27 @@ class FleetSim(FleetNode):
 
         The agents solve a round tick only with that round's assignment, so the simulator
         waits for it too before recording the tick; if the allocator is silent it records
-        the latest it has (``late_ok``, from the timer).
+        the latest it has (``late_ok``, from the timer), and does not wait again at the round's
+        later ticks, which the agents, past ``MissionParams.agent_wait_s``, solve with the last
+        assignment they have (each tick of a silent allocator's round cost partition_timeout_s).
         """
         if self.phase != "running" or self.assignment is None:
             return
         if not all(i in self._cmds for i in self.world.live if i not in self.world.lost):
             return
-        if self.p.round_of(self.world.tick) not in self.assignments and not late_ok \
+        rnd = self.p.round_of(self.world.tick)
+        if rnd not in self.assignments and rnd not in self._late_rounds and not late_ok \
                 and not self.gone(codec.ALLOCATOR):
             if self._ready_at is None:
-                self._ready_at = time.monotonic()
+                self._ready_at = self.awake_time()
             return
         self._advance()
 
     def _advance(self) -> None:
         w = self.world
         rnd = self.p.round_of(w.tick)
+        if rnd not in self.assignments:
+            self._late_rounds.add(rnd)
         exit_of = self.assignments.get(rnd, self.assignment)
         w.exit_of = np.where(exit_of >= 0, exit_of, -1)
         self._ready_at = None
@@ -300,6 +309,8 @@ class FleetSim(FleetNode):
 
     def _on_timer(self) -> None:
         now = time.monotonic()
+        # the silences are judged on the clock that leaves out this process's own stalls
+        awake = self.awake_time()
         if self.phase == "startup":
             missing = self._fleet_ready()
             if missing:
@@ -324,20 +335,20 @@ class FleetSim(FleetNode):
                 self._pending_publish = False
                 self._publish_tick()
             return
-        waited = now - self._sent_at if self._sent_at is not None else 0.0
+        waited = awake - self._sent_at if self._sent_at is not None else 0.0
         silent = [i for i in self.world.live_ids() if i not in self._cmds] if waited > RESEND_S else []
         # a fleet whose ticks take long anyway (hundreds of vehicles on a few cores) is not asked
         # again while it is still working on the tick; the median, so that one stalled tick does
         # not put the next resend off
         if silent and waited > 4.0 * statistics.median(self._tick_s or [0.0]):
             self._resend_tick(silent)
-        if self._ready_at is not None and now - self._ready_at > self.p.partition_timeout_s:
+        if self._ready_at is not None and awake - self._ready_at > self.p.partition_timeout_s:
             self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
                        f"{self.p.round_of(self.world.tick)} within {self.p.partition_timeout_s} s; "
                        f"recording the latest one")
             self._try_advance(late_ok=True)
             return
-        if self._tick_wall is not None and now - self._tick_wall > self.p.partition_timeout_s:
+        if self._tick_awake is not None and awake - self._tick_awake > self.p.partition_timeout_s:
             silent = [i for i in self.world.live_ids() if i not in self._cmds]
             if self.assignment is None:
                 if now - self._t_run > self.p.startup_timeout_s:

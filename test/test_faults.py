@@ -845,25 +845,58 @@ def test_a_peer_cut_off_after_its_command_is_lost_alone(tmp_path, ros_domain):
 
 
 @pytest.mark.system
-def test_an_allocator_stopped_at_a_round_loses_nobody(tmp_path, ros_domain):
-    """The allocator's process stopped for 5 s, over a round, with partition_timeout_s 3 s: the
-    agents keep their last assignment after agent_wait_s (1.5 s) and the mission flies on with
-    every vehicle.  (When they waited all of partition_timeout_s, the simulator declared the
-    whole fleet lost at that round and the mission ended.)"""
+def test_an_allocator_stopped_over_rounds_loses_nobody(tmp_path, ros_domain):
+    """The allocator's process stopped for 10 s from tick 21 on, with partition_timeout_s 3 s and
+    sim_timeout_s 4 s:
+    * at each round the agents keep their last assignment after agent_wait_s (1.5 s), so the
+      mission flies on with every vehicle (when they waited all of partition_timeout_s, the
+      simulator declared the whole fleet lost at the first round and the mission ended);
+    * the simulator waits partition_timeout_s at a round's first tick, not at every tick of it:
+      tick 40 or later is recorded by the time the allocator continues (each tick of the round
+      had cost 3 s: tick 33 at the most);
+    * continued, the allocator does not take its own stop for the simulator's silence
+      (FleetNode.awake_time): it stays in the mission."""
     out = tmp_path / "m"
-    proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=3.0", "--out", str(out)], tmp_path, ros_domain)
+    proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=3.0", "--set", "sim_timeout_s=4.0",
+                   "--out", str(out)], tmp_path, ros_domain)
     pid = _child_pid(proc.pid, "exit_allocator")
-    # rounds every 10 ticks: stopped at tick 21 or later, it misses the round of tick 30 (or the next)
+    # rounds every 10 ticks: stopped at tick 21 or later, it misses the rounds from tick 30 (or 40) on
     _wait_for_ticks(out, 3 * 21)
+    os.kill(pid, signal.SIGSTOP)
+    rows = _rows_recorded(out)
+    time.sleep(10.0)
+    rows_after = _rows_recorded(out)
+    os.kill(pid, signal.SIGCONT)
+    took = f"stopped after {rows} rows, continued after {rows_after}"
+    s, logs = _ended_well(proc, out, tmp_path, took)
+    assert s["lost_vehicles"] == [] and s["ticks"] == 120 and not s["interrupted"], (took, logs)
+    assert rows_after > 3 * 40, took
+    for i in range(3):
+        agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
+        assert re.search(r"no assignment for round \d+; keeping the last one", agent_log), (took, agent_log)
+    allocator_log = (out / "logs" / "exit_allocator.log").read_text()
+    assert "leaving" not in allocator_log, allocator_log
+
+
+@pytest.mark.system
+def test_a_simulator_stopped_longer_than_partition_timeout_loses_nobody(tmp_path, ros_domain, paused_reference):
+    """The simulator's process stopped for 5 s with partition_timeout_s 3 s: on waking it reads
+    the commands that wait in its queue before it judges anyone silent (FleetNode.awake_time), so
+    nobody is lost and the trajectories are the undisturbed run's.  (Judged on the wall clock, it
+    declared lost every vehicle whose command it had not read yet.)"""
+    ref, ref_s = paused_reference
+    out = tmp_path / "m"
+    t1 = time.monotonic()
+    proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=3.0", "--out", str(out)], tmp_path, ros_domain)
+    pid = _child_pid(proc.pid, "fleet_sim")
+    _wait_for_ticks(out, 3 * 25)
     os.kill(pid, signal.SIGSTOP)
     rows = _rows_recorded(out)
     time.sleep(5.0)
     os.kill(pid, signal.SIGCONT)
-    s, logs = _ended_well(proc, out, tmp_path, f"stopped after {rows} rows")
-    assert s["lost_vehicles"] == [] and s["ticks"] == 120 and not s["interrupted"], (rows, logs)
-    for i in range(3):
-        agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
-        assert re.search(r"no assignment for round \d+; keeping the last one", agent_log), (rows, agent_log)
+    took = f"reference {ref_s:.1f} s, stopped mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
+    assert rows < 3 * 120, took
+    _paused_outcome(out, ref, took, tmp_path, proc)
 
 
 @pytest.mark.system

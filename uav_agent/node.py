@@ -255,7 +255,7 @@ class UavAgent(FleetNode):
                 return
             if late and not force:
                 if self._wait_since is None:
-                    self._wait_since = time.monotonic()
+                    self._wait_since = self.awake_time()
                 return
             if not self._round_prepare(k):
                 return
@@ -286,8 +286,8 @@ class UavAgent(FleetNode):
             # tick 0 waiting for its assignment comes back here at every message and timer
             if not self._links_ready([j for j in self.status[0] if j != self.i]):
                 if self._links_since is None:
-                    self._links_since = time.monotonic()
-                if time.monotonic() - self._links_since < self.p.peer_timeout_s:
+                    self._links_since = self.awake_time()
+                if self.awake_time() - self._links_since < self.p.peer_timeout_s:
                     return False
                 self.warn("links", "tick 0: not every peer is matched yet; starting anyway")
             self._linked = True
@@ -300,12 +300,12 @@ class UavAgent(FleetNode):
             row = self.core.cost_row(self.own[k], self.exits, k)
             self.row_pub.publish(codec.encode_cost_row(self.i, k, self.own[k][:2], row))
             self.row_sent.add(k)
-            self._round_since = time.monotonic()
+            self._round_since = self.awake_time()
         rnd = self.p.round_of(k)
         if rnd in self.assignments:
             self.exit_of = self.assignments[rnd]
         elif k > 0 and self.exit_of is not None and (
-                self.gone(codec.ALLOCATOR) or time.monotonic() - self._round_since > self.p.agent_wait_s):
+                self.gone(codec.ALLOCATOR) or self.awake_time() - self._round_since > self.p.agent_wait_s):
             self.warn("noassign", f"tick {k}: no assignment for round {rnd}; keeping the last one")
         else:
             return False
@@ -412,7 +412,7 @@ class UavAgent(FleetNode):
         # waits that only time can end: links at tick 0, a silent allocator at a round
         if (self.next_tick == 0 and self._links_since is not None) or self.next_tick in self.row_sent:
             self._try_solve()
-        if self._wait_since is not None and time.monotonic() - self._wait_since > self.p.agent_wait_s:
+        if self._wait_since is not None and self.awake_time() - self._wait_since > self.p.agent_wait_s:
             self._try_solve(force=True)
 
     def on_departure(self, role: int, index: int, status: int) -> None:

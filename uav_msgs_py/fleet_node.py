@@ -29,6 +29,9 @@ _AGENT_NAME = re.compile(topics.agent_node_name(0).replace("0", r"\d+"))
 DIAGNOSTICS_EVERY_S = 1.0
 # a wait for the next tick longer than this is reported as WARN on /diagnostics
 SLOW_TICK_S = 2.0
+# a gap longer than this between two readings of FleetNode.awake_time is a spell the node did not
+# run; every fleet node reads it from a timer of its own at least twice as often
+STALL_S = 0.5
 
 
 def _refuse_sim_time(params) -> SetParametersResult:
@@ -97,7 +100,9 @@ class FleetNode(NoQosEventsNode):
         self._warned: dict[str, float] = {}
         self._other_failed: dict[str, float] = {}     # key -> when rclpy last failed on its bytes
         self.last_tick = -1               # the latest simulator tick heard (heard_tick)
-        self._heard_at: float | None = None    # when (monotonic s)
+        self._heard_at: float | None = None    # when (awake_time s)
+        self._awake_read: float | None = None  # awake_time's last reading (monotonic s)
+        self._asleep_s = 0.0              # the spells this node did not run, in all (s)
         self.dropped = 0                  # messages dropped as malformed (decode)
         self.longest_wait_s = 0.0         # the longest wall time between two ticks heard
         self.departed: dict[tuple[int, int], int] = {}   # (role, index) -> exit status, as heard
@@ -126,6 +131,20 @@ class FleetNode(NoQosEventsNode):
                 self.exit_code, self.done = 1, True
                 return None
         return callback
+
+    def awake_time(self) -> float:
+        """``time.monotonic()`` less every spell longer than STALL_S in which this node ran no
+        callback: its process stopped (SIGSTOP, a debugger, a suspended VM), starved of CPU, or
+        busy in one long callback.  The clock of every "silent for" judgement of the fleet
+        (a vehicle declared lost, a peer or an allocator no longer waited for, the simulator
+        given up): what arrived while the node could not read it is read before anyone is judged
+        silent.  Measured: the simulator stopped 5 s with partition_timeout_s 3 declared lost,
+        on waking, a vehicle whose command was waiting unread in its queue."""
+        now = time.monotonic()
+        if self._awake_read is not None and now - self._awake_read > STALL_S:
+            self._asleep_s += now - self._awake_read
+        self._awake_read = now
+        return now - self._asleep_s
 
     def warn(self, key: str, text: str, every_s: float = WARN_EVERY_S) -> None:
         """Log a warning at most once per ``every_s`` for each ``key`` (per topic, per peer)."""
@@ -247,22 +266,22 @@ class FleetNode(NoQosEventsNode):
         once the mission runs, or none at all within ``startup_timeout_s``."""
         self._sim_timeout = sim_timeout_s
         self._startup_timeout = startup_timeout_s
-        self._born = time.monotonic()
+        self._born = self.awake_time()
         self.create_timer(0.25, self._check_simulator, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def heard_tick(self, tick: int) -> None:
         """The simulator's tick ``tick`` was heard (a legal status): the watchdog's evidence that
         the simulator lives, and the tick later messages are judged against."""
-        now = time.monotonic()
+        now = self.awake_time()
         if self._heard_at is not None and tick != self.last_tick:
             self.longest_wait_s = max(self.longest_wait_s, now - self._heard_at)
         self._heard_at = now
         self.last_tick = tick
 
     def _check_simulator(self) -> None:
+        now = self.awake_time()             # read every 0.25 s: what tells a stall from a quiet spell
         if self.done:
             return
-        now = time.monotonic()
         if self._heard_at is None:
             if now - self._born > self._startup_timeout:
                 self.get_logger().error(f"no tick from the simulator within {self._startup_timeout:.0f} s: leaving")
@@ -349,7 +368,7 @@ class FleetNode(NoQosEventsNode):
         node was reported gone, OK otherwise."""
         if self.done and self.exit_code != 0:
             return DiagnosticStatus.ERROR, f"left with exit status {self.exit_code}"
-        waiting = 0.0 if self._heard_at is None or self.done else time.monotonic() - self._heard_at
+        waiting = 0.0 if self._heard_at is None or self.done else self.awake_time() - self._heard_at
         if waiting > SLOW_TICK_S:
             return DiagnosticStatus.WARN, f"waiting {waiting:.1f} s for tick {self.last_tick + 1}"
         if self.departed:
