@@ -748,6 +748,16 @@ def _ended_well(proc, out: Path, tmp_path: Path, took: str = "") -> tuple[dict, 
     return json.loads((out / "summary.json").read_text()), logs
 
 
+def _pause(pid: int, out: Path, seconds: float) -> int:
+    """Stops process ``pid`` (SIGSTOP) for ``seconds``, then continues it; the rows the mission in
+    ``out`` had recorded when it stopped."""
+    os.kill(pid, signal.SIGSTOP)
+    rows = _rows_recorded(out)
+    time.sleep(seconds)
+    os.kill(pid, signal.SIGCONT)
+    return rows
+
+
 def _paused_outcome(out: Path, ref: Path, took: str, tmp_path: Path, proc) -> None:
     """The checks of a mission one of whose agents was paused: it ends well, nobody lost, the
     reference's trajectories."""
@@ -767,10 +777,7 @@ def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain, paused_reference)
     proc = _start([*PAUSED_MISSION, "--out", str(out)], tmp_path, ros_domain)
     pid = _agent_pid(proc.pid, 1)
     _wait_for_ticks(out, 3 * 10)
-    os.kill(pid, signal.SIGSTOP)
-    rows = _rows_recorded(out)
-    time.sleep(4.0)
-    os.kill(pid, signal.SIGCONT)
+    rows = _pause(pid, out, 4.0)
     # it fails about once in 5-8 full suites, never alone yet: every assert says what it can
     took = f"reference {ref_s:.1f} s, paused mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
     assert rows < 3 * 120, took                          # it was stopped before the end
@@ -890,10 +897,7 @@ def test_a_simulator_stopped_longer_than_partition_timeout_loses_nobody(tmp_path
     proc = _start([*PAUSED_MISSION, "--set", "partition_timeout_s=3.0", "--out", str(out)], tmp_path, ros_domain)
     pid = _child_pid(proc.pid, "fleet_sim")
     _wait_for_ticks(out, 3 * 25)
-    os.kill(pid, signal.SIGSTOP)
-    rows = _rows_recorded(out)
-    time.sleep(5.0)
-    os.kill(pid, signal.SIGCONT)
+    rows = _pause(pid, out, 5.0)
     took = f"reference {ref_s:.1f} s, stopped mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
     assert rows < 3 * 120, took
     _paused_outcome(out, ref, took, tmp_path, proc)
