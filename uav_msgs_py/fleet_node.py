@@ -104,7 +104,7 @@ class FleetNode(NoQosEventsNode):
         self._awake_read: float | None = None  # awake_time's last reading (monotonic s)
         self._asleep_s = 0.0              # the spells this node did not run, in all (s)
         self.dropped = 0                  # messages dropped as malformed (decode)
-        self.longest_wait_s = 0.0         # the longest wall time between two ticks heard
+        self.longest_wait_s = 0.0         # the longest wait between two ticks heard (awake_time s)
         self.departed: dict[tuple[int, int], int] = {}   # (role, index) -> exit status, as heard
         self._me: tuple[int, int] | None = None
         self._departure_pub = None
