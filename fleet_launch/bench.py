@@ -570,8 +570,8 @@ def bench_floor(p, domain: int, report: dict, cores: int, loops: dict) -> None:
     one = in_child(msg_floor.floor, p.n_vehicles, FLOOR_TICKS, domain, "one")
     procs = msg_floor.floor(p.n_vehicles, FLOOR_TICKS, domain, "processes")
     print("  the middleware alone: the tick's messages in lockstep with no work (fleet_launch.msg_floor)")
-    print(msg_floor.floor_line(one).replace("  ", "    ", 1))
-    print(msg_floor.floor_line(procs).replace("  ", "    ", 1))
+    print("    " + msg_floor.floor_line(one))
+    print("    " + msg_floor.floor_line(procs))
     ticks = report["fleet"]["ticks"]
     loop, solve_s, replayed = loops["inprocess"]
     rf_loop, rf_solve_s = loops["run_fleet"]

@@ -46,7 +46,7 @@ from fleet_sim.records import last_recorded_tick
 
 from .calibrate import calibration, calibration_line
 from .netns import NetnsUnavailable, TwoHosts
-from .procfs import children_of, node_name
+from .procfs import child_pid
 from .supervise import ROOT
 
 PROG, ENTRY_POINT = "bench_link.py", "fleet-bench-link"
@@ -106,7 +106,7 @@ def _run_fleet(prefix: list[str], args: list[str], out: Path, domain: int, log: 
 
 def agent_pid(orchestrator: int, i: int) -> int | None:
     """The pid of uav_agent_<i>'s process among an orchestrator's children."""
-    return next((kid for kid in children_of(orchestrator) if node_name(kid) == f"uav_agent_{i}"), None)
+    return child_pid(orchestrator, f"uav_agent_{i}")
 
 
 def run_case(case: str, a, hosts: TwoHosts, domain: int, tmp: Path, ref_csv: Path, diag: dict) -> dict:

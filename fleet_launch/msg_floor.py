@@ -39,8 +39,29 @@ class RoleResult:
     ok: bool
 
 
-class _SimStandIn:
+class _StandIn:
+    """What both sides count: the ticks done, and the loop from WARM_TICKS on (``result``)."""
+    role = ""
+
+    def __init__(self, ticks: int):
+        self.ticks, self.tick = ticks, 0
+        self.t0 = self.c0 = None
+        self.result: RoleResult | None = None
+
+    def _tick_done(self) -> bool:
+        """Count a tick; whether it was the last."""
+        self.tick += 1
+        if self.tick == WARM_TICKS:
+            self.t0, self.c0 = time.monotonic(), time.process_time()
+        if self.tick >= self.ticks:
+            self.result = RoleResult(self.role, self.ticks - WARM_TICKS, time.monotonic() - self.t0,
+                                     time.process_time() - self.c0, True)
+        return self.result is not None
+
+
+class _SimStandIn(_StandIn):
     """The simulator's side of a tick: status, /clock and odometry out, commands in."""
+    role = "simulator"
 
     def __init__(self, node, n: int, ticks: int, dt: float):
         import numpy as np
@@ -50,7 +71,8 @@ class _SimStandIn:
         from std_msgs.msg import Int32MultiArray
 
         from uav_msgs_py import codec, qos, topics
-        self.n, self.ticks, self.node = n, ticks, node
+        super().__init__(ticks)
+        self.n = n
         self.status_pub = node.create_publisher(Int32MultiArray, topics.STATUS, qos.RELIABLE)
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         self.odom_pubs = [node.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)]
@@ -59,9 +81,7 @@ class _SimStandIn:
         self._status = codec.encode_status_cdr(0, codec.RUNNING, list(range(n)))
         self._clock = codec.encode_clock_cdr(0, dt)
         self._odom = [codec.encode_odom_cdr(i, 0, np.zeros(5), dt) for i in range(n)]
-        self.tick, self._cmds = 0, 0
-        self.t0 = self.c0 = None
-        self.result: RoleResult | None = None
+        self._cmds = 0
 
     def matched(self, groups: int) -> bool:
         return (self.status_pub.get_subscription_count() >= groups
@@ -79,17 +99,11 @@ class _SimStandIn:
         if self._cmds < self.n:
             return
         self._cmds = 0
-        self.tick += 1
-        if self.tick == WARM_TICKS:
-            self.t0, self.c0 = time.monotonic(), time.process_time()
-        if self.tick >= self.ticks:
-            self.result = RoleResult("simulator", self.ticks - WARM_TICKS, time.monotonic() - self.t0,
-                                     time.process_time() - self.c0, True)
-            return
-        self.send()
+        if not self._tick_done():
+            self.send()
 
 
-class _AgentsStandIn:
+class _AgentsStandIn(_StandIn):
     """One agent process's side: it reads the status and the updates once for its agents, as
     ``uav_agent.group.SharedReaders`` does, and each of its vehicles' odometry."""
 
@@ -100,7 +114,9 @@ class _AgentsStandIn:
         from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
         from uav_msgs_py import codec, qos, topics
-        self.ids, self.n, self.ticks = ids, n, ticks
+        super().__init__(ticks)
+        self.ids, self.n = ids, n
+        self.role = f"agents {ids[0]}-{ids[-1]}"
         self.cmd_pubs = [node.create_publisher(AccelStamped, topics.cmd_accel(i), qos.RELIABLE) for i in ids]
         self.coop_pubs = [node.create_publisher(Float64MultiArray, topics.COOP, qos.fleet_reliable(n)) for _ in ids]
         for i in ids:
@@ -112,10 +128,7 @@ class _AgentsStandIn:
         cells = np.arange(DELTA_CELLS, dtype=np.int64)
         self._cmd = [codec.encode_cmd_cdr(i, 0, np.zeros(2), dt) for i in ids]
         self._coop = [codec.encode_coop_update_cdr(i, 0, plan, cells, np.ones(DELTA_CELLS)) for i in ids]
-        self.tick = 0
         self._odom = self._status = self._updates = 0
-        self.t0 = self.c0 = None
-        self.result: RoleResult | None = None
 
     def matched(self, groups: int) -> bool:
         return (all(p.get_subscription_count() >= 1 for p in self.cmd_pubs)
@@ -131,12 +144,7 @@ class _AgentsStandIn:
         for cmd_pub, cmd, coop_pub, coop in zip(self.cmd_pubs, self._cmd, self.coop_pubs, self._coop):
             cmd_pub.publish(cmd)
             coop_pub.publish(coop)
-        self.tick += 1
-        if self.tick == WARM_TICKS:
-            self.t0, self.c0 = time.monotonic(), time.process_time()
-        if self.tick >= self.ticks:
-            self.result = RoleResult(f"agents {self.ids[0]}-{self.ids[-1]}", self.ticks - WARM_TICKS,
-                                     time.monotonic() - self.t0, time.process_time() - self.c0, True)
+        self._tick_done()
 
     def _on_odom(self, _msg) -> None:
         self._odom += 1
@@ -192,8 +200,7 @@ def _fly(roles: list[tuple[str, list[int]]], n: int, ticks: int, domain: int, gr
                 x.send()
         while any(x.result is None for x in parts) and time.monotonic() < t_end:
             executor.spin_once(timeout_sec=0.1)
-        results = [x.result or RoleResult("simulator" if isinstance(x, _SimStandIn) else
-                                          f"agents {x.ids[0]}-{x.ids[-1]}", x.tick, 0.0, 0.0, False) for x in parts]
+        results = [x.result or RoleResult(x.role, x.tick, 0.0, 0.0, False) for x in parts]
         if out is not None:
             out.put([r.__dict__ for r in results])
             while not finish.is_set() and time.monotonic() < t_end:
@@ -271,7 +278,7 @@ def floor_line(f: dict) -> str:
     if not f["ok"]:
         done = ", ".join(f"{r['role']} done" if r["ok"] else f"{r['role']} stopped at tick {r['ticks']}"
                          for r in f["roles"])
-        return f"  middleware floor, {where}: did not complete ({done or 'no process reported'})"
-    return (f"  middleware floor, {where} ({f['n_vehicles']} vehicles, {f['ticks']} ticks): "
+        return f"middleware floor, {where}: did not complete ({done or 'no process reported'})"
+    return (f"middleware floor, {where} ({f['n_vehicles']} vehicles, {f['ticks']} ticks): "
             f"{f['ms_per_tick']:.3f} ms a tick, CPU {f['cpu_ms_per_tick']:.3f} ms a tick in all")
 

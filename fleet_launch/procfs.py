@@ -15,14 +15,30 @@ POLL_S = 0.1
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
-def _stat(pid: int) -> tuple[int, float] | None:
-    """(ppid, CPU seconds) of a process from /proc/<pid>/stat, None if it is gone."""
+def _stat_fields(pid: int) -> tuple[str, list[str]] | None:
+    """A process's name and the fields after it in /proc/<pid>/stat (the state first), None if
+    it is gone."""
     try:
         text = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    fields = text[text.rindex(")") + 2:].split()     # the name in brackets may hold spaces
+    # the name in brackets may hold spaces and brackets
+    return text[text.index("(") + 1:text.rindex(")")], text[text.rindex(")") + 2:].split()
+
+
+def _stat(pid: int) -> tuple[int, float] | None:
+    """(ppid, CPU seconds) of a process from /proc/<pid>/stat, None if it is gone."""
+    got = _stat_fields(pid)
+    if got is None:
+        return None
+    fields = got[1]
     return int(fields[1]), (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def stopped(pid: int) -> bool:
+    """Whether process ``pid`` is stopped (SIGSTOP: state T)."""
+    got = _stat_fields(pid)
+    return got is not None and got[1][0] == "T"
 
 
 def _vm(pid: int) -> dict[str, int]:
@@ -59,11 +75,9 @@ def node_name(pid: int) -> str | None:
     return None
 
 
-def _comm(pid: int) -> str | None:
-    try:
-        return Path(f"/proc/{pid}/comm").read_text().strip() or None
-    except OSError:
-        return None
+def child_pid(orchestrator: int, name: str) -> int | None:
+    """The pid of the orchestrator's child that runs node ``name`` (node_name), None if none does."""
+    return next((kid for kid in children_of(orchestrator) if node_name(kid) == name), None)
 
 
 def children_of(pid: int) -> list[int]:
@@ -96,7 +110,8 @@ def run_fleet_measured(p, out_dir: Path, domain: int, extra: tuple[str, ...] = (
                 rec = nodes.setdefault(kid, {"name": None})
                 if rec["name"] is None:
                     rec["name"] = node_name(kid)
-                    rec["program"] = _comm(kid) or rec.get("program")
+                    got = _stat_fields(kid)
+                    rec["program"] = got[0] if got is not None else rec.get("program")
                 vm, st = _vm(kid), _stat(kid)
                 if "VmHWM" in vm:
                     rec["peak_rss_mib"] = vm["VmHWM"] / 1024.0

@@ -47,10 +47,22 @@ def pytest_sessionfinish(session, exitstatus):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
+def _fresh_domain() -> int:
+    """A ROS domain no other fixture of this run has been given yet (valid ids are 0..232 for
+    Fast DDS)."""
+    return 1 + (os.getpid() * 13 + next(_counter) * 7) % 200
+
+
 @pytest.fixture
 def ros_domain() -> int:
-    """A ROS domain of this test alone (valid ids are 0..232 for Fast DDS)."""
-    return 1 + (os.getpid() * 13 + next(_counter) * 7) % 200
+    """A ROS domain of this test alone."""
+    return _fresh_domain()
+
+
+@pytest.fixture(scope="module")
+def module_domain() -> int:
+    """A ROS domain of a module-scoped fixture's mission (a reference several tests compare with)."""
+    return _fresh_domain()
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from test_multihost import _node_logs
 
 from fleet_core.params import MissionParams
-from fleet_launch.procfs import children_of, node_name
+from fleet_launch.procfs import child_pid, children_of, node_name, stopped
 from fleet_sim.records import summary_from_trajectories
 from uav_msgs_py import codec, topics
 
@@ -706,7 +706,7 @@ def _child_pid(orchestrator: int, name: str, timeout: float = 30.0) -> int:
     """The pid of the orchestrator's child that runs node ``name``, once it has started."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
-        pid = next((kid for kid in children_of(orchestrator) if node_name(kid) == name), None)
+        pid = child_pid(orchestrator, name)
         if pid is not None:
             return pid
         time.sleep(0.02)
@@ -724,20 +724,15 @@ PAUSED_MISSION = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D
 
 
 @pytest.fixture(scope="module")
-def paused_reference(tmp_path_factory):
+def paused_reference(tmp_path_factory, module_domain):
     """PAUSED_MISSION flown undisturbed, once for the tests that pause one of its agents:
     (its directory, how long it took)."""
     tmp = tmp_path_factory.mktemp("paused_reference")
     t0 = time.monotonic()
-    ref = _start([*PAUSED_MISSION, "--out", str(tmp / "ref")], tmp, 1 + (os.getpid() * 17) % 200)
+    ref = _start([*PAUSED_MISSION, "--out", str(tmp / "ref")], tmp, module_domain)
     _, err = ref.communicate(timeout=120)
     assert ref.returncode == 0, f"reference: {err}{_node_logs(tmp)}"
     return tmp / "ref", time.monotonic() - t0
-
-
-def _stopped(pid: int) -> bool:
-    """Whether process ``pid`` is stopped (state T in /proc/<pid>/stat)."""
-    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "T"
 
 
 def _ended_well(proc, out: Path, tmp_path: Path, took: str = "") -> tuple[dict, str]:
@@ -764,7 +759,7 @@ def _paused_outcome(out: Path, ref: Path, took: str, tmp_path: Path, proc) -> No
     s, logs = _ended_well(proc, out, tmp_path, took)
     assert s["lost_vehicles"] == [] and s["ticks"] == 120, (took, s["lost_vehicles"], s["ticks"], logs)
     diff = _csv_difference(out, ref)
-    assert diff is None, f"{took}: {diff}{_node_logs(tmp_path)}"
+    assert diff is None, f"{took}: {diff}{logs}"
 
 
 @pytest.mark.system
@@ -818,7 +813,7 @@ def _stop_site_env() -> dict:
 
 def _wait_stopped(pid: int, proc, tmp_path: Path, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
-    while not _stopped(pid):
+    while not stopped(pid):
         assert time.monotonic() < deadline and proc.poll() is None, f"never stopped{_node_logs(tmp_path)}"
         time.sleep(0.01)
 

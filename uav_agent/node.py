@@ -142,9 +142,13 @@ class UavAgent(FleetNode):
             self.heard_tick(tick)
             self._send_again(tick)
             return
-        if phase == codec.RUNNING and tick > self.next_tick and self.i not in live:
-            # declared lost while this agent was stopped or cut off: the fleet flew on without it
-            self._leave_lost(tick)
+        if phase == codec.RUNNING and tick >= self.next_tick and self.i not in live:
+            # declared lost while unreachable (partition_timeout_s), maybe ticks ago while this
+            # agent was stopped or cut off: out of the mission for good
+            self.heard_tick(tick)
+            self.get_logger().error(f"tick {tick}: the simulator no longer counts uav_{self.i} (declared lost): "
+                                    f"leaving")
+            self.exit_code, self.done = 4, True
             return
         if tick != self.next_tick:
             if tick > self.next_tick:
@@ -155,20 +159,12 @@ class UavAgent(FleetNode):
             self.get_logger().info(f"mission {'ended' if phase == codec.ENDED else 'aborted'} at tick {tick}")
             self.done = True
             return
-        if self.i not in live:
-            self._leave_lost(tick)
-            return
         if tick in self.status:
             # asked again for a tick this agent still waits for: a peer may be waiting for the same
             # tick for want of this agent's last update (lost to its reader, as above)
             self._send_again(tick)
         self.status[tick] = live
         self._try_solve()
-
-    def _leave_lost(self, tick: int) -> None:
-        """Declared lost while unreachable (partition_timeout_s): out of the mission for good."""
-        self.get_logger().error(f"tick {tick}: the simulator no longer counts uav_{self.i} (declared lost): leaving")
-        self.exit_code, self.done = 4, True
 
     def _send_again(self, tick: int) -> None:
         """For the simulator asking for ``tick`` again: this agent's update of the tick before
