@@ -3,7 +3,7 @@
 CasADi's SQP (uav_agent.mpc) spends most of a call evaluating its derivative functions on
 CasADi's virtual machine: per iteration ``nlp_jac_fg`` (the objective's gradient and the
 constraints' Jacobian) and ``nlp_hess_l`` (the assembled Hessian of uav_agent.hessian).  The
-same functions generated as C by ``casadi.CodeGenerator`` and compiled with ``-O1`` run several
+same functions generated as C by ``casadi.CodeGenerator`` and compiled with ``-O2`` run several
 times faster and return the same bits: the generated code performs the virtual machine's
 operations in its order with the same libm, so a solve with them gives the same answer.  They
 are handed to ``sqpmethod`` through its ``jac_fg`` and ``hess_lag`` options, and its objective
@@ -27,8 +27,7 @@ stay the VM's.  The VM keeps the graph as it is built.
 
 A library is named by a hash of the graph it is generated from (:func:`fingerprint`), the CasADi
 version, the compiler and its flags and the generator's options, and kept under :func:`cache_dir`.
-Compiling takes a few seconds (``-O1``; of the SX graph's C, ``-O2`` took 26 s for no more speed,
-``-O0`` 4 s for 1.5x), so a planner never waits for it: a missing library is built in the
+Compiling takes a few seconds, so a planner never waits for it: a missing library is built in the
 background by a detached, niced compiler (one per library, under a lock file) and used by the
 planners built after it is in place; until then the VM evaluates, with the same results.
 
@@ -56,12 +55,17 @@ FUNCTIONS = (("nlp_jac_fg", "jac_fg", "nlp_jac_fg"), ("nlp_hess_l", "hess_lag", 
 # and the objective and constraints themselves (sqpmethod's nlp_fg: its line search), handed to
 # nlpsol as the problem (Library.problem)
 PROBLEM = "nlp_fg"
+# -O2: of the MX graph's C, against -O1, the three functions' CPU per solve 163 -> 120 us and the
+# pinned solve's median 0.45 -> 0.40 ms on the quick start's 1200 problems, for a compile of 2.3 s
+# instead of 1.4 (AMD EPYC, calibration 10 ms; -O3 and -march=native gave no more).  Of the SX
+# graph's 1 MB of C, -O2 had taken 26 s for no gain over -O1.  Neither level changes a result:
+# without -ffast-math GCC keeps every IEEE operation as written.
 # -ffp-contract=off: no fused multiply-adds (GCC fuses by default where the CPU has them, as on
 # aarch64), so that every operation rounds as on the VM.  -fno-semantic-interposition: the
 # generated helpers (casadi_sq, casadi_fmin, ...) are not static, and in a -fPIC library each
 # of the 272 elementwise calls went through the PLT, never inlined; bound locally they are
 # (the same operations; the Jacobian 18.8-20.4 -> 16.7-16.9 us called in a loop, calibration 14 ms)
-FLAGS = ("-O1", "-ffp-contract=off", "-fno-semantic-interposition", "-shared", "-fPIC")
+FLAGS = ("-O2", "-ffp-contract=off", "-fno-semantic-interposition", "-shared", "-fPIC")
 # CasADi's options for the functions the C is generated from: the graph's SX pieces
 # (uav_agent.mpc._local_graph) and each top-level function, rebuilt before its C is generated
 # (_eliminated)
