@@ -36,12 +36,28 @@ _GW = np.ascontiguousarray(GL3_W, dtype=np.float64)
 
 @njit(cache=True, nogil=True)
 def _rollout(state, u, hp, dt, gx, gw, px, py, vv, ps, om):
-    """fleet_core.dynamics.rollout for every candidate, into the (C, Hp) outputs."""
+    """fleet_core.dynamics.rollout for every candidate, into the (C, Hp) outputs.
+
+    The steps a candidate shares with the one before it (the same inputs from step 0 on) lead to
+    the same states, so they are copied instead of integrated again: the lattice lists a step's
+    levels innermost (mpc.candidate_inputs), so with Table 2's Hc = 2, 14 of every 15 candidates
+    share their first step (scoring 226 candidates on the quick start's recorded problems 196 ->
+    190 us, the same bits)."""
     ncand, hc = u.shape[0], u.shape[1]
     n_loop = min(hc, hp)
     for c in range(ncand):
         x, y, v, psi, w = state[0], state[1], state[2], state[3], state[4]
-        for k in range(n_loop):
+        first = 0
+        if c > 0:
+            # at most n_loop - 1, so that the step before the tail is integrated here
+            while first < n_loop - 1 and u[c, first, 0] == u[c - 1, first, 0] and u[c, first, 1] == u[c - 1, first, 1]:
+                first += 1
+            for k in range(first):
+                px[c, k], py[c, k], vv[c, k], ps[c, k], om[c, k] = \
+                    px[c - 1, k], py[c - 1, k], vv[c - 1, k], ps[c - 1, k], om[c - 1, k]
+            if first > 0:
+                x, y, v, psi, w = px[c, first - 1], py[c, first - 1], vv[c, first - 1], ps[c, first - 1], om[c, first - 1]
+        for k in range(first, n_loop):
             av, aw = u[c, k, 0], u[c, k, 1]
             dx = 0.0
             dy = 0.0
