@@ -241,9 +241,22 @@ def test_malformed_traffic_changes_nothing(ros_domain, tmp_path, run_inprocess):
     def grab(sim, alloc, agents):
         seen["dropped"] = [sim.dropped, alloc.dropped] + [a.dropped for a in agents]
 
+    strangers, burst_at = [], set()
+
+    def stranger(ctx):
+        strangers.append(Stranger(ctx, 3))
+        return [strangers[0].node]
+
+    def every_tick(fleet):
+        # a burst at each tick besides the timer's: on a fast machine the 25 ticks took 75 ms, less
+        # than the timer's period, and no node heard anything
+        if fleet.tick not in burst_at:
+            burst_at.add(fleet.tick)
+            strangers[0].burst()
+
     clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
     noisy = run_inprocess(p, out_dir=str(tmp_path / "noisy"), domain_id=ros_domain,
-                          extra_nodes=lambda ctx: [Stranger(ctx, 3).node], inspect=grab)
+                          extra_nodes=stranger, inspect=grab, during=every_tick)
     assert noisy["ticks"] == clean["ticks"] == 25 and not noisy["interrupted"]
     assert min(seen["dropped"]) > 0, seen                 # every node heard the garbage, and dropped it
     assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
