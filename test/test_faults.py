@@ -120,9 +120,9 @@ def test_the_allocator_dies_and_a_new_one_resumes(ros_domain, assignment_log, ru
 
 
 class Stranger:
-    """Publishes malformed traffic on every topic the fleet uses, 10 bursts a second."""
+    """Publishes malformed traffic on every topic the fleet uses, a burst every ``period_s``."""
 
-    def __init__(self, ctx, n):
+    def __init__(self, ctx, n, period_s: float = 0.1):
         from uav_msgs_py import qos
         from uav_msgs_py.fleet_node import NoQosEventsNode
         self.node = NoQosEventsNode("stranger", context=ctx)
@@ -148,16 +148,19 @@ class Stranger:
         self.set_params = [nd.create_client(SetParameters, f"/{topics.agent_node_name(i)}/set_parameters")
                            for i in range(n)]
         self.k = 0
+        self.burst_times: list[float] = []
         self.replay: dict = {}          # first real messages seen, replayed later: stamps from the past
         nd.create_subscription(Int32MultiArray, topics.STATUS, lambda m: self.replay.setdefault("status", m),
                                qos.RELIABLE)
         nd.create_subscription(Float64MultiArray, topics.COOP,
                                lambda m: self.replay.setdefault("update", m), qos.RELIABLE)
         nd.create_subscription(Odometry, topics.odom(0), lambda m: self.replay.setdefault("odom", m), qos.RELIABLE)
-        nd.create_timer(0.1, self.burst)          # ~500 bad messages a second across the topics
+        self.period_s = period_s
+        nd.create_timer(period_s, self.burst)     # ~50 bad messages a burst across the topics
 
     def burst(self):
         self.k += 1
+        self.burst_times.append(time.time())             # the clock of the nodes' log lines
         k, n = self.k, self.n
         future, past = 100_000 + k, 0
         for i in range(n):
@@ -659,7 +662,7 @@ class StrangerProcess:
     """A Stranger spinning in a thread of this test process, on its own Context (a participant
     of its own, as a process on another machine would be)."""
 
-    def __init__(self, domain: int, n: int):
+    def __init__(self, domain: int, n: int, period_s: float = 0.1):
         import threading
 
         import rclpy
@@ -667,7 +670,7 @@ class StrangerProcess:
         from rclpy.executors import SingleThreadedExecutor
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain)
-        self.stranger = Stranger(self.ctx, n)
+        self.stranger = Stranger(self.ctx, n, period_s)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.stranger.node)
         self.stop = threading.Event()
@@ -695,21 +698,29 @@ def test_a_stranger_cannot_kill_or_change_the_node_processes(tmp_path, ros_domai
     clean = _start([*mission, "--out", str(tmp_path / "clean")], tmp_path, ros_domain)
     clean.communicate(timeout=120)
     assert clean.returncode == 0
-    stranger = StrangerProcess(ros_domain, 3)
+    # 20 bursts a second: on a fast machine the 25 ticks take under 0.1 s (calibration 10 ms)
+    stranger = StrangerProcess(ros_domain, 3, period_s=0.05)
     try:
         noisy = _start([*mission, "--out", str(tmp_path / "noisy")], tmp_path, ros_domain)
         out, err = noisy.communicate(timeout=180)
     finally:
         stranger.close()
     assert noisy.returncode == 0, err
-    assert stranger.stranger.k > 20                              # it was there the whole time
     logs = tmp_path / "noisy" / "logs"
+    # it was there the whole time: bursting before tick 0 and after the last tick, by the
+    # simulator's log (a count of bursts failed on a fast machine, whose whole run took 2 s)
+    sim_log = (logs / "fleet_sim.log").read_text()
+    ready, done = (float(re.search(rf"\[(\d+\.\d+)\] \[fleet_sim\]: {what}", sim_log).group(1))
+                   for what in ("fleet ready: tick 0", "mission complete"))
+    times = stranger.stranger.burst_times
+    assert times and times[0] < ready and times[-1] > done, (times[:1], ready, done, times[-1:])
     # one log per node process, however the agents are grouped (--agents-per-process auto)
     names = sorted(x.name for x in logs.glob("*.log"))
     assert {"fleet_sim.log", "exit_allocator.log"} <= set(names) and len(names) >= 3, names
     for name in names:
         text = (logs / name).read_text()
         assert "Traceback" not in text and "ValueError" not in text, name
+        assert "dropped" in text, name                          # every process heard the garbage
     assert "dropped departure" in (logs / "fleet_sim.log").read_text()
     assert (tmp_path / "noisy" / "trajectories.csv").read_text() == \
         (tmp_path / "clean" / "trajectories.csv").read_text()
