@@ -49,8 +49,7 @@ def _rollout(state, u, hp, dt, gx, gw, px, py, vv, ps, om):
         x, y, v, psi, w = state[0], state[1], state[2], state[3], state[4]
         first = 0
         if c > 0:
-            # at most n_loop - 1, so that the step before the tail is integrated here
-            while first < n_loop - 1 and u[c, first, 0] == u[c - 1, first, 0] and u[c, first, 1] == u[c - 1, first, 1]:
+            while first < n_loop and u[c, first, 0] == u[c - 1, first, 0] and u[c, first, 1] == u[c - 1, first, 1]:
                 first += 1
             for k in range(first):
                 px[c, k], py[c, k], vv[c, k], ps[c, k], om[c, k] = \
