@@ -388,12 +388,31 @@ def sqp_child(values: dict) -> dict:
     return build_sqp_libraries([MissionParams(**values)])
 
 
-def in_child(fn, *args):
-    """Run ``fn(*args)`` in a fresh spawned process and return its result."""
+def in_child(fn, *args, env: dict | None = None):
+    """Run ``fn(*args)`` in a fresh spawned process and return its result; ``env``: variables
+    the child starts with besides this process's (read before its first line runs, as glibc's
+    allocator reads its own)."""
     import concurrent.futures
     import multiprocessing as mp
-    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
-        return ex.submit(fn, *args).result()
+    saved = {k: os.environ.get(k) for k in env or {}}
+    os.environ.update(env or {})
+    try:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+            return ex.submit(fn, *args).result()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+# glibc's heap with fixed thresholds: the numpy path's solves fall in two clusters, about 1.8 and
+# 3.1 ms (AMD EPYC, calibration 10 ms), in blocks of ticks that move from run to run, and the
+# median of 1200 solves lands in either; the slow one is its temporaries of a few hundred KB handed
+# back to the system and faulted in again while the dynamic thresholds sit below them.  Both
+# fixed, the replay is one cluster (numpy 1.77 ms, the kernel 0.43); either alone left 3.3-3.6 ms
+FIXED_HEAP = {"MALLOC_MMAP_THRESHOLD_": "8388608", "MALLOC_TRIM_THRESHOLD_": "67108864"}
 
 
 # -- report ------------------------------------------------------------------------------------
@@ -732,6 +751,22 @@ def bench_micro(micro_source: Path, report: dict) -> None:
             line += f";  numba-vm / numba: {_f(report['micro']['compiled_sqp_ratio'])}x"
         print(f"{line};  numba p99 / median: {_f(new['p99'] / new['median'])}")
     print(f"  largest difference between the kernels' commands: {mc['max_command_difference']:.2e}")
+    if "numpy" in med and "numba" in med:
+        bench_fixed_heap(micro_source, report)
+
+
+def bench_fixed_heap(micro_source: Path, report: dict) -> None:
+    """The pinned replay's numpy and numba paths once more, taking turns, in a process whose heap
+    thresholds are fixed (FIXED_HEAP): the ratio without the numpy path's allocator clusters."""
+    mc = in_child(micro_child, str(micro_source), MICRO_VARIANTS[:2], env=FIXED_HEAP)
+    med = {n: percentiles(k["solve_cpu_ms"])["median"] for n, k in mc["kernels"].items()}
+    ratio = med["numpy"] / med["numba"] if med["numba"] else None
+    report["micro"]["fixed_heap"] = {"env": FIXED_HEAP, "cpu_median_ms": med, "cpu_median_ratio": ratio,
+                                     "commands_reproduced": {n: k["commands_reproduced"]
+                                                             for n, k in mc["kernels"].items()}}
+    env = " ".join(f"{k}={v}" for k, v in FIXED_HEAP.items())
+    print(f"  the same two with glibc's heap thresholds fixed ({env}): CPU median numpy {_f(med['numpy'])} ms, "
+          f"numba {_f(med['numba'])} ms, numpy / numba {_f(ratio)}x")
 
 
 def run_all(a, plan: dict, report: dict, tmp: Path, prog: str) -> int:

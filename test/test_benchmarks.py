@@ -300,6 +300,10 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert sqp["nlp_hess_l"]["calls"] == pytest.approx(sqp["QP"]["calls"])
         assert all(part["cpu_us"] > 0.0 for part in sqp.values()) and kernel["sqp_build_ms"] > 0.0
     assert micro["max_command_difference"] <= 1e-6 and micro["cpu_median_ratio"] > 0
+    # the same two paths in a process with glibc's heap thresholds fixed: the same commands
+    fixed = micro["fixed_heap"]
+    assert fixed["commands_reproduced"] == {"numpy": 2 * 10, "numba": 2 * 10} and fixed["cpu_median_ratio"] > 0
+    assert "with glibc's heap thresholds fixed (MALLOC_MMAP_THRESHOLD_=8388608" in r.stdout
     assert "SQP per solve (CasADi's counters): jac " in r.stdout and "qpOASES" not in r.stdout
     assert "| n | field m | ticks |" in r.stdout and "uav_agent_1" in r.stdout
 
