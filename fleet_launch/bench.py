@@ -409,9 +409,10 @@ def in_child(fn, *args, env: dict | None = None):
 
 # glibc's heap with fixed thresholds: the numpy path's solves fall in two clusters, about 1.8 and
 # 3.1 ms (AMD EPYC, calibration 10 ms), in blocks of ticks that move from run to run, and the
-# median of 1200 solves lands in either; the slow one is its temporaries of a few hundred KB handed
-# back to the system and faulted in again while the dynamic thresholds sit below them.  Both
-# fixed, the replay is one cluster (numpy 1.77 ms, the kernel 0.43); either alone left 3.3-3.6 ms
+# median of 1200 solves lands in either.  Both thresholds fixed, the replay is one cluster (numpy
+# 1.77 ms, the kernel 0.43); either alone left 3.3-3.6 ms.  As we read it, the slow cluster is the
+# numpy path's temporaries of a few hundred KB handed back to the system and faulted in again
+# while glibc's dynamic thresholds sit below them
 FIXED_HEAP = {"MALLOC_MMAP_THRESHOLD_": "8388608", "MALLOC_TRIM_THRESHOLD_": "67108864"}
 
 
