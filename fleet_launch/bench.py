@@ -74,7 +74,6 @@ import json
 import math
 import os
 import platform
-import re
 import shutil
 import sys
 import tempfile
@@ -90,6 +89,7 @@ from fleet_cli.args import OneLineParser, fail, prog_name, writable_file  # noqa
 from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice  # noqa: E402
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
+from fleet_sim.records import loop_stamps  # noqa: E402
 
 from . import msg_floor, tick_trace  # noqa: E402
 from .calibrate import calibration, calibration_line, python_loop_ms_per_cpu  # noqa: E402
@@ -156,19 +156,10 @@ def check_args(a) -> dict:
     return out
 
 
-_LOG_STAMP = re.compile(r"\[(\d+\.\d+)\] \[fleet_sim\]: (fleet ready: tick 0|mission complete)")
-
-
 def loop_seconds_from_log(path: Path) -> float | None:
     """Seconds from tick 0 to the end, from the simulator's log lines (None if not found)."""
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return None
-    stamps = {m.group(2): float(m.group(1)) for m in _LOG_STAMP.finditer(text)}
-    if "fleet ready: tick 0" in stamps and "mission complete" in stamps:
-        return stamps["mission complete"] - stamps["fleet ready: tick 0"]
-    return None
+    stamps = loop_stamps(path)
+    return None if stamps is None else stamps[1] - stamps[0]
 
 
 def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:

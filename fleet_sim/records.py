@@ -11,6 +11,7 @@ import csv
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,8 @@ from .scenario import make_scenario
 from .world import FleetWorld
 
 CSV_HEADER = "tick,t,vehicle,x,y,v,psi,omega,u_v,u_omega,exit"
+# the simulator's log lines at tick 0 and at the mission's end, with their wall-clock stamps
+_LOOP_STAMP = re.compile(r"\[(\d+\.\d+)\] \[fleet_sim\]: (fleet ready: tick 0|mission complete)")
 
 
 class TrajectoryWriter:
@@ -64,6 +67,19 @@ def last_recorded_tick(path: str | os.PathLike) -> int | None:
         head = line.split(b",", 1)[0]
         if head.isdigit():
             return int(head)
+    return None
+
+
+def loop_stamps(path: str | os.PathLike) -> tuple[float, float] | None:
+    """The wall-clock stamps (s since the epoch, as the log prints them) of tick 0 and of the
+    mission's end in the simulator's log ``path``; None when either line or the file is missing."""
+    try:
+        text = Path(path).read_text(errors="replace")
+    except OSError:
+        return None
+    stamps = {m.group(2): float(m.group(1)) for m in _LOOP_STAMP.finditer(text)}
+    if "fleet ready: tick 0" in stamps and "mission complete" in stamps:
+        return stamps["fleet ready: tick 0"], stamps["mission complete"]
     return None
 
 

@@ -37,6 +37,19 @@ def test_mean_and_sample_std_by_hand():
 
 
 @pytest.mark.unit
+def test_the_loop_is_read_off_the_simulators_log(tmp_path):
+    from fleet_sim.records import loop_stamps
+    log = tmp_path / "fleet_sim.log"
+    log.write_text("[INFO] [1798073500.250000000] [fleet_sim]: scenario seed 1: 4 vehicles; waiting for the fleet\n"
+                   "[INFO] [1798073500.500000000] [fleet_sim]: fleet ready: tick 0\n"
+                   "[WARN] [1798073500.600000000] [uav_agent_0]: mission complete (not the simulator's)\n"
+                   "[INFO] [1798073501.750000000] [fleet_sim]: mission complete at tick 300: Expl 57.3 %\n")
+    assert loop_stamps(log) == (1798073500.5, 1798073501.75)
+    log.write_text("[INFO] [1798073500.500000000] [fleet_sim]: fleet ready: tick 0\n")     # cut short
+    assert loop_stamps(log) is None and loop_stamps(tmp_path / "missing.log") is None
+
+
+@pytest.mark.unit
 def test_aggregation_and_markdown_rows_by_hand():
     records = [
         _rec("A", 1, 10.0, True, 1.0, 3.5, 1.25),

@@ -21,7 +21,7 @@ from test_multihost import _node_logs
 
 from fleet_core.params import MissionParams
 from fleet_launch.procfs import child_pid, children_of, node_name, stopped
-from fleet_sim.records import summary_from_trajectories
+from fleet_sim.records import loop_stamps, summary_from_trajectories
 from uav_msgs_py import codec, topics
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -155,7 +155,6 @@ class Stranger:
         nd.create_subscription(Float64MultiArray, topics.COOP,
                                lambda m: self.replay.setdefault("update", m), qos.RELIABLE)
         nd.create_subscription(Odometry, topics.odom(0), lambda m: self.replay.setdefault("odom", m), qos.RELIABLE)
-        self.period_s = period_s
         nd.create_timer(period_s, self.burst)     # ~50 bad messages a burst across the topics
 
     def burst(self):
@@ -709,9 +708,7 @@ def test_a_stranger_cannot_kill_or_change_the_node_processes(tmp_path, ros_domai
     logs = tmp_path / "noisy" / "logs"
     # it was there the whole time: bursting before tick 0 and after the last tick, by the
     # simulator's log (a count of bursts failed on a fast machine, whose whole run took 2 s)
-    sim_log = (logs / "fleet_sim.log").read_text()
-    ready, done = (float(re.search(rf"\[(\d+\.\d+)\] \[fleet_sim\]: {what}", sim_log).group(1))
-                   for what in ("fleet ready: tick 0", "mission complete"))
+    ready, done = loop_stamps(logs / "fleet_sim.log")
     times = stranger.stranger.burst_times
     assert times and times[0] < ready and times[-1] > done, (times[:1], ready, done, times[-1:])
     # one log per node process, however the agents are grouped (--agents-per-process auto)
