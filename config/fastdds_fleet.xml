@@ -17,7 +17,10 @@
   some participant's first announcements reach ports where nobody listens yet; it was then
   found only at its next periodic announcement, and the quick start's fleet stood ready after
   4.8-5.2 s instead of 3.3-4.0 s (measured).  Six participants announcing twice a second are
-  a few hundred bytes a second.
+  a few hundred bytes a second.  run_fleet.py's own participant (its Launcher) announces every
+  50 ms instead (fleet_launch.supervise.LAUNCHER_ANNOUNCE_S): it joins before the node processes,
+  which found it only at its next announcement, often in the middle of the loop, where opening its
+  idle shared-memory ports could hold a tick up for 333 ms (eProsima/Fast-DDS#6535).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="fleet_participant" is_default_profile="true">

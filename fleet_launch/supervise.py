@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,6 +20,19 @@ FASTDDS_PROFILE = ROOT / "config" / "fastdds_fleet.xml"
 PROFILE_ENVS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")   # Fast DDS 2.x, 3.x
 # what a node process needs of this process's environment to join the same graph
 GRAPH_ENVS = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", *PROFILE_ENVS)
+# How often the Launcher's participant announces itself (s), against the fleet profile's 0.5 s.
+# The Launcher joins the domain before the node processes (their imports take longer), and a
+# participant that was there first was found by the later ones only at its next periodic
+# announcement: up to 0.5 s after they joined, often after tick 0.  Each of them then opened the
+# Launcher's shared-memory ports in the loop, and as the Launcher's ports carry nothing, Fast DDS's
+# port health check could wait a full 333 ms there (eProsima/Fast-DDS#6535: a third of
+# healthy_check_timeout_ms, which rmw_fastrtps fixes at 1000 under the localhost discovery
+# range), holding up that participant's sends: one tick of the quick start took 336 ms, in 5
+# of 12 runs (2.4 ms the others; AMD EPYC, calibration 10 ms).  Announcing every 50 ms, the
+# Launcher is found within the node processes' start-up: 0 of 12.  One participant's 20
+# announcements a second are a few kB/s.
+LAUNCHER_ANNOUNCE_S = 0.05
+_PROFILES_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 
 
 def child_env(discovery: str | None = None, peers: str | None = None) -> dict:
@@ -39,6 +53,27 @@ def child_env(discovery: str | None = None, peers: str | None = None) -> dict:
     single_threaded_blas(env)
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env
+
+
+def announcing_profile(xml_text: str, period_s: float) -> str:
+    """A Fast DDS profiles document like ``xml_text`` whose default participant profile
+    announces itself every ``period_s`` (``rtps/builtin/discovery_config/leaseAnnouncement``);
+    the rest is unchanged.  ValueError if it has no default participant profile."""
+    import xml.etree.ElementTree as ET
+    ET.register_namespace("", _PROFILES_NS)
+    root = ET.fromstring(xml_text)
+
+    def child(parent, tag):
+        found = parent.find(f"{{{_PROFILES_NS}}}{tag}")
+        return found if found is not None else ET.SubElement(parent, f"{{{_PROFILES_NS}}}{tag}")
+    participant = next((e for e in root.iter(f"{{{_PROFILES_NS}}}participant")
+                        if e.get("is_default_profile") == "true"), None)
+    if participant is None:
+        raise ValueError("no default participant profile")
+    lease = child(child(child(child(participant, "rtps"), "builtin"), "discovery_config"), "leaseAnnouncement")
+    sec, nsec = divmod(round(period_s * 1e9), 1_000_000_000)
+    child(lease, "sec").text, child(lease, "nanosec").text = str(sec), str(nsec)
+    return ET.tostring(root, encoding="unicode")
 
 
 def exit_status(returncode: int | None) -> int:
@@ -98,9 +133,20 @@ class Launcher:
         os.environ.update({k: env[k] for k in GRAPH_ENVS if k in env})
         self.domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
         self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=self.domain)
-        self.node = NoQosEventsNode(f"fleet_launcher_{os.getpid()}", context=self.ctx,
-                                    start_parameter_services=False, enable_rosout=False)
+        # with the fleet's own profile (not one the user named): announce faster (LAUNCHER_ANNOUNCE_S).
+        # Fast DDS reads the profiles file once, when this process's first participant is made
+        ours = env.get(PROFILE_ENVS[0]) == str(FASTDDS_PROFILE) and not env.get(PROFILE_ENVS[1])
+        with tempfile.TemporaryDirectory() as tmp:
+            if ours:
+                profile = Path(tmp) / "fastdds_launcher.xml"
+                profile.write_text(announcing_profile(FASTDDS_PROFILE.read_text(), LAUNCHER_ANNOUNCE_S))
+                os.environ[PROFILE_ENVS[0]] = str(profile)
+            try:
+                rclpy.init(context=self.ctx, domain_id=self.domain)
+                self.node = NoQosEventsNode(f"fleet_launcher_{os.getpid()}", context=self.ctx,
+                                            start_parameter_services=False, enable_rosout=False)
+            finally:
+                os.environ.update({k: env[k] for k in PROFILE_ENVS if k in env})
         self.pub = self.node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
 
     def announce(self, proc: subprocess.Popen) -> None:

@@ -236,6 +236,51 @@ def test_every_node_process_gets_the_fleet_dds_profile_unless_one_is_named(monke
 
 
 @pytest.mark.unit
+def test_the_launcher_announces_itself_ten_times_as_often_as_the_fleet():
+    """Its profile is the fleet's with only the participant's announcement period changed."""
+    import xml.etree.ElementTree as ET
+
+    from fleet_launch.supervise import (
+        FASTDDS_PROFILE,
+        LAUNCHER_ANNOUNCE_S,
+        announcing_profile,
+    )
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    lease = "p:participant/p:rtps/p:builtin/p:discovery_config/p:leaseAnnouncement"
+
+    def period(root):
+        e = root.find(lease, ns)
+        return int(e.find("p:sec", ns).text) + int(e.find("p:nanosec", ns).text) * 1e-9
+    fleet = ET.fromstring(FASTDDS_PROFILE.read_text())
+    launcher = ET.fromstring(announcing_profile(FASTDDS_PROFILE.read_text(), LAUNCHER_ANNOUNCE_S))
+    assert period(fleet) == pytest.approx(0.5) and period(launcher) == pytest.approx(0.05)
+    hb = "p:data_writer/p:times/p:heartbeatPeriod/p:nanosec"
+    assert launcher.find(hb, ns).text == fleet.find(hb, ns).text == "50000000"
+    assert len(list(launcher.iter())) == len(list(fleet.iter()))
+    # a profile that announces at the default period gets the element; 1.25 s is 1 s + 250 ms
+    bare = ('<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">'
+            '<participant profile_name="x" is_default_profile="true"/></profiles>')
+    assert period(ET.fromstring(announcing_profile(bare, 1.25))) == pytest.approx(1.25)
+    with pytest.raises(ValueError, match="no default participant profile"):
+        announcing_profile(bare.replace(' is_default_profile="true"', ""), 0.05)
+
+
+@pytest.mark.system
+def test_the_launchers_own_profile_does_not_reach_the_children(ros_domain, monkeypatch):
+    from fleet_launch.supervise import FASTDDS_PROFILE, Launcher, child_env
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.delenv(var, raising=False)
+    env = dict(child_env(), ROS_DOMAIN_ID=str(ros_domain))
+    launcher = Launcher(env)
+    try:
+        assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
+        assert child_env()["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
+    finally:
+        launcher.node.destroy_node()
+        launcher.rclpy.try_shutdown(context=launcher.ctx)
+
+
+@pytest.mark.unit
 def test_link_bench_refuses_unknown_cases_in_one_line(cli):
     from fleet_launch import link_bench
     assert link_bench.check_cases("clean,loss5,kill") == ["clean", "loss5", "kill"]
