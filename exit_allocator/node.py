@@ -57,6 +57,8 @@ class ExitAllocator(FleetNode):
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
         self.join_departures(n, me=(codec.ALLOCATOR, 0))
         self.start_diagnostics(topics.ALLOCATOR_NODE)
+        self.log_start(f"{n} vehicles, {self.n_exits} exits ({self.p.allocation_method}); waiting for round 0's "
+                       f"cost rows")
 
     # -- inputs --------------------------------------------------------------------------
     def _on_exits(self, msg: Float64MultiArray) -> None:

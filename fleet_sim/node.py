@@ -124,8 +124,8 @@ class FleetSim(FleetNode):
         self.join_departures(n)
         self.start_diagnostics(topics.SIM_NODE)
         self.timer = self.create_timer(0.01, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f"scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
-                               f"{self.p.n_ticks} ticks of {self.p.dt_s} s; waiting for the fleet")
+        self.log_start(f"scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
+                       f"{self.p.n_ticks} ticks of {self.p.dt_s} s; waiting for the fleet")
 
     # -- helpers -------------------------------------------------------------------------
     def _fleet_ready(self) -> list[str]:

@@ -109,6 +109,8 @@ class UavAgent(FleetNode):
         self.watch_simulator(self.p.sim_timeout_s, self.p.startup_timeout_s)
         self.join_departures(n, me=(codec.AGENT, vid))
         self.start_diagnostics(f"uav_{vid}")
+        self.log_start(f"vehicle {vid} of {n}: candidates scored by {self.core.planner.kernel}, SQP derivatives "
+                       f"{self.core.planner.sqp_code}; waiting for tick 0")
 
     # -- inputs --------------------------------------------------------------------------
     def _on_odom(self, vehicle: int, msg: bytes) -> None:
