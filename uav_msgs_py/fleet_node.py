@@ -113,10 +113,10 @@ class FleetNode(NoQosEventsNode):
     def log_start(self, message: str) -> None:
         """The node's line at the end of its start-up.
 
-        Also the process's first rclpy log call, which costs 30 ms where the fleet's imports are
-        loaded: rclpy looks up each log call's caller with ``inspect.getframeinfo``, and the first
-        lookup has ``inspect`` map every loaded module to its file (numpy, SciPy, CasADi, numba,
-        rclpy: 31.8 ms, then 0.2 ms a call; AMD EPYC, calibration 10 ms).  Without it, the
+        Usually also the process's first rclpy log call, which costs 30 ms where the fleet's
+        imports are loaded: rclpy looks up each log call's caller with ``inspect.getframeinfo``,
+        and the first lookup has ``inspect`` map every loaded module to its file (numpy, SciPy,
+        CasADi, numba, rclpy: 31.8 ms, then 0.2 ms a call; AMD EPYC, calibration 10 ms).  Without it, the
         allocator's first line was its round 0 assignment: tick 0 of the quick start took 41 ms,
         of which the allocator spent 29 in that log call while every agent waited for the round."""
         self.get_logger().info(message)
