@@ -267,9 +267,18 @@ def test_the_launcher_announces_itself_ten_times_as_often_as_the_fleet():
 
 @pytest.mark.system
 def test_the_launchers_own_profile_does_not_reach_the_children(ros_domain, monkeypatch):
-    from fleet_launch.supervise import FASTDDS_PROFILE, Launcher, child_env
-    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        monkeypatch.delenv(var, raising=False)
+    from fleet_launch.supervise import (
+        FASTDDS_PROFILE,
+        GRAPH_ENVS,
+        PROFILE_ENVS,
+        Launcher,
+        child_env,
+    )
+    for var in GRAPH_ENVS:          # the Launcher sets these in this process: put back afterwards
+        if var in os.environ and var not in PROFILE_ENVS:
+            monkeypatch.setenv(var, os.environ[var])
+        else:
+            monkeypatch.delenv(var, raising=False)
     env = dict(child_env(), ROS_DOMAIN_ID=str(ros_domain))
     launcher = Launcher(env)
     try:
