@@ -1,6 +1,7 @@
 """The ROS environment a fleet command inherits, checked before any node starts."""
 from __future__ import annotations
 
+import contextlib
 import os
 
 # Fast DDS maps domain d to UDP ports 7400 + 250 d + ...: above 232 they leave the port range
@@ -37,6 +38,23 @@ def keep_dds_local(env: dict | None = None) -> dict:
     env = os.environ if env is None else env
     env.setdefault(DISCOVERY_ENV, "LOCALHOST")
     return env
+
+
+@contextlib.contextmanager
+def environ_set(values: dict[str, str]):
+    """``os.environ`` with ``values`` set for the block, as it was afterwards (a variable that
+    was unset is removed again): for what reads the environment once, when it starts, such as
+    a spawned child or Fast DDS's profiles file."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def single_threaded_blas(env: dict | None = None) -> dict:

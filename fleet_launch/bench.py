@@ -86,7 +86,7 @@ single_threaded_blas()         # before numpy loads; inherited by every child
 keep_dds_local()
 
 from fleet_cli.args import OneLineParser, fail, prog_name, writable_file  # noqa: E402
-from fleet_cli.ros_env import check_domain, check_domain_range, rmw_choice  # noqa: E402
+from fleet_cli.ros_env import check_domain, check_domain_range, environ_set, rmw_choice  # noqa: E402
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 from fleet_sim.records import loop_stamps  # noqa: E402
@@ -385,17 +385,9 @@ def in_child(fn, *args, env: dict | None = None):
     allocator reads its own)."""
     import concurrent.futures
     import multiprocessing as mp
-    saved = {k: os.environ.get(k) for k in env or {}}
-    os.environ.update(env or {})
-    try:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
-            return ex.submit(fn, *args).result()
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    with environ_set(env or {}), \
+            concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(fn, *args).result()
 
 
 # glibc's heap with fixed thresholds: the numpy path's solves fall in two clusters, about 1.8 and

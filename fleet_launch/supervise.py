@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from fleet_cli.children import die_with_parent, stop_groups
-from fleet_cli.ros_env import keep_dds_local, single_threaded_blas
+from fleet_cli.ros_env import environ_set, keep_dds_local, single_threaded_blas
 from fleet_cli.teardown import leave_if_stuck
 from fleet_core.params import MissionParams
 from uav_msgs_py import topics
@@ -137,16 +137,13 @@ class Launcher:
         # Fast DDS reads the profiles file once, when this process's first participant is made
         ours = env.get(PROFILE_ENVS[0]) == str(FASTDDS_PROFILE) and not env.get(PROFILE_ENVS[1])
         with tempfile.TemporaryDirectory() as tmp:
+            profile = Path(tmp) / "fastdds_launcher.xml"
             if ours:
-                profile = Path(tmp) / "fastdds_launcher.xml"
                 profile.write_text(announcing_profile(FASTDDS_PROFILE.read_text(), LAUNCHER_ANNOUNCE_S))
-                os.environ[PROFILE_ENVS[0]] = str(profile)
-            try:
+            with environ_set({PROFILE_ENVS[0]: str(profile)} if ours else {}):
                 rclpy.init(context=self.ctx, domain_id=self.domain)
                 self.node = NoQosEventsNode(f"fleet_launcher_{os.getpid()}", context=self.ctx,
                                             start_parameter_services=False, enable_rosout=False)
-            finally:
-                os.environ.update({k: env[k] for k in PROFILE_ENVS if k in env})
         self.pub = self.node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
 
     def announce(self, proc: subprocess.Popen) -> None:

@@ -147,7 +147,6 @@ class Stranger:
         # a parameter service call that would turn rclpy's own /clock subscription on
         self.set_params = [nd.create_client(SetParameters, f"/{topics.agent_node_name(i)}/set_parameters")
                            for i in range(n)]
-        self.k = 0
         self.burst_times: list[float] = []
         self.replay: dict = {}          # first real messages seen, replayed later: stamps from the past
         nd.create_subscription(Int32MultiArray, topics.STATUS, lambda m: self.replay.setdefault("status", m),
@@ -158,9 +157,8 @@ class Stranger:
         nd.create_timer(period_s, self.burst)     # ~50 bad messages a burst across the topics
 
     def burst(self):
-        self.k += 1
         self.burst_times.append(time.time())             # the clock of the nodes' log lines
-        k, n = self.k, self.n
+        k, n = len(self.burst_times), self.n
         future, past = 100_000 + k, 0
         for i in range(n):
             bad = np.array([math.nan, 1.0, 0.5, 0.0, 0.0])

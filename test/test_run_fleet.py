@@ -236,6 +236,17 @@ def test_every_node_process_gets_the_fleet_dds_profile_unless_one_is_named(monke
 
 
 @pytest.mark.unit
+def test_environ_set_puts_the_environment_back_even_after_an_error(monkeypatch):
+    from fleet_cli.ros_env import environ_set
+    monkeypatch.setenv("FLEET_TEST_HELD", "before")
+    monkeypatch.delenv("FLEET_TEST_UNSET", raising=False)
+    with pytest.raises(RuntimeError), environ_set({"FLEET_TEST_HELD": "during", "FLEET_TEST_UNSET": "x"}):
+        assert os.environ["FLEET_TEST_HELD"] == "during" and os.environ["FLEET_TEST_UNSET"] == "x"
+        raise RuntimeError
+    assert os.environ["FLEET_TEST_HELD"] == "before" and "FLEET_TEST_UNSET" not in os.environ
+
+
+@pytest.mark.unit
 def test_the_launcher_announces_itself_ten_times_as_often_as_the_fleet():
     """Its profile is the fleet's with only the participant's announcement period changed."""
     import xml.etree.ElementTree as ET
