@@ -18,7 +18,12 @@ import uav_msgs_py.early_signals  # noqa: F401  first: a SIGINT while importing 
 
 # isort: split
 
+import json
+import time
+from pathlib import Path
+
 import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_core.capacity import within_capacity
@@ -35,6 +40,10 @@ class ExitAllocator(FleetNode):
     def __init__(self, **kwargs):
         super().__init__(topics.ALLOCATOR_NODE, **kwargs)
         self.p = declare_mission_params(self)
+        self.out_dir = self.declare_parameter(
+            "out_dir", "", ParameterDescriptor(description="directory for exit_allocator.json: the rounds "
+                                               "decided and the process's CPU ('' writes nothing)",
+                                               read_only=True)).value
         n = self.p.n_vehicles
         self.n_exits = self.p.exits_count
         self.exits: np.ndarray | None = None
@@ -48,6 +57,7 @@ class ExitAllocator(FleetNode):
         # business of an allocator before this one (the agents hold its answer), and a row of
         # such a round, latched, reaches a restarted allocator all the same
         self.joined_tick: int | None = None
+        self.decided: list[dict] = []          # each round decided, for exit_allocator.json
         self.pub = self.create_publisher(Int32MultiArray, topics.ASSIGNMENT, qos.LATCHED)
         self.create_subscription(Float64MultiArray, topics.EXITS, self._on_exits, qos.LATCHED_READER)
         # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
@@ -133,6 +143,7 @@ class ExitAllocator(FleetNode):
 
     def _solve_round(self, rnd: int, ids: list[int]) -> None:
         p = self.p
+        solve_ms = 0.0
         n = p.n_vehicles
         rows = np.array([self.rows[rnd][i][1] for i in ids])
         if self.p.fixed_assignment:
@@ -147,10 +158,12 @@ class ExitAllocator(FleetNode):
             current = None if self.current is None else self.current[ids]
             if current is not None and np.any(current < 0):
                 current = None
+            t0 = time.perf_counter()
             try:
                 chosen, _ = reallocate(rows, dist, remaining, current, self.capacities, p.v_opt, p.v_max,
                                        p.f_safe, p.t_margin_s, p.realloc_hysteresis, p.allocation_method,
                                        p.realloc_comfortable_only)
+                solve_ms = 1000.0 * (time.perf_counter() - t0)
             except ValueError as exc:
                 self.get_logger().error(f"round {rnd}: {exc}")
                 return
@@ -160,9 +173,12 @@ class ExitAllocator(FleetNode):
             self.get_logger().error(f"round {rnd}: assignment {exit_of.tolist()} exceeds a capacity; "
                                     f"keeping the current one")
             exit_of = self.current if self.current is not None else exit_of
-        if self.current is None or not np.array_equal(exit_of, self.current):
+        changed = self.current is None or not np.array_equal(exit_of, self.current)
+        if changed:
             self.get_logger().info(f"round {rnd}: assignment {exit_of.tolist()}")
         self.current = exit_of
+        self.decided.append({"round": rnd, "vehicles": ids, "assignment": exit_of.tolist(), "changed": changed,
+                             "solve_ms": solve_ms})
         self.last_round = rnd
         self.pub.publish(codec.encode_assignment(rnd, exit_of))
         self.rows = {r: v for r, v in self.rows.items() if r > rnd}
@@ -175,8 +191,15 @@ class ExitAllocator(FleetNode):
     def diagnostic_values(self) -> dict:
         return {"last_round": self.last_round, "live": len(self.live)}
 
+    def stats(self) -> dict:
+        return {"rounds": self.decided, "loop_cpu": self.loop_cpu()}
+
     def on_shutdown(self, code: int) -> None:
         self.announce_departure(code)
+        if self.out_dir:
+            out = Path(self.out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "exit_allocator.json").write_text(json.dumps(self.stats()))
 
 
 def main(args=None) -> int:

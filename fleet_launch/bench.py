@@ -175,6 +175,39 @@ def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
     return out
 
 
+def fleet_loop_cpu(out_dir: Path) -> dict | None:
+    """The fleet's CPU over the mission loop, added up from the ``loop_cpu`` records its nodes
+    write (summary.json, exit_allocator.json, agent_<i>.json: FleetNode.loop_cpu), each process
+    once (the agents of a group, or every node in-process, report the same process).
+
+    Returns ``{"processes": [{"nodes", "cpu_s", "ticks"}], "cpu_s", "ticks"}`` (``ticks``: the
+    longest span of ticks a process was counted over), or None without the simulator's record.
+    """
+    records = []
+    summary = out_dir / "summary.json"
+    if summary.exists():
+        records.append(("fleet_sim", json.loads(summary.read_text()).get("loop_cpu")))
+    if not records or records[0][1] is None:
+        return None
+    allocator = out_dir / "exit_allocator.json"
+    if allocator.exists():
+        records.append(("exit_allocator", json.loads(allocator.read_text()).get("loop_cpu")))
+    for f in sorted(out_dir.glob("agent_*.json"), key=lambda f: int(f.stem.split("_")[1])):
+        records.append((f.stem.replace("agent", "uav_agent"), json.loads(f.read_text()).get("loop_cpu")))
+    procs: dict[tuple, dict] = {}
+    for name, rec in records:
+        if rec is None:
+            continue
+        got = procs.setdefault((rec["host"], rec["pid"]), {"nodes": [], "cpu_s": 0.0, "ticks": 0})
+        got["nodes"].append(name)
+        # the nodes of one process read its clock at their own ticks: the widest span counts
+        if rec["last_tick"] - rec["first_tick"] >= got["ticks"]:
+            got["cpu_s"], got["ticks"] = rec["process_cpu_s"], rec["last_tick"] - rec["first_tick"]
+    listed = list(procs.values())
+    return {"processes": listed, "cpu_s": sum(q["cpu_s"] for q in listed),
+            "ticks": max(q["ticks"] for q in listed)}
+
+
 # -- children (spawned) ------------------------------------------------------------------------
 
 def inprocess_child(values: dict, out_dir: str, domain: int, plans: str = "", replay: bool = False) -> dict:
@@ -551,6 +584,12 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"    in-process:   loop / solve CPU {_f(q['inprocess_loop_over_solve_cpu'])}; the same mission with "
           f"every answer replayed (no planning) loops in {_f(floor['loop_s'])} s, "
           f"{_f(q['inprocess_replayed_loop_over_solve_cpu'])} x the solve CPU by itself")
+    report["fleet"]["loop_cpu"] = accounts = {
+        "run_fleet": cpu_account(fleet_loop_cpu(fleet_dir), total_s(cpu), loop, cores),
+        "run_fleet_2": cpu_account(fleet_loop_cpu(tmp / "fleet_2"), total_s(cpu_2), loop_2, cores),
+        # one process: every node's record is the same process's
+        "inprocess": cpu_account(fleet_loop_cpu(tmp / "fleet_inprocess"), inproc_cpu_s, inproc["loop_s"], 1)}
+    print_cpu_accounts(accounts, cores)
     bench_floor(p, domain, report, cores, {"run_fleet": (loop, total_s(cpu)),
                                            "inprocess": (inproc["loop_s"], inproc_cpu_s, floor["loop_s"])})
     bench_tick_trace(p, tmp, domain, report)
@@ -560,6 +599,54 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
 # the issue-14 targets: loop / solve CPU in-process, loop / (solve CPU / cores) through run_fleet.py
 INPROCESS_TARGET, RUN_FLEET_TARGET = 1.2, 1.5
 FLOOR_TICKS = 1000
+
+
+def cpu_account(fleet: dict | None, solve_cpu_s: float, loop_s: float | None, cores: int) -> dict | None:
+    """Where a mission loop's CPU went (``fleet``: :func:`fleet_loop_cpu`): per tick in ms, by
+    process, in all, in the solves and outside them, and the share of the ``cores`` busy.
+
+    A loop of L seconds on C cores offers at most C L of CPU: a loop of T S / C (S the solve CPU)
+    holds at most T S, so the CPU outside the solves must stay within (T - 1) S even if no core
+    ever waits.  ``outside_over_solve`` is that CPU over S, measured."""
+    if fleet is None or not fleet["ticks"] or not solve_cpu_s:
+        return None
+    ticks = fleet["ticks"]
+    per_tick = 1000.0 * fleet["cpu_s"] / ticks
+    solve = 1000.0 * solve_cpu_s / ticks
+    return {"ticks": ticks,
+            "processes_ms_per_tick": {",".join(q["nodes"]): 1000.0 * q["cpu_s"] / q["ticks"] if q["ticks"] else None
+                                      for q in fleet["processes"]},
+            "cpu_ms_per_tick": per_tick, "solve_cpu_ms_per_tick": solve, "outside_ms_per_tick": per_tick - solve,
+            "outside_over_solve": (per_tick - solve) / solve,
+            "cores_busy": fleet["cpu_s"] / (loop_s * cores) if loop_s else None}
+
+
+def _nodes_label(names: str) -> str:
+    """A process's nodes for a line of the report: "fleet_sim", "uav_agent_0,uav_agent_1", or
+    "fleet_sim and 5 more nodes" (the in-process fleet)."""
+    listed = names.split(",")
+    return names if len(listed) <= 2 else f"{listed[0]} and {len(listed) - 1} more nodes"
+
+
+def print_cpu_accounts(accounts: dict, cores: int) -> None:
+    print("  the loop's CPU, each process from tick 0 to the end (the loop_cpu its nodes write), ms a tick:")
+    for name, label in (("run_fleet", "run_fleet.py"), ("run_fleet_2", "run_fleet.py again"), ("inprocess", "in-process")):
+        a = accounts.get(name)
+        if a is None:
+            print(f"    {label}: not recorded")
+            continue
+        procs = ", ".join(f"{_nodes_label(n)} {_f(v)}" for n, v in a["processes_ms_per_tick"].items())
+        busy = _f(100.0 * a["cores_busy"] if a["cores_busy"] else None, 0)
+        if name == "inprocess":
+            # the executor's one thread runs every node: the target bounds its work, which the
+            # process's CPU (Fast DDS's threads too) can only exceed
+            room = (f"the {INPROCESS_TARGET:g}x loop target leaves {INPROCESS_TARGET - 1.0:.1f} x to all that the "
+                    f"executor's thread does besides; the process's CPU is {busy} % of the loop")
+        else:
+            room = (f"the {RUN_FLEET_TARGET:g}x loop target leaves at most {RUN_FLEET_TARGET - 1.0:.1f} x, with every "
+                    f"core busy the whole loop; the {cores} cores were busy {busy} % of it")
+        print(f"    {label}: {procs}; in all {a['cpu_ms_per_tick']:.2f}, the solves {a['solve_cpu_ms_per_tick']:.2f}, "
+              f"outside them {a['outside_ms_per_tick']:.2f} = {a['outside_over_solve']:.2f} x the solve CPU ({room})")
 
 
 def bench_floor(p, domain: int, report: dict, cores: int, loops: dict) -> None:

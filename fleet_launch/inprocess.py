@@ -55,7 +55,7 @@ class Fleet:
 
     def __init__(self, p: MissionParams, ctx: Context, out_dir: str, wait_for_nodes: str = "",
                  shared_readers: bool = True):
-        self.p, self.ctx = p, ctx
+        self.p, self.ctx, self.out_dir = p, ctx, out_dir
         self.executor = make_executor(context=ctx)
         self.sim = FleetSim(context=ctx, parameter_overrides=_overrides(
             p, {"out_dir": out_dir, "wait_for_nodes": wait_for_nodes}))
@@ -79,7 +79,7 @@ class Fleet:
         return self.sim.world.tick
 
     def start_allocator(self) -> ExitAllocator:
-        self.allocator = ExitAllocator(context=self.ctx, parameter_overrides=_overrides(self.p, {}))
+        self.allocator = ExitAllocator(context=self.ctx, parameter_overrides=_overrides(self.p, {"out_dir": self.out_dir}))
         self.allocators.append(self.allocator)
         self.executor.add_node(self.allocator)
         return self.allocator
@@ -123,7 +123,8 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     """Fly mission ``p``; returns the simulator's summary plus ``wall_s`` and solve times.
 
     With ``out_dir`` the nodes write what they write under run_fleet.py: the simulator
-    ``trajectories.csv`` and ``summary.json``, each agent its ``agent_<i>.json``.
+    ``trajectories.csv`` and ``summary.json``, each agent its ``agent_<i>.json``, the allocator its
+    ``exit_allocator.json``.
     ``during(fleet)`` is called after every executor spin (fault injection);
     ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain, a
     listener); ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;

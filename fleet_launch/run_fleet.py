@@ -4,7 +4,8 @@
     python scripts/run_fleet.py --n 4 --seed 1 --config C --out runs/demo
     fleet-run --n 4 --seed 1 --config C --out runs/demo        # the same, as an entry point
 
-Writes into --out: summary.json, trajectories.csv, mission.png, logs/<node>.log.  Any
+Writes into --out: summary.json, trajectories.csv, mission.png, agent_<i>.json,
+exit_allocator.json, logs/<node>.log.  Any
 mission parameter can be overridden with ``--set name=value`` (``--list-params`` shows
 them with units and ranges).  A bad argument exits with status 2 and one line before any
 node starts; Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL to
@@ -395,7 +396,7 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     results (a teardown that hangs is bounded by ending the process: never before them)."""
     out = mission_dir(a, p)
     logs = out / "logs"
-    for stale in list(out.glob("agent_*.json")) + [out / "summary.json", out / "mission.png"]:
+    for stale in list(out.glob("agent_*.json")) + [out / n for n in ("summary.json", "mission.png", "exit_allocator.json")]:
         stale.unlink(missing_ok=True)
     env = child_env(a.discovery, a.peers)
     partial = a.only is not None
@@ -416,7 +417,8 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
                 [(codec.SIMULATOR, 0)])
             procs.append(sim)
         if here.allocator:
-            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {}), logs, env,
+            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {"out_dir": str(out)}),
+                               logs, env,
                                [(codec.ALLOCATOR, 0)]))
         if a.rviz:
             procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, {}), logs, env))

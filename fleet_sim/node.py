@@ -392,7 +392,10 @@ class FleetSim(FleetNode):
 
     # -- end of mission ------------------------------------------------------------------
     def summary(self, interrupted: bool) -> dict:
-        return mission_summary(self.p, self.scenario, self.world, interrupted)
+        out = mission_summary(self.p, self.scenario, self.world, interrupted)
+        # the simulator's process CPU from tick 0 sent to the last (FleetNode.loop_cpu)
+        out["loop_cpu"] = self.loop_cpu()
+        return out
 
     def _finish(self, interrupted: bool) -> None:
         if self.phase == "done":

@@ -50,6 +50,36 @@ def test_the_loop_is_read_off_the_simulators_log(tmp_path):
 
 
 @pytest.mark.unit
+def test_the_fleet_s_loop_cpu_counts_each_process_once_by_hand(tmp_path):
+    from fleet_launch.bench import cpu_account, fleet_loop_cpu
+
+    def rec(pid, cpu, first=0, last=300, host="a"):
+        return {"first_tick": first, "last_tick": last, "process_cpu_s": cpu, "host": host, "pid": pid}
+    assert fleet_loop_cpu(tmp_path) is None                              # no summary: nothing to add up
+    (tmp_path / "summary.json").write_text(json.dumps({"ticks": 300, "loop_cpu": rec(10, 0.3)}))
+    (tmp_path / "exit_allocator.json").write_text(json.dumps({"rounds": [], "loop_cpu": rec(11, 0.03)}))
+    # agents 0 and 1 share process 12 (a group): the one that heard more ticks gives its figure;
+    # agent 2 runs on another host with a pid that is the simulator's there
+    for i, r in enumerate([rec(12, 0.5), rec(12, 0.49, 0, 299), rec(10, 0.45, host="b")]):
+        (tmp_path / f"agent_{i}.json").write_text(json.dumps({"vehicle": i, "loop_cpu": r}))
+    got = fleet_loop_cpu(tmp_path)
+    assert [(q["nodes"], q["cpu_s"], q["ticks"]) for q in got["processes"]] == [
+        (["fleet_sim"], 0.3, 300), (["exit_allocator"], 0.03, 300), (["uav_agent_0", "uav_agent_1"], 0.5, 300),
+        (["uav_agent_2"], 0.45, 300)]
+    assert got["cpu_s"] == pytest.approx(1.28) and got["ticks"] == 300
+    # 1.28 s over 300 ticks: 4.267 ms a tick, of which 0.54 s of solves (1.8 ms): 2.467 ms
+    # outside them, 1.370 x the solve CPU; a loop of 0.8 s on 2 cores offers 1.6 s: 80 % busy
+    a = cpu_account(got, 0.54, 0.8, 2)
+    assert a["cpu_ms_per_tick"] == pytest.approx(4.2667, abs=1e-4) and a["solve_cpu_ms_per_tick"] == pytest.approx(1.8)
+    assert a["outside_ms_per_tick"] == pytest.approx(2.4667, abs=1e-4)
+    assert a["outside_over_solve"] == pytest.approx(1.3704, abs=1e-4) and a["cores_busy"] == pytest.approx(0.8)
+    assert a["processes_ms_per_tick"] == {"fleet_sim": pytest.approx(1.0), "exit_allocator": pytest.approx(0.1),
+                                          "uav_agent_0,uav_agent_1": pytest.approx(1.6667, abs=1e-4),
+                                          "uav_agent_2": pytest.approx(1.5)}
+    assert cpu_account(got, 0.0, 0.8, 2) is None and cpu_account(None, 0.54, 0.8, 2) is None
+
+
+@pytest.mark.unit
 def test_aggregation_and_markdown_rows_by_hand():
     records = [
         _rec("A", 1, 10.0, True, 1.0, 3.5, 1.25),
@@ -274,6 +304,14 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     assert fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel"] > 0
     assert len(fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel_pairs"]) == 2
     assert fleet["run_fleet_2"]["solve"]["vehicle_steps"] == fleet["run_fleet_numpy"]["solve_2"]["vehicle_steps"] == 20
+    # the loop's CPU of each run_fleet.py mission, a process at a time (the two agents: one each)
+    for name in ("run_fleet", "run_fleet_2"):
+        acc = fleet["loop_cpu"][name]
+        assert acc["ticks"] == 10 and set(acc["processes_ms_per_tick"]) == {"fleet_sim", "exit_allocator",
+                                                                             "uav_agent_0", "uav_agent_1"}
+        assert acc["cpu_ms_per_tick"] == pytest.approx(sum(acc["processes_ms_per_tick"].values()))
+        assert acc["cpu_ms_per_tick"] > acc["solve_cpu_ms_per_tick"] > 0 and 0.0 < acc["cores_busy"] <= 1.05
+    assert fleet["loop_cpu"]["inprocess"]["ticks"] == 10 and "x the solve CPU (the 1.5x loop target leaves at most 0.5 x" in r.stdout
     for block in (rf["solve"], fleet["run_fleet_numpy"]["solve"], fleet["inprocess"]["solve"]):
         assert block["vehicle_steps"] == 2 * 10
         assert 0 < block["cpu_ms"]["median"] <= block["cpu_ms"]["p95"] <= block["cpu_ms"]["p99"]

@@ -1,4 +1,6 @@
 """Missions flown by the real nodes in one process (fresh ROS context and domain per test)."""
+import json
+
 import numpy as np
 import pytest
 
@@ -80,6 +82,17 @@ def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain
         ex = cols["exit"][cols["vehicle"] == v]
         ticks = cols["tick"][cols["vehicle"] == v]
         assert all(int(ticks[k]) % 10 == 0 for k in np.flatnonzero(np.diff(ex) != 0) + 1)
+    # exit_allocator.json: the rounds as broadcast, and "changed" wherever the assignment moved
+    written = json.loads((tmp_path / "exit_allocator.json").read_text())
+    assert [(r["round"], r["assignment"]) for r in written["rounds"]] == [(r, list(e)) for r, e in seen["published"]]
+    assert [r["changed"] for r in written["rounds"]] == [True] + [
+        list(a) != list(b) for (_, a), (_, b) in zip(seen["published"], seen["published"][1:])]
+    assert all(r["vehicles"] == list(range(6)) and r["solve_ms"] >= 0.0 for r in written["rounds"])
+    # every node's process, from tick 0 to the last (120): in-process, all one process
+    records = [written["loop_cpu"], s["loop_cpu"],
+               *(json.loads((tmp_path / f"agent_{i}.json").read_text())["loop_cpu"] for i in range(6))]
+    assert {(r["first_tick"], r["last_tick"], r["pid"]) for r in records} == {(0, 120, records[0]["pid"])}
+    assert all(r["process_cpu_s"] > 0.0 for r in records)
 
 
 def test_every_node_reports_on_diagnostics(ros_domain, run_inprocess):

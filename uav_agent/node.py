@@ -436,6 +436,9 @@ class UavAgent(FleetNode):
                 "loop_cpu_s": None if self._cpu_first is None else self._cpu_last - self._cpu_first,
                 # the agents sharing that process (uav_agent.group): loop_cpu_s is theirs together
                 "process_agents": self.process_agents,
+                # the process's CPU from tick 0 heard to the last (FleetNode.loop_cpu): the fleet's
+                # CPU outside the solves is added up from these (fleet_launch.bench)
+                "loop_cpu": self.loop_cpu(),
                 # what scored the candidates, and what evaluated the SQP's derivatives (c, vm, none)
                 "kernel": self.core.planner.kernel, "sqp_code": self.core.planner.sqp_code,
                 # [tick, [[x, y] per predicted step, current position first]] per solved tick

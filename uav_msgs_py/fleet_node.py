@@ -2,7 +2,9 @@
 departures (who left the mission, and saying so when leaving) and ``/diagnostics``."""
 from __future__ import annotations
 
+import os
 import re
+import socket
 import time
 import traceback
 
@@ -105,6 +107,8 @@ class FleetNode(NoQosEventsNode):
         self._asleep_s = 0.0              # the spells this node did not run, in all (s)
         self.dropped = 0                  # messages dropped as malformed (decode)
         self.longest_wait_s = 0.0         # the longest wait between two ticks heard (awake_time s)
+        # [first tick heard, the process's CPU s then, latest tick heard, CPU s then] (heard_tick)
+        self._tick_cpu: list | None = None
         self.departed: dict[tuple[int, int], int] = {}   # (role, index) -> exit status, as heard
         self._me: tuple[int, int] | None = None
         self._departure_pub = None
@@ -286,8 +290,26 @@ class FleetNode(NoQosEventsNode):
         now = self.awake_time()
         if self._heard_at is not None and tick != self.last_tick:
             self.longest_wait_s = max(self.longest_wait_s, now - self._heard_at)
+        if tick != self.last_tick:
+            cpu = time.process_time()
+            if self._tick_cpu is None:
+                self._tick_cpu = [tick, cpu, tick, cpu]
+            else:
+                self._tick_cpu[2:] = tick, cpu
         self._heard_at = now
         self.last_tick = tick
+
+    def loop_cpu(self) -> dict | None:
+        """The CPU seconds of this node's process (every thread: rclpy, Fast DDS, the node's own
+        work, and any other node of the process) from the first simulator tick this node heard
+        to the latest (:meth:`heard_tick`); None before any.  With the process's identity, so
+        that nodes sharing a process (uav_agent.group, the in-process fleet) are counted once
+        when the fleet's CPU is added up (fleet_launch.bench)."""
+        if self._tick_cpu is None:
+            return None
+        first, cpu0, last, cpu1 = self._tick_cpu
+        return {"first_tick": first, "last_tick": last, "process_cpu_s": cpu1 - cpu0,
+                "host": socket.gethostname(), "pid": os.getpid()}
 
     def _check_simulator(self) -> None:
         now = self.awake_time()             # read every 0.25 s: what tells a stall from a quiet spell
