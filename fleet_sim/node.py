@@ -19,7 +19,9 @@ names, the same vehicle ids), each mission flying partly on the other's commands
 departures.  So each simulator announces itself on the latched ``/fleet/simulator`` (a random id,
 its host and pid) and ends its mission at once, with exit status 6 and the other's identity in
 its log, when it hears another; both do, so a clash is reported by both, never as a complete
-mission.  Being latched and delivered only by a live writer, the announcement of a simulator
+mission (a simulator leaving over a clash first waits, up to 2 s, until the other has acknowledged
+its announcement: gone too soon, it was never heard, and the other mission's agents left on the
+news of its exit).  Being latched and delivered only by a live writer, the announcement of a simulator
 killed a moment ago (whose participant Fast DDS still lists for its lease) does not count.
 """
 from __future__ import annotations
@@ -241,7 +243,29 @@ class FleetSim(FleetNode):
             f"{other['pid']}, started {other['started']}): two missions on one domain mix their topics, so this "
             f"one ends {when}; give each mission its own ROS_DOMAIN_ID")
         self.exit_code = ANOTHER_SIMULATOR
+        self._make_sure_the_other_knows()
         self._finish(interrupted=True)
+
+    def _make_sure_the_other_knows(self, timeout_s: float = 2.0) -> None:
+        """Before leaving over a clash: wait (up to ``timeout_s``) until every reader the graph
+        shows on ``/fleet/simulator``, the other simulator's among them, has matched this one's
+        announcement and acknowledged it, as long as the other is there.  A simulator that heard
+        the other the moment its reader matched could otherwise be gone before the other's reader
+        had matched it (the announcement is delivered by a live writer only), and its
+        orchestrator's news of its exit then reached the other mission's agents, which left:
+        that mission ended with no vehicle left instead of saying why (seen once in four runs of
+        the suite)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            writers = [e for e in self.get_publishers_info_by_topic(topics.SIMULATOR) if e.node_name == topics.SIM_NODE]
+            if len(writers) < 2:
+                return                    # the other is gone: nobody left to tell
+            readers = self.get_subscriptions_info_by_topic(topics.SIMULATOR)
+            if (sum(e.node_name == topics.SIM_NODE for e in readers) >= 2
+                    and self.identity_pub.get_subscription_count() >= len(readers)):
+                self.identity_pub.wait_for_all_acked(Duration(seconds=max(deadline - time.monotonic(), 0.0)))
+                return
+            time.sleep(0.01)
 
     def _on_cmd(self, vehicle: int, msg: bytes) -> None:
         """A tick's commands arrive together: take every one already queued, then try the tick
