@@ -505,8 +505,8 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     # and the ratio is taken between the pooled medians (each pair's is reported too)
     m, wall, cpu, loop = fly("kernel", fleet_dir)
     s = json.loads((fleet_dir / "summary.json").read_text())
-    _, ref_wall, ref_cpu, _ = fly("numpy", tmp / "fleet_numpy", numpy=True)
-    _, ref_wall_2, ref_cpu_2, _ = fly("numpy_2", tmp / "fleet_numpy_2", numpy=True)
+    _, ref_wall, ref_cpu, loop_n = fly("numpy", tmp / "fleet_numpy", numpy=True)
+    _, ref_wall_2, ref_cpu_2, loop_n2 = fly("numpy_2", tmp / "fleet_numpy_2", numpy=True)
     _, wall_2, cpu_2, loop_2 = fly("kernel_2", tmp / "fleet_2")
     values = {"n_vehicles": p.n_vehicles, "duration_s": p.duration_s, "seed": p.seed, "config": p.config}
     plans = str(tmp / "fleet_inprocess_plans.pickle")
@@ -549,6 +549,8 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         "inprocess_replayed_loop_over_solve_cpu": floor["loop_s"] / inproc_cpu_s if floor["loop_s"] and inproc_cpu_s
         else None,
         "run_fleet_2_loop_over_solve_cpu_per_core": per_core(loop_2, cpu_2),
+        # the same ratio on the numpy reference path: the overhead the targets were set against
+        "run_fleet_numpy_loop_over_solve_cpu_per_core": [per_core(loop_n, ref_cpu), per_core(loop_n2, ref_cpu_2)],
         "run_fleet_cpu_median_numpy_over_kernel": percentiles(ref_cpu + ref_cpu_2)["median"]
         / percentiles(cpu + cpu_2)["median"] if all(med.values()) else None,
         "run_fleet_cpu_median_numpy_over_kernel_pairs": [med["n1"] / med["k1"], med["n2"] / med["k2"]]
@@ -580,13 +582,15 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"  the loop against the agents' total solve CPU ({total_s(cpu):.2f} s through run_fleet.py, "
           f"{inproc_cpu_s:.2f} s in-process):")
     print(f"    run_fleet.py: loop / (solve CPU / {cores} cores) {_f(q['run_fleet_loop_over_solve_cpu_per_core'])} "
-          f"(the second kernel mission: {_f(q['run_fleet_2_loop_over_solve_cpu_per_core'])})")
+          f"(the second kernel mission: {_f(q['run_fleet_2_loop_over_solve_cpu_per_core'])}; the numpy path's two: "
+          f"{', '.join(_f(v) for v in q['run_fleet_numpy_loop_over_solve_cpu_per_core'])})")
     print(f"    in-process:   loop / solve CPU {_f(q['inprocess_loop_over_solve_cpu'])}; the same mission with "
           f"every answer replayed (no planning) loops in {_f(floor['loop_s'])} s, "
           f"{_f(q['inprocess_replayed_loop_over_solve_cpu'])} x the solve CPU by itself")
     report["fleet"]["loop_cpu"] = accounts = {
         "run_fleet": cpu_account(fleet_loop_cpu(fleet_dir), total_s(cpu), loop, cores),
         "run_fleet_2": cpu_account(fleet_loop_cpu(tmp / "fleet_2"), total_s(cpu_2), loop_2, cores),
+        "run_fleet_numpy": cpu_account(fleet_loop_cpu(tmp / "fleet_numpy"), total_s(ref_cpu), loop_n, cores),
         # one process: every node's record is the same process's
         "inprocess": cpu_account(fleet_loop_cpu(tmp / "fleet_inprocess"), inproc_cpu_s, inproc["loop_s"], 1)}
     print_cpu_accounts(accounts, cores)
@@ -630,7 +634,8 @@ def _nodes_label(names: str) -> str:
 
 def print_cpu_accounts(accounts: dict, cores: int) -> None:
     print("  the loop's CPU, each process from tick 0 to the end (the loop_cpu its nodes write), ms a tick:")
-    for name, label in (("run_fleet", "run_fleet.py"), ("run_fleet_2", "run_fleet.py again"), ("inprocess", "in-process")):
+    for name, label in (("run_fleet", "run_fleet.py"), ("run_fleet_2", "run_fleet.py again"),
+                        ("run_fleet_numpy", "run_fleet.py, FLEET_KERNEL=numpy"), ("inprocess", "in-process")):
         a = accounts.get(name)
         if a is None:
             print(f"    {label}: not recorded")

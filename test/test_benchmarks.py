@@ -305,12 +305,13 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     assert len(fleet["ratios"]["run_fleet_cpu_median_numpy_over_kernel_pairs"]) == 2
     assert fleet["run_fleet_2"]["solve"]["vehicle_steps"] == fleet["run_fleet_numpy"]["solve_2"]["vehicle_steps"] == 20
     # the loop's CPU of each run_fleet.py mission, a process at a time (the two agents: one each)
-    for name in ("run_fleet", "run_fleet_2"):
+    for name in ("run_fleet", "run_fleet_2", "run_fleet_numpy"):
         acc = fleet["loop_cpu"][name]
         assert acc["ticks"] == 10 and set(acc["processes_ms_per_tick"]) == {"fleet_sim", "exit_allocator",
                                                                              "uav_agent_0", "uav_agent_1"}
         assert acc["cpu_ms_per_tick"] == pytest.approx(sum(acc["processes_ms_per_tick"].values()))
         assert acc["cpu_ms_per_tick"] > acc["solve_cpu_ms_per_tick"] > 0 and 0.0 < acc["cores_busy"] <= 1.05
+    assert len(fleet["ratios"]["run_fleet_numpy_loop_over_solve_cpu_per_core"]) == 2
     assert fleet["loop_cpu"]["inprocess"]["ticks"] == 10 and "x the solve CPU (the 1.5x loop target leaves at most 0.5 x" in r.stdout
     for block in (rf["solve"], fleet["run_fleet_numpy"]["solve"], fleet["inprocess"]["solve"]):
         assert block["vehicle_steps"] == 2 * 10
