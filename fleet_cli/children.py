@@ -1,6 +1,8 @@
-"""What a supervised child process needs: to die with its parent and to be stopped in order."""
+"""What a supervised child process needs: to die with its parent, to be stopped in order, and to
+show its stacks on ``kill -USR1``."""
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import time
@@ -8,6 +10,19 @@ from typing import Callable, Sequence
 
 # after SIGINT, after SIGTERM, after SIGKILL (s)
 STOP_GRACE_S = (2.0, 1.5, 1.0)
+
+
+def stacks_on_sigusr1(file=None) -> None:
+    """``kill -USR1`` prints every thread's stack (to ``file``, default stderr) and the process
+    goes on, for as long as it lives.
+
+    faulthandler puts back, when the interpreter finalizes, the disposition it found: had that
+    been the default, a USR1 in the last moments of a process (a mission of 30 ticks is over in
+    0.1 s, so a test's "mid-mission" signal can land there) ended it with signal 10 after all its
+    work was done, and run_fleet.py reported its node failed.  Ignoring the signal first makes
+    that disposition "ignore" (which Python's own finalization leaves alone)."""
+    signal.signal(signal.SIGUSR1, signal.SIG_IGN)
+    faulthandler.register(signal.SIGUSR1, **({} if file is None else {"file": file}), all_threads=True)
 
 
 def die_with_parent(parent_pid: int | None = None) -> bool:

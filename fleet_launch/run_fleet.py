@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet_cli.args import OneLineParser, fail, prog_name, writable_dir
+from fleet_cli.children import stacks_on_sigusr1
 from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, rmw_choice, sqp_codegen_choice
 from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
@@ -364,7 +365,7 @@ def main(argv=None) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     # as in every node process: kill -USR1 prints where this process waits, and it goes on (on
     # the process's own stderr: sys.stderr may be a test's StringIO, which has no descriptor)
-    faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
+    stacks_on_sigusr1(file=sys.__stderr__)
     launchers: list = []
     code = 1
     try:
@@ -377,7 +378,7 @@ def main(argv=None) -> int:
     finally:
         for launcher in launchers:
             launcher.close(code)
-        faulthandler.unregister(signal.SIGUSR1)
+        faulthandler.unregister(signal.SIGUSR1)          # USR1 stays ignored (stacks_on_sigusr1)
         for s, h in old.items():
             signal.signal(s, h)
 

@@ -579,9 +579,10 @@ def test_ctrl_c_after_the_last_tick_keeps_the_mission_complete(tmp_path, ros_dom
 @pytest.mark.system
 def test_sigusr1_shows_where_the_fleet_waits_and_the_mission_goes_on(tmp_path, ros_domain):
     """kill -USR1 on run_fleet.py and on a node process in mid-mission: each prints its threads'
-    stacks (run_fleet.py on its stderr, the node into its log) and the mission ends complete."""
+    stacks (run_fleet.py on its stderr, the node into its log) and the mission ends complete.
+    Paced to the wall clock: unpaced, the 30 ticks were over in 0.1 s, before the signals came."""
     out = tmp_path / "m"
-    proc = _start(["--n", "2", "--duration", "30", "--out", str(out)], tmp_path, ros_domain)
+    proc = _start(["--n", "2", "--duration", "6", "--realtime", "--out", str(out)], tmp_path, ros_domain)
     _wait_for_ticks(out, 2 * 3)
     node = _children(proc.pid)[0]
     for pid in (proc.pid, node):
@@ -589,7 +590,7 @@ def test_sigusr1_shows_where_the_fleet_waits_and_the_mission_goes_on(tmp_path, r
     stdout, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "Current thread" in err and "in watch_mission" in err, err
-    assert "30 s  complete" in stdout
+    assert "6 s  complete" in stdout
     logs = "".join(f.read_text() for f in (out / "logs").glob("*.log"))
     assert logs.count("Current thread") == 1           # the one node signalled, and once
 

@@ -254,3 +254,31 @@ def test_sigusr1_prints_where_a_node_waits_and_the_node_goes_on(ros_domain):
     assert proc.returncode == 0, err
     assert "Current thread" in err and "in inside_a_long_callback" in err, err
     assert out.count("spinning") >= 2                # it went on after the dump
+
+
+LATE_USR1 = """
+import faulthandler, os, signal, sys
+sys.path.insert(0, {root!r})
+from fleet_cli.children import stacks_on_sigusr1
+if sys.argv[1] == "helper":
+    stacks_on_sigusr1()
+else:
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+os.kill(os.getpid(), signal.SIGUSR1)       # while registered: the stacks, and on
+print("dumped", flush=True)
+faulthandler.unregister(signal.SIGUSR1)    # what the interpreter's finalization does
+os.kill(os.getpid(), signal.SIGUSR1)
+print("survived", flush=True)
+"""
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("how, code, lines", [("helper", 0, ["dumped", "survived"]), ("bare", -signal.SIGUSR1, ["dumped"])])
+def test_a_usr1_as_the_process_finalizes_is_ignored_not_fatal(how, code, lines):
+    """fleet_cli.children.stacks_on_sigusr1: the stacks while registered; once faulthandler has put
+    the old disposition back (as at finalization) a USR1 is ignored.  Registered alone, the same
+    signal then kills the process, as it killed a simulator whose mission had just ended."""
+    r = subprocess.run([sys.executable, "-c", LATE_USR1.format(root=str(ROOT)), how], capture_output=True,
+                       text=True, timeout=30)
+    assert r.returncode == code and r.stdout.split() == lines, r.stderr
+    assert "Current thread" in r.stderr

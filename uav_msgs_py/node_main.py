@@ -18,7 +18,6 @@ often deny).
 """
 from __future__ import annotations
 
-import faulthandler
 import signal
 import sys
 
@@ -27,6 +26,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from fleet_cli.children import stacks_on_sigusr1
 from fleet_cli.ros_env import executor_choice
 from fleet_cli.teardown import leave_if_stuck
 from uav_msgs_py import early_signals
@@ -55,7 +55,7 @@ def run_nodes(factory, args=None) -> int:
         if stop["building"]:
             raise _StoppedWhileBuilding(signum)
 
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    stacks_on_sigusr1()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
