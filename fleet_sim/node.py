@@ -10,8 +10,8 @@ more odometry, dropped from the live set so nobody waits for it again) when its 
 process is reported gone on ``/fleet/departures`` (by the orchestrator that ran it, at once),
 or when its agent stays silent for ``partition_timeout_s`` (wall time; unreachable is not
 dead, so this is long).  A mission with no live vehicle left ends at once (exit status 5).
-An allocator reported gone is not waited for at allocation rounds; a silent one is, for
-``partition_timeout_s``.  With ``realtime`` the ticks are also paced to the wall clock.  The
+An allocator reported gone is not waited for at allocation rounds; a silent one is, up to
+``partition_timeout_s`` after the round's tick went out.  With ``realtime`` the ticks are also paced to the wall clock.  The
 node uses wall-clock (steady) timers itself, since it is the one producing sim time.
 
 A mission is one simulator's: two on one ROS domain would mix their fleets' topics (the same
@@ -366,7 +366,10 @@ class FleetSim(FleetNode):
         # not put the next resend off
         if silent and waited > 4.0 * statistics.median(self._tick_s or [0.0]):
             self._resend_tick(silent)
-        if self._ready_at is not None and awake - self._ready_at > self.p.partition_timeout_s:
+        # judged from the tick's sending, as the agents judge theirs (from their row's): they give
+        # up after agent_wait_s, half of it, and their commands come then; counted from those, a
+        # silent allocator's round had cost agent_wait_s + partition_timeout_s
+        if self._ready_at is not None and awake - self._tick_awake > self.p.partition_timeout_s:
             self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
                        f"{self.p.round_of(self.world.tick)} within {self.p.partition_timeout_s} s; "
                        f"recording the latest one")

@@ -876,6 +876,8 @@ def test_an_allocator_stopped_over_rounds_loses_nobody(tmp_path, ros_domain):
     * the simulator waits partition_timeout_s at a round's first tick, not at every tick of it:
       tick 40 or later is recorded by the time the allocator continues (each tick of the round
       had cost 3 s: tick 33 at the most);
+    * counted from the tick's sending, not from the agents' commands (which come agent_wait_s
+      later): a round costs 3 s, not 4.5;
     * continued, the allocator does not take its own stop for the simulator's silence
       (FleetNode.awake_time): it stays in the mission."""
     out = tmp_path / "m"
@@ -893,6 +895,9 @@ def test_an_allocator_stopped_over_rounds_loses_nobody(tmp_path, ros_domain):
     s, logs = _ended_well(proc, out, tmp_path, took)
     assert s["lost_vehicles"] == [] and s["ticks"] == 120 and not s["interrupted"], (took, logs)
     assert rows_after > 3 * 40, took
+    late = [float(m.group(1)) for m in re.finditer(r"\[(\d+\.\d+)\] \[fleet_sim\]: tick \d+: no assignment for round",
+                                                     (out / "logs" / "fleet_sim.log").read_text())]
+    assert len(late) >= 2 and max(b - a for a, b in zip(late, late[1:])) < 4.0, (took, late)
     for i in range(3):
         agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
         assert re.search(r"no assignment for round \d+; keeping the last one", agent_log), (took, agent_log)
