@@ -734,6 +734,8 @@ def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict)
         # complete: every agent had the simulator and all its peers matched before tick 0
         logs = sorted((run_dir / "logs").glob("uav_agent*.log"))
         complete = bool(logs) and not any("not every peer is matched" in f.read_text(errors="replace") for f in logs)
+        account = cpu_account(fleet_loop_cpu(run_dir), sum(agent_solve_times(run_dir)[1]) / 1000.0, loop,
+                              len(os.sched_getaffinity(0)))
         rows.append({"n": p.n_vehicles, "field_size_m": p.field_size_m, "exit_code": m["exit_code"],
                      "ticks": s.get("ticks"), "lost_vehicles": len(s.get("lost_vehicles", [])),
                      "agent_cpu_ms_per_tick_median": percentiles(per)["median"],
@@ -743,16 +745,22 @@ def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict)
                      "subprocess_wall_s": m["subprocess_wall_s"],
                      "agent_processes": len(agents_rss), "agent_mib_per_vehicle": per_vehicle_mib,
                      "discovery_complete": complete,
+                     # the fleet's CPU outside the solves over their CPU, and the cores' busy share
+                     "outside_over_solve": account["outside_over_solve"] if account else None,
+                     "cores_busy": account["cores_busy"] if account else None,
                      "agent_peak_rss_mib_median": percentiles(agents_rss)["median"]})
         print(f"  n = {p.n_vehicles}: exit {m['exit_code']}, loop {_f(loop, 1)} s, "
               f"{m['subprocess_wall_s']:.1f} s in all", flush=True)
     report["scaling_processes"] = rows
     print_table(["n", "field m", "ticks", "agent processes", "agent CPU ms per vehicle-step, median (max)", "loop s",
-                 "real-time factor", "wall s with start-up", "agent MiB per vehicle", "discovery complete"],
+                 "real-time factor", "wall s with start-up", "agent MiB per vehicle", "discovery complete",
+                 "CPU outside the solves / solve CPU", "cores busy %"],
                 [[r["n"], f"{r['field_size_m']:.0f}", r["ticks"], r["agent_processes"],
                   f"{_f(r['agent_cpu_ms_per_tick_median'])} ({_f(r['agent_cpu_ms_per_tick_max'])})",
                   _f(r["loop_s"], 1), _f(r["realtime_factor"], 1), f"{r['subprocess_wall_s']:.1f}",
-                  _f(r["agent_mib_per_vehicle"], 0), "yes" if r["discovery_complete"] else "NO"] for r in rows])
+                  _f(r["agent_mib_per_vehicle"], 0), "yes" if r["discovery_complete"] else "NO",
+                  _f(r["outside_over_solve"]), _f(100.0 * r["cores_busy"] if r["cores_busy"] else None, 0)]
+                 for r in rows])
 
 
 def bench_scaling_inprocess(a, plan: dict, tmp: Path, domain: int, report: dict) -> Path | None:

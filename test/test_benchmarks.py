@@ -331,6 +331,7 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert 0.5 < row["agent_cpu_ms_per_tick_median"] < 2000.0
         assert row["agent_cpu_ms_per_tick_median"] <= row["agent_cpu_ms_per_tick_max"]
         assert row["realtime_factor"] == pytest.approx(5 / row["loop_s"])
+        assert row["outside_over_solve"] > 0 and 0 < row["cores_busy"] <= 1.05
     # the traced mission: 11 ticks sent (0 .. 10), the middle 7 read, two solves each
     trace = fleet["tick_trace"]
     assert trace["plan"]["count"] == 2 * trace["to_first_solve"]["count"] == 2 * 7
