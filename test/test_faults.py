@@ -393,12 +393,15 @@ def test_a_cooperation_update_lost_to_a_reader_is_sent_again(ros_domain, tmp_pat
         for reader in {r for r, _, _ in drop}:
             take = hub._take[reader]
 
-            def lose(got, reader=reader, take=take):
-                key = (reader, got[0], got[1])
-                if key in drop and key not in lost:
-                    lost.add(key)
-                    return
-                take(got)
+            def lose(burst, reader=reader, take=take):
+                kept = []
+                for got in burst:                       # (sender, tick, ...) as the reader decoded them
+                    key = (reader, got[0], got[1])
+                    if key in drop and key not in lost:
+                        lost.add(key)
+                    else:
+                        kept.append(got)
+                take(kept)
             hub._take[reader] = lose
 
     lossy = run_inprocess(p, out_dir=str(tmp_path / "lossy"), domain_id=ros_domain, during=during)

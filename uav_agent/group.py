@@ -58,7 +58,7 @@ class SharedReaders:
                                                 qos.fleet_reliable(p.n_vehicles), raw=True),
             NoQosEventsNode.create_subscription(host, Int32MultiArray, topics.STATUS, self._on_status,
                                                 qos.RELIABLE, raw=True)]
-        self._take = [a._guarded(a.take_update) for a in agents]
+        self._take = [a._guarded(a.take_updates) for a in agents]
         self._solve = [a._guarded(a._try_solve) for a in agents]
         self._take_status = [a._guarded(a.take_status) for a in agents]
 
@@ -66,19 +66,24 @@ class SharedReaders:
         return self.agents[0].decode("update", "cooperation update", codec.decode_coop_update,
                                      msg, *self._decode_args)
 
-    def _one(self, msg) -> None:
-        got = self._decode(msg)
-        if got is not None:
-            for take in self._take:
-                take(got)
-
     def _on_update(self, msg) -> None:
-        """A tick's updates arrive together: take them all, then let every agent try its tick."""
+        """A tick's updates arrive together: decode them all, hand the lot to each agent (one call
+        an agent, not one an update: at n = 64 a group of 32 made 2048 calls a tick), then let
+        every agent try its tick."""
+        burst: list = []
+
+        def one(m) -> None:
+            got = self._decode(m)
+            if got is not None:
+                burst.append(got)
         try:
-            self._one(msg)
-            self.agents[0].drain(self.subs[0], self._one)
+            one(msg)
+            self.agents[0].drain(self.subs[0], one)
         except Exception:                     # noqa: BLE001 - the reader serves the whole group
             self.agents[0].get_logger().error("cooperation update not handled:\n" + traceback.format_exc())
+        if burst:
+            for take in self._take:
+                take(burst)
         for solve in self._solve:
             solve()
 

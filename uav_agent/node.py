@@ -47,7 +47,7 @@ RESEND_EVERY_S = 0.25
 class UavAgent(FleetNode):
     def __init__(self, vehicle_id: int | None = None, shared_readers: bool = False, **kwargs):
         """``shared_readers``: the process reads the cooperation updates and the status once for
-        all its agents (:class:`uav_agent.group.SharedReaders` hands them to :meth:`take_update`
+        all its agents (:class:`uav_agent.group.SharedReaders` hands them to :meth:`take_updates`
         and :meth:`take_status`), so this node makes no subscription of its own to them."""
         name = topics.agent_node_name(vehicle_id) if vehicle_id is not None else "uav_agent"
         super().__init__(name, **kwargs)
@@ -76,7 +76,9 @@ class UavAgent(FleetNode):
         self.status: dict[int, list[int]] = {}
         self.peer_states: dict[int, np.ndarray] = {}
         self._starts: tuple[np.ndarray] | None = None           # the initial states as received
-        self.updates: dict[int, dict[int, tuple]] = {}          # peer -> tick -> (xy, idx, levels)
+        # tick -> peer -> (xy, idx, levels): by tick first, so that a solved tick's go at once, not
+        # peer by peer (at n = 64 that pass over the peers was most of a solve's own Python)
+        self.updates: dict[int, dict[int, tuple]] = {}
         self.last_path: dict[int, tuple[int, np.ndarray]] = {}
         self.row_sent: set[int] = set()                         # rounds whose row was sent
         self._wait_since: float | None = None
@@ -222,6 +224,11 @@ class UavAgent(FleetNode):
         if got is not None:
             self.take_update(got)
 
+    def take_updates(self, burst: list[tuple]) -> None:
+        """Decoded cooperation updates, in the order they came (:meth:`take_update` each)."""
+        for got in burst:
+            self.take_update(got)
+
     def take_update(self, got: tuple) -> None:
         """A decoded cooperation update (codec.decode_coop_update), kept if its tick can be used."""
         peer, tick, xy, idx, levels = got
@@ -229,7 +236,7 @@ class UavAgent(FleetNode):
             return                            # its own, looped back by the shared topic
         # a peer publishes tick k's update while this agent is at tick k or k+1
         if self.next_tick - 1 <= tick <= self.next_tick:
-            self.updates.setdefault(peer, {})[tick] = (xy, idx, levels)
+            self.updates.setdefault(tick, {})[peer] = (xy, idx, levels)
         elif tick > self.next_tick:
             self.warn(f"updatefuture{peer}", f"dropped cooperation update of uav_{peer} for tick {tick}: "
                       f"expected {self.next_tick - 1} or {self.next_tick}")
@@ -242,7 +249,8 @@ class UavAgent(FleetNode):
         peers = [j for j in self.status[k] if j != self.i]
         if k == 0:
             return (["peers' initial states"] if not self.peer_states and peers else []), []
-        late = [j for j in peers if (k - 1) not in self.updates.get(j, {}) and not self.gone(codec.AGENT, j)]
+        heard = self.updates.get(k - 1, {})
+        late = [j for j in peers if j not in heard and not self.gone(codec.AGENT, j)]
         return [], late
 
     def _try_solve(self, force: bool = False) -> None:
@@ -317,8 +325,9 @@ class UavAgent(FleetNode):
         live = self.status.pop(k)
         peers = [j for j in live if j != self.i]
         fresh = []
+        heard = self.updates.get(k - 1, {})
         for j in peers:
-            got = self.updates.get(j, {}).pop(k - 1, None)
+            got = heard.get(j)
             if got is not None:
                 self.last_path[j] = (k - 1, got[0])
                 fresh.append((got[1], got[2]))
@@ -359,9 +368,8 @@ class UavAgent(FleetNode):
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]
         # drop anything older than what tick k+1 can use
-        for j in self.updates:
-            for t in [t for t in self.updates[j] if t < k]:
-                del self.updates[j][t]
+        for t in [t for t in self.updates if t < k]:
+            del self.updates[t]
 
     def _keep_plan(self, k: int, state: np.ndarray, live: list[int]) -> None:
         """Configuration G: (re)plan when the live vehicles or their exits differ from the plan's
