@@ -1,4 +1,5 @@
 """Faults and bad input (issue 5): the mission survives, nothing is lost, nothing hangs."""
+import itertools
 import json
 import math
 import os
@@ -900,7 +901,7 @@ def test_an_allocator_stopped_over_rounds_loses_nobody(tmp_path, ros_domain):
     assert rows_after > 3 * 40, took
     late = [float(m.group(1)) for m in re.finditer(r"\[(\d+\.\d+)\] \[fleet_sim\]: tick \d+: no assignment for round",
                                                      (out / "logs" / "fleet_sim.log").read_text())]
-    assert len(late) >= 2 and max(b - a for a, b in zip(late, late[1:])) < 4.0, (took, late)
+    assert len(late) >= 2 and max(b - a for a, b in itertools.pairwise(late)) < 4.0, (took, late)
     for i in range(3):
         agent_log = (out / "logs" / f"uav_agent_{i}.log").read_text()
         assert re.search(r"no assignment for round \d+; keeping the last one", agent_log), (took, agent_log)

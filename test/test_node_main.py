@@ -279,6 +279,6 @@ def test_a_usr1_as_the_process_finalizes_is_ignored_not_fatal(how, code, lines):
     the old disposition back (as at finalization) a USR1 is ignored.  Registered alone, the same
     signal then kills the process, as it killed a simulator whose mission had just ended."""
     r = subprocess.run([sys.executable, "-c", LATE_USR1.format(root=str(ROOT)), how], capture_output=True,
-                       text=True, timeout=30)
+                       text=True, timeout=30, check=False)
     assert r.returncode == code and r.stdout.split() == lines, r.stderr
     assert "Current thread" in r.stderr
