@@ -47,6 +47,7 @@ from nav_msgs.msg import OccupancyGrid, Odometry
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 
+from fleet_cli.ros_env import executor_choice
 from fleet_core.capacity import within_capacity
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
@@ -105,6 +106,7 @@ class FleetSim(FleetNode):
         self.map_pub = self.create_publisher(OccupancyGrid, topics.MAP, qos.LATCHED)
         self.odom_pubs = [self.create_publisher(Odometry, topics.odom(i), qos.RELIABLE) for i in range(n)]
         # the per-tick topics travel as serialized bytes (uav_msgs_py.cdr: no message objects)
+        self._drain_commands = executor_choice() == "single"
         self.cmd_subs = [self.create_subscription(AccelStamped, topics.cmd_accel(i),
                                                   lambda m, i=i: self._on_cmd(i, m), qos.RELIABLE, raw=True)
                          for i in range(n)]
@@ -268,11 +270,16 @@ class FleetSim(FleetNode):
             time.sleep(0.01)
 
     def _on_cmd(self, vehicle: int, msg: bytes) -> None:
-        """A tick's commands arrive together: take every one already queued, then try the tick
-        (FleetNode.drain: one executor wake-up for the burst, not one per vehicle)."""
+        """A vehicle's command; then try the tick.  Under the SingleThreadedExecutor, whose every
+        wake-up rebuilds the wait set, every command already queued is taken too (FleetNode.drain:
+        one wake-up for a burst).  The EventsExecutor has an event per message anyway, and the
+        commands come one by one as each process's agents finish: draining the n subscriptions at
+        each of them took n takes a command, at n = 64 about 3200 a tick, 7 of the simulator's 13
+        ms a tick."""
         self._take_cmd(vehicle, msg)
-        for j, sub in enumerate(self.cmd_subs):
-            self.drain(sub, lambda m, j=j: self._take_cmd(j, m))
+        if self._drain_commands:
+            for j, sub in enumerate(self.cmd_subs):
+                self.drain(sub, lambda m, j=j: self._take_cmd(j, m))
         self._try_advance()
 
     def _take_cmd(self, vehicle: int, msg: bytes) -> None:
@@ -295,7 +302,10 @@ class FleetSim(FleetNode):
         """
         if self.phase != "running" or self.assignment is None:
             return
-        if not all(i in self._cmds for i in self.world.live if i not in self.world.lost):
+        w = self.world
+        # fewer commands than live vehicles not lost (lost ones may have left live already): not
+        # all in, without going through the fleet at each of the n commands of a tick
+        if len(self._cmds) < len(w.live) - len(w.lost) or not all(i in self._cmds for i in w.live if i not in w.lost):
             return
         rnd = self.p.round_of(self.world.tick)
         if rnd not in self.assignments and rnd not in self._late_rounds and not late_ok \

@@ -61,6 +61,20 @@ def test_same_seed_same_trajectories(ros_domain, tmp_path, run_inprocess):
     assert len(a.splitlines()) == 1 + 3 * 26
 
 
+def test_either_executor_flies_the_same_mission(ros_domain, tmp_path, run_inprocess, monkeypatch):
+    """The SingleThreadedExecutor (``FLEET_EXECUTOR=single``, under which the simulator drains
+    every command queued at each command, FleetSim._on_cmd) and the EventsExecutor (one command a
+    callback) give the same trajectories: lockstep, not arrival, decides."""
+    from fleet_cli.ros_env import EXECUTOR_ENV
+    p = MissionParams(config="D", duration_s=25.0, seed=6, n_vehicles=4)
+    runs = {}
+    for choice in ("events", "single"):
+        monkeypatch.setenv(EXECUTOR_ENV, choice)
+        runs[choice] = run_inprocess(p, out_dir=str(tmp_path / choice), domain_id=ros_domain)
+        assert runs[choice]["ticks"] == 25 and not runs[choice]["interrupted"]
+    assert (tmp_path / "events" / "trajectories.csv").read_text() == (tmp_path / "single" / "trajectories.csv").read_text()
+
+
 def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain, tmp_path, assignment_log, run_inprocess):
     p = MissionParams(config="D", n_vehicles=6, n_exits=3, exit_capacity=2, duration_s=120.0, seed=5,
                       realloc_period_s=10.0)
