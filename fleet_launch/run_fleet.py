@@ -32,6 +32,7 @@ from pathlib import Path
 from fleet_cli.args import OneLineParser, fail, prog_name, writable_dir
 from fleet_cli.children import stacks_on_sigusr1
 from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, rmw_choice, sqp_codegen_choice
+from fleet_cli.shm import SHM_DIR, remove_zombie_segments
 from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
 from fleet_results.figure import plot_mission
@@ -399,6 +400,11 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     logs = out / "logs"
     for stale in list(out.glob("agent_*.json")) + [out / n for n in ("summary.json", "mission.png", "exit_allocator.json")]:
         stale.unlink(missing_ok=True)
+    # killed processes' Fast DDS segments would stay in the host's memory for good (fleet_cli.shm)
+    removed, freed = remove_zombie_segments()
+    if removed:
+        print(f"removed {removed} Fast DDS shared-memory segment{'s' if removed > 1 else ''} "
+              f"({freed / 2**20:.1f} MiB) that killed processes had left in {SHM_DIR}", flush=True)
     env = child_env(a.discovery, a.peers)
     partial = a.only is not None
     procs = []

@@ -467,3 +467,28 @@ def test_run_fleets_own_graph_teardown_is_bounded_as_a_nodes(hang, code, words, 
     assert r.returncode == code, r.stdout + r.stderr
     assert words is None or words in r.stdout + r.stderr
     assert time.monotonic() - t0 < 20.0
+
+
+@pytest.mark.unit
+def test_only_the_fast_dds_segments_nobody_holds_are_removed(tmp_path):
+    """fleet_cli.shm: a segment whose lock file is flocked (a live participant, here this test)
+    stays; one whose lock is free (its process was killed) goes with its lock; ports and other
+    files are not touched."""
+    import fcntl
+
+    from fleet_cli.shm import remove_zombie_segments
+    live, dead = "fastrtps_0123456789abcdef", "fastrtps_fedcba9876543210"
+    (tmp_path / live).write_bytes(b"x" * 300)
+    (tmp_path / dead).write_bytes(b"x" * 1000)
+    for name in (f"{live}_el", f"{dead}_el", "fastrtps_port7001", "fastrtps_port7001_el", "other"):
+        (tmp_path / name).write_bytes(b"")
+    held = os.open(tmp_path / f"{live}_el", os.O_RDONLY)
+    fcntl.flock(held, fcntl.LOCK_EX)
+    try:
+        assert remove_zombie_segments(tmp_path) == (1, 1000)
+    finally:
+        os.close(held)
+    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(
+        [live, f"{live}_el", "fastrtps_port7001", "fastrtps_port7001_el", "other"])
+    assert remove_zombie_segments(tmp_path) == (1, 300)          # released: now nobody's
+    assert remove_zombie_segments(tmp_path / "missing") == (0, 0)
