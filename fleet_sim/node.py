@@ -11,18 +11,20 @@ process is reported gone on ``/fleet/departures`` (by the orchestrator that ran 
 or when its agent stays silent for ``partition_timeout_s`` (wall time; unreachable is not
 dead, so this is long).  A mission with no live vehicle left ends at once (exit status 5).
 An allocator reported gone is not waited for at allocation rounds; a silent one is, up to
-``partition_timeout_s`` after the round's tick went out.  With ``realtime`` the ticks are also paced to the wall clock.  The
-node uses wall-clock (steady) timers itself, since it is the one producing sim time.
+``partition_timeout_s`` after the round's tick went out.  With ``realtime`` the ticks are also
+paced to the wall clock.  The node uses wall-clock (steady) timers itself, since it is the one
+producing sim time.
 
 A mission is one simulator's: two on one ROS domain would mix their fleets' topics (the same
 names, the same vehicle ids), each mission flying partly on the other's commands, exits and
 departures.  So each simulator announces itself on the latched ``/fleet/simulator`` (a random id,
 its host and pid) and ends its mission at once, with exit status 6 and the other's identity in
 its log, when it hears another; both do, so a clash is reported by both, never as a complete
-mission (a simulator leaving over a clash first waits, up to 2 s, until the other has acknowledged
-its announcement: gone too soon, it was never heard, and the other mission's agents left on the
-news of its exit).  Being latched and delivered only by a live writer, the announcement of a simulator
-killed a moment ago (whose participant Fast DDS still lists for its lease) does not count.
+mission (a simulator leaving over a clash first waits, up to 2 s, until the other has
+acknowledged its announcement: gone too soon, it was never heard, and the other mission's agents
+left on the news of its exit).  Being latched and delivered only by a live writer, the
+announcement of a simulator killed a moment ago (whose participant Fast DDS still lists for its
+lease) does not count.
 """
 from __future__ import annotations
 
