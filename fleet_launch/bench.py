@@ -75,6 +75,7 @@ import math
 import os
 import platform
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -418,9 +419,18 @@ def in_child(fn, *args, env: dict | None = None):
     allocator reads its own)."""
     import concurrent.futures
     import multiprocessing as mp
-    with environ_set(env or {}), \
-            concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
-        return ex.submit(fn, *args).result()
+    ex = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+    try:
+        with environ_set(env or {}):
+            job = ex.submit(fn, *args)          # the worker is spawned here, with that environment
+        return job.result()
+    except BaseException:
+        # stopped (SIGTERM, Ctrl-C): the pool would otherwise wait for its worker's whole mission
+        for worker in list((getattr(ex, "_processes", None) or {}).values()):
+            worker.terminate()
+        raise
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
 
 
 # glibc's heap with fixed thresholds: the numpy path's solves fall in two clusters, about 1.8 and
@@ -456,6 +466,10 @@ def solve_block(wall: list[float], cpu: list[float]) -> dict:
     return {"vehicle_steps": len(wall), "wall_ms": percentiles(wall), "cpu_ms": percentiles(cpu)}
 
 
+def _stop_on_sigterm(signum, _frame):
+    raise SystemExit(128 + signum)
+
+
 def main(argv=None) -> int:
     prog = prog_name(PROG, ENTRY_POINT)
     a = parse_args(sys.argv[1:] if argv is None else argv)
@@ -472,9 +486,13 @@ def main(argv=None) -> int:
         tmp.mkdir(parents=True, exist_ok=True)
     else:
         tmp = Path(tempfile.mkdtemp(prefix="bench_perf_"))
+    # SIGTERM (a CI timeout, kill) ends it as Ctrl-C does: the finally blocks stop the mission in
+    # flight (run_fleet.py, a spawned in-process one) and remove the temporary missions
+    old = signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
         return run_all(a, plan, report, tmp, prog)
     finally:
+        signal.signal(signal.SIGTERM, old)
         if not a.runs_dir:
             shutil.rmtree(tmp, ignore_errors=True)
 

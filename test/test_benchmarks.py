@@ -361,6 +361,52 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     assert "| n | field m | ticks |" in r.stdout and "uav_agent_1" in r.stdout
 
 
+@pytest.mark.system
+@pytest.mark.parametrize("child", ["fleet_launch.run_fleet", "multiprocessing"])
+def test_bench_perf_stopped_by_sigterm_leaves_nothing_running(tmp_path, ros_domain, child):
+    """SIGTERM to bench_perf.py while a mission runs, through run_fleet.py or in a spawned process
+    (the pool had waited for that one's whole mission): it exits 143 within seconds, with no
+    process of its own left and its temporary missions removed."""
+    from fleet_launch.procfs import children_of
+
+    def tree(pid):
+        kids = children_of(pid)
+        return kids + [k for kid in kids for k in tree(kid)]
+
+    def cmdline(pid):
+        try:
+            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            return ""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", TMPDIR=str(tmp_path))
+    # the in-process missions come after the four through run_fleet.py: skip to them with --skip-fleet
+    args = (["--n", "2", "--duration", "20000", "--skip-scaling", "--skip-micro"] if child == "fleet_launch.run_fleet"
+            else ["--skip-fleet", "--skip-micro", "--sizes", "2", "--scaling-mode", "inprocess",
+                  "--scaling-duration", "20000"])
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "bench_perf.py"), *args, "--domain-id",
+                             str(ros_domain)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=str(ROOT), env=env)
+    # a spawned child first reads this machine's SQP libraries: the mission's is the second one
+    wanted = 1 if child == "fleet_launch.run_fleet" else 2
+    seen: set = set()
+    deadline = time.monotonic() + 90.0
+    while len(seen) < wanted:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        seen |= {k for k in children_of(proc.pid) if child in cmdline(k)}
+        time.sleep(0.1)
+    time.sleep(3.0)                             # into the mission (20000 ticks: a minute at least)
+    everyone = tree(proc.pid)
+    proc.send_signal(signal.SIGTERM)
+    t0 = time.monotonic()
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and time.monotonic() - t0 < 20.0, err[-2000:]
+    deadline = time.monotonic() + 10.0
+    while [k for k in everyone if Path(f"/proc/{k}").exists() and cmdline(k)] and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in everyone if Path(f"/proc/{k}").exists() and cmdline(k)], [cmdline(k) for k in everyone]
+    assert not list(tmp_path.glob("bench_perf_*"))
+
+
 @pytest.mark.unit
 def test_bench_perf_bad_arguments_exit_2_with_one_line(cli):
     from fleet_launch import bench
