@@ -398,7 +398,7 @@ def test_bench_perf_stopped_by_sigterm_leaves_nothing_running(tmp_path, ros_doma
     everyone = tree(proc.pid)
     proc.send_signal(signal.SIGTERM)
     t0 = time.monotonic()
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and time.monotonic() - t0 < 20.0, err[-2000:]
     deadline = time.monotonic() + 10.0
     while [k for k in everyone if Path(f"/proc/{k}").exists() and cmdline(k)] and time.monotonic() < deadline:
