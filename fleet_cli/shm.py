@@ -12,7 +12,6 @@ most, are reused by number and judged by Fast DDS itself: they are left alone.
 """
 from __future__ import annotations
 
-import errno
 import fcntl
 import os
 import re
@@ -24,15 +23,16 @@ _SEGMENT_LOCK = re.compile(r"fastrtps_[0-9a-z]{16}_(el|sl)")
 
 def _held(lock: Path) -> bool:
     """Whether a live process holds the lock file ``lock`` (flock, as Fast DDS takes it); True
-    for a file that cannot be opened, which is then nobody's to remove."""
+    too for a file that cannot be opened or locked for any other reason: what cannot be judged
+    is nobody's to remove."""
     try:
         fd = os.open(lock, os.O_RDONLY)
     except OSError:
         return True
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as exc:
-        return exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES)
+    except OSError:
+        return True
     else:
         fcntl.flock(fd, fcntl.LOCK_UN)
         return False

@@ -91,6 +91,7 @@ from fleet_cli.ros_env import check_domain, check_domain_range, environ_set, rmw
 from fleet_core.metrics import percentiles  # noqa: E402
 from fleet_results.solve_times import agent_solve_times  # noqa: E402
 from fleet_sim.records import loop_stamps  # noqa: E402
+from uav_msgs_py import topics
 
 from . import msg_floor, tick_trace  # noqa: E402
 from .calibrate import calibration, calibration_line, python_loop_ms_per_cpu  # noqa: E402
@@ -184,17 +185,16 @@ def fleet_loop_cpu(out_dir: Path) -> dict | None:
     Returns ``{"processes": [{"nodes", "cpu_s", "ticks"}], "cpu_s", "ticks"}`` (``ticks``: the
     longest span of ticks a process was counted over), or None without the simulator's record.
     """
-    records = []
     summary = out_dir / "summary.json"
-    if summary.exists():
-        records.append(("fleet_sim", json.loads(summary.read_text()).get("loop_cpu")))
-    if not records or records[0][1] is None:
+    sim = json.loads(summary.read_text()).get("loop_cpu") if summary.exists() else None
+    if sim is None:
         return None
+    records = [(topics.SIM_NODE, sim)]
     allocator = out_dir / "exit_allocator.json"
     if allocator.exists():
-        records.append(("exit_allocator", json.loads(allocator.read_text()).get("loop_cpu")))
-    for f in sorted(out_dir.glob("agent_*.json"), key=lambda f: int(f.stem.split("_")[1])):
-        records.append((f.stem.replace("agent", "uav_agent"), json.loads(f.read_text()).get("loop_cpu")))
+        records.append((topics.ALLOCATOR_NODE, json.loads(allocator.read_text()).get("loop_cpu")))
+    agents = {int(f.stem.split("_")[1]): f for f in out_dir.glob("agent_*.json")}
+    records += [(topics.agent_node_name(i), json.loads(agents[i].read_text()).get("loop_cpu")) for i in sorted(agents)]
     procs: dict[tuple, dict] = {}
     for name, rec in records:
         if rec is None:

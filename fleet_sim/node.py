@@ -98,7 +98,7 @@ class FleetSim(FleetNode):
         self.assignments: dict[int, np.ndarray] = {}      # allocation round -> exit of every vehicle
         # rounds whose first tick was recorded without their assignment: not waited for again
         self._late_rounds: set[int] = set()
-        self._ready_at = None                              # when tick k's commands were all in
+        self._round_pending = False                        # tick k's commands all in, its round undecided
         self._pending_publish = False
 
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
@@ -312,8 +312,7 @@ class FleetSim(FleetNode):
         rnd = self.p.round_of(self.world.tick)
         if rnd not in self.assignments and rnd not in self._late_rounds and not late_ok \
                 and not self.gone(codec.ALLOCATOR):
-            if self._ready_at is None:
-                self._ready_at = self.awake_time()
+            self._round_pending = True
             return
         self._advance()
 
@@ -324,7 +323,7 @@ class FleetSim(FleetNode):
             self._late_rounds.add(rnd)
         exit_of = self.assignments.get(rnd, self.assignment)
         w.exit_of = np.where(exit_of >= 0, exit_of, -1)
-        self._ready_at = None
+        self._round_pending = False
         w.advance(self._cmds)
         self._stream_rows()
         if w.tick % MAP_EVERY_TICKS == 0 or w.finished:
@@ -381,7 +380,7 @@ class FleetSim(FleetNode):
         # judged from the tick's sending, as the agents judge theirs (from their row's): they give
         # up after agent_wait_s, half of it, and their commands come then; counted from those, a
         # silent allocator's round had cost agent_wait_s + partition_timeout_s
-        if self._ready_at is not None and awake - self._tick_awake > self.p.partition_timeout_s:
+        if self._round_pending and awake - self._tick_awake > self.p.partition_timeout_s:
             self.warn("lateround", f"tick {self.world.tick}: no assignment for round "
                        f"{self.p.round_of(self.world.tick)} within {self.p.partition_timeout_s} s; "
                        f"recording the latest one")

@@ -288,9 +288,9 @@ class FleetNode(NoQosEventsNode):
         """The simulator's tick ``tick`` was heard (a legal status): the watchdog's evidence that
         the simulator lives, and the tick later messages are judged against."""
         now = self.awake_time()
-        if self._heard_at is not None and tick != self.last_tick:
-            self.longest_wait_s = max(self.longest_wait_s, now - self._heard_at)
         if tick != self.last_tick:
+            if self._heard_at is not None:
+                self.longest_wait_s = max(self.longest_wait_s, now - self._heard_at)
             cpu = time.process_time()
             if self._tick_cpu is None:
                 self._tick_cpu = [tick, cpu, tick, cpu]
