@@ -194,7 +194,6 @@ class FleetSim(FleetNode):
         self._tick_wall = now
         self._tick_awake = self._sent_at = self.awake_time()
         self.heard_tick(self.world.tick)   # its own tick: the diagnostics' longest wait between ticks
-        self._cmds = {}
 
     def _send_state(self, clock: bool = False) -> None:
         """The current tick's status and odometry of every live vehicle (``clock``: and /clock).
@@ -289,7 +288,10 @@ class FleetSim(FleetNode):
         if got is None:
             return
         tick, u = got
-        if self.phase != "running" or vehicle not in self.world.live or tick != self.world.tick:
+        # a paced tick not sent yet (_pending_publish) has no command of its own: one stamped with
+        # it is forged
+        if self.phase != "running" or vehicle not in self.world.live or tick != self.world.tick \
+                or self._pending_publish:
             return
         self._cmds[vehicle] = u
 
@@ -302,7 +304,9 @@ class FleetSim(FleetNode):
         later ticks, which the agents, past ``MissionParams.agent_wait_s``, solve with the last
         assignment they have (each tick of a silent allocator's round cost partition_timeout_s).
         """
-        if self.phase != "running" or self.assignment is None:
+        # paced (realtime), tick k + 1 waits for its wall time after k was advanced: whatever
+        # calls this meanwhile (a command repeated, an assignment, a departure) has nothing to advance
+        if self.phase != "running" or self.assignment is None or self._pending_publish:
             return
         w = self.world
         # fewer commands than live vehicles not lost (lost ones may have left live already): not
@@ -325,6 +329,7 @@ class FleetSim(FleetNode):
         w.exit_of = np.where(exit_of >= 0, exit_of, -1)
         self._round_pending = False
         w.advance(self._cmds)
+        self._cmds = {}                    # used up: the next tick's are waited for from none
         self._stream_rows()
         if w.tick % MAP_EVERY_TICKS == 0 or w.finished:
             self._publish_map()

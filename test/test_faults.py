@@ -265,6 +265,39 @@ def test_malformed_traffic_changes_nothing(ros_domain, tmp_path, run_inprocess):
 
 
 @pytest.mark.ros
+def test_a_command_heard_again_while_a_paced_tick_waits_advances_nothing(ros_domain, tmp_path, run_inprocess):
+    """Paced to the wall clock, the simulator advances tick k once its commands are in, then waits
+    for tick k + 1's time.  A command heard again in that wait (a second writer repeating each one,
+    as a resent tick's answer or a stranger's replay would come) must not advance the world again
+    with tick k's commands: it once did, every repeat a tick, and the vehicles flew ticks nobody
+    had planned.  The paced mission's trajectories are the unpaced one's."""
+    from uav_msgs_py import qos
+    from uav_msgs_py.fleet_node import NoQosEventsNode
+    p = MissionParams(config="D", n_vehicles=2, duration_s=3.0, dt_s=0.1, seed=4, realloc_period_s=1.0)
+    repeated = set()
+
+    def repeater(ctx):
+        node = NoQosEventsNode("repeater", context=ctx)
+        for i in range(p.n_vehicles):
+            pub = node.create_publisher(AccelStamped, topics.cmd_accel(i), qos.RELIABLE)
+
+            def again(msg, i=i, pub=pub):
+                key = (i, msg.header.stamp.sec, msg.header.stamp.nanosec)
+                if key not in repeated:                   # its own repeat comes back to it too
+                    repeated.add(key)
+                    pub.publish(msg)
+            node.create_subscription(AccelStamped, topics.cmd_accel(i), again, qos.RELIABLE)
+        return [node]
+
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    paced = run_inprocess(p.replace(realtime=True), out_dir=str(tmp_path / "paced"), domain_id=ros_domain,
+                          extra_nodes=repeater)
+    assert paced["ticks"] == clean["ticks"] == 30 and not paced["interrupted"]
+    assert len(repeated) >= 2 * 25, len(repeated)        # it heard (and repeated) the commands
+    assert _csv_difference(tmp_path / "clean", tmp_path / "paced") is None
+
+
+@pytest.mark.ros
 def test_exits_and_starts_that_change_in_flight_are_dropped(ros_domain, tmp_path, run_inprocess):
     """Well-formed exits and initial states unlike the mission's (what a second simulator on the
     domain publishes as it starts) do not redirect the fleet: the trajectories are the clean run's."""
@@ -696,14 +729,17 @@ def test_a_stranger_cannot_kill_or_change_the_node_processes(tmp_path, ros_domai
     """Malformed traffic on every topic, /clock stamps of -1 s and 2^31 s among it, forged
     departures and use_sim_time set through the parameter services: against the node processes
     (the EventsExecutor path), no node exits and the trajectories are the clean run's."""
-    mission = ["--n", "3", "--duration", "25", "--seed", "4", "--config", "D"]
+    # three reallocation rounds (ticks 0, 3, 6)
+    mission = ["--n", "3", "--duration", "8", "--seed", "4", "--config", "D", "--realloc-period", "3"]
     clean = _start([*mission, "--out", str(tmp_path / "clean")], tmp_path, ros_domain)
     clean.communicate(timeout=120)
     assert clean.returncode == 0
-    # 20 bursts a second: on a fast machine the 25 ticks take under 0.1 s (calibration 10 ms)
     stranger = StrangerProcess(ros_domain, 3, period_s=0.05)
     try:
-        noisy = _start([*mission, "--out", str(tmp_path / "noisy")], tmp_path, ros_domain)
+        # paced to the wall clock (8 s, 160 bursts in the loop): unpaced, a fast machine flew the
+        # 25 ticks this test once had in 0.17 s, and an agent process whose participant had not
+        # yet matched the stranger's writers ended its mission without having heard a burst
+        noisy = _start([*mission, "--realtime", "--out", str(tmp_path / "noisy")], tmp_path, ros_domain)
         out, err = noisy.communicate(timeout=180)
     finally:
         stranger.close()
