@@ -44,7 +44,7 @@ from uav_msgs_py import codec, topics
 
 from .mission_args import build_params, parse_only, ros_args
 from .progress import Progress
-from .supervise import Launcher, child_env, exit_status, start, stop_all, wait_for_peers
+from .supervise import TRANSPORTS, Launcher, check_transport, child_env, exit_status, start, stop_all, wait_for_peers
 
 PROG, ENTRY_POINT = "run_fleet.py", "fleet-run"
 # rmw_fastrtps's LOCALHOST range probes the unicast ports of 32 participant indices; with 34
@@ -84,6 +84,11 @@ def parse_args(argv):
                          "comma-separated (the others run elsewhere on the same ROS domain)")
     ap.add_argument("--discovery", choices=("localhost", "subnet"), default=None,
                     help="ROS 2 discovery range (default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost)")
+    ap.add_argument("--transport", choices=TRANSPORTS, default="shm",
+                    help="how the node processes talk: shm (default: what rmw_fastrtps sets up, shared memory "
+                         "between this host's processes) or udp (UDP alone, on 127.0.0.1 under localhost "
+                         "discovery): a process frozen for over a second can come back deaf to some writers "
+                         "over shared memory, never over UDP")
     ap.add_argument("--peers", default=None, metavar="HOSTS",
                     help="static discovery peers (addresses or names, comma-separated) for networks "
                          "without multicast; sets ROS_STATIC_PEERS")
@@ -343,7 +348,8 @@ def main(argv=None) -> int:
         if (a.record or a.rviz) and not sim_here:
             raise ValueError("--record and --rviz run on the simulator's host: add sim to --only")
         here = HostPlan.of(sim_here, alloc_here, agent_ids, agents_per_process(a.agents_per_process, len(agent_ids)))
-        discovery = (a.discovery or os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "localhost").upper()
+        discovery = discovery_range(a).upper()
+        check_transport(a.transport, discovery, os.environ, a.peers)
         participants = here.participants(a.record, a.rviz)
         if discovery == "LOCALHOST" and participants > LOCALHOST_PARTICIPANTS:
             # the last ones would never discover each other and plan blind (measured with 34)
@@ -384,6 +390,13 @@ def main(argv=None) -> int:
             signal.signal(s, h)
 
 
+def discovery_range(a) -> str:
+    """The discovery range the mission asks for, lower case: ``--discovery``, else
+    ``$ROS_AUTOMATIC_DISCOVERY_RANGE``, else localhost (what the node processes get, but for
+    ``--transport udp``, which keeps localhost its own way: supervise.child_env)."""
+    return (a.discovery or os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "localhost").lower()
+
+
 def mission_dir(a, p: MissionParams) -> Path:
     """``--out`` (default ``runs/<config>_seed<seed>_n<n>``), made with its ``logs`` and checked
     writable: ValueError before any node starts if it cannot be."""
@@ -405,7 +418,7 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     if removed:
         print(f"removed {removed} Fast DDS shared-memory segment{'s' if removed > 1 else ''} "
               f"({freed / 2**20:.1f} MiB) that killed processes had left in {SHM_DIR}", flush=True)
-    env = child_env(a.discovery, a.peers)
+    env = child_env(a.discovery, a.peers, a.transport, logs)
     partial = a.only is not None
     procs = []
     t0 = time.monotonic()
@@ -444,7 +457,7 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
         launcher = Launcher(env)
         launchers.append(launcher)
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
-              f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE'].lower()}); logs in {logs}", flush=True)
+              f"{discovery_range(a)}{', UDP only' if a.transport == 'udp' else ''}); logs in {logs}", flush=True)
         seen_all = False
         if partial:
             seen = wait_for_peers(p, procs, launcher, stop, prog)

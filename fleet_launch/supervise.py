@@ -33,21 +33,53 @@ GRAPH_ENVS = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEER
 # announcements a second are a few kB/s.
 LAUNCHER_ANNOUNCE_S = 0.05
 _PROFILES_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
+# The transports of the node processes (run_fleet.py --transport).  "shm": what rmw_fastrtps sets
+# up, shared memory between the processes of a host and UDP beyond it.  "udp": UDPv4 alone.  Fast
+# DDS's shared-memory transport has writers watch each reader's port, and a port whose reader has
+# not moved for healthy_check_timeout_ms (1 s; rmw_fastrtps builds the transport itself under the
+# localhost range, so no profile can change it) is marked broken and rebuilt: a process stopped or
+# starved for longer than that (SIGSTOP, a debugger, a suspended laptop, an overloaded core) can
+# come back deaf for good to some of its writers (eProsima/Fast-DDS#5469, #6484).  Seen here as
+# a simulator, stopped 5 s, that never again heard one agent and the allocator; UDP has no such
+# state, and its reliable samples lost meanwhile are repaired at the next heartbeat.
+TRANSPORTS = ("shm", "udp")
+UDP_PROFILE_NAME = "fastdds_fleet_udp.xml"      # written into the mission's logs directory
+# participant ports probed at 127.0.0.1 by the UDP-only profile under the localhost range: what
+# rmw_fastrtps's own localhost transport sets (maxInitialPeersRange)
+LOCALHOST_PEER_PORTS = 32
 
 
-def child_env(discovery: str | None = None, peers: str | None = None) -> dict:
+def child_env(discovery: str | None = None, peers: str | None = None, transport: str = "shm",
+              profile_dir: Path | None = None) -> dict:
     """The environment of every node process: this one's, with the discovery range and static
     peers asked for (DDS stays on this machine unless told otherwise), the project on
-    PYTHONPATH, unbuffered logs and one BLAS thread per process."""
+    PYTHONPATH, unbuffered logs and one BLAS thread per process.
+
+    ``transport`` "udp" (TRANSPORTS) writes the fleet's profile with UDPv4 alone into
+    ``profile_dir`` (UDP_PROFILE_NAME) and names it.  Under the localhost range the children then
+    run under the subnet one, since rmw_fastrtps adds its own shared-memory transport to any
+    profile under localhost; the profile keeps them on 127.0.0.1 instead (udp_profile).
+    ValueError for what that cannot serve: a profile of the user's, or static peers under the
+    localhost range (they are off the loopback interface)."""
     env = dict(os.environ)
     if discovery is not None:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
     keep_dds_local(env)
+    check_transport(transport, env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env, peers)
     if peers:
         # rmw's own variable: unicast discovery of these hosts, whatever the range
         env["ROS_STATIC_PEERS"] = ";".join(x.strip() for x in peers.split(",") if x.strip())
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-    if not any(env.get(k) for k in PROFILE_ENVS):      # a profile the user named wins
+    if transport == "udp":
+        loopback = env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        if profile_dir is None:
+            raise ValueError("--transport udp needs a directory for its Fast DDS profile")
+        path = Path(profile_dir) / UDP_PROFILE_NAME
+        path.write_text(udp_profile(FASTDDS_PROFILE.read_text(), loopback))
+        env[PROFILE_ENVS[0]] = str(path)
+        if loopback:
+            env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    elif not any(env.get(k) for k in PROFILE_ENVS):   # a profile the user named wins
         env[PROFILE_ENVS[0]] = str(FASTDDS_PROFILE)
     env["PYTHONUNBUFFERED"] = "1"
     single_threaded_blas(env)
@@ -73,6 +105,76 @@ def announcing_profile(xml_text: str, period_s: float) -> str:
     lease = child(child(child(child(participant, "rtps"), "builtin"), "discovery_config"), "leaseAnnouncement")
     sec, nsec = divmod(round(period_s * 1e9), 1_000_000_000)
     child(lease, "sec").text, child(lease, "nanosec").text = str(sec), str(nsec)
+    return ET.tostring(root, encoding="unicode")
+
+
+def check_transport(transport: str, discovery: str, environ, peers: str | None = None) -> None:
+    """ValueError (one line) unless ``transport`` (TRANSPORTS) can serve the discovery range
+    ``discovery`` with the environment ``environ`` and the static peers (``peers``, or
+    ``$ROS_STATIC_PEERS``): "udp" writes a profile of its own, so none of the user's may be named,
+    and keeps the localhost range on 127.0.0.1, where no static peer is."""
+    if transport not in TRANSPORTS:
+        raise ValueError(f"--transport {transport}: expected one of {', '.join(TRANSPORTS)}")
+    if transport != "udp":
+        return
+    # the fleet's own profile (what the test suite names for its own participants) is not yours
+    named = [f"${k}" for k in PROFILE_ENVS if environ.get(k) and environ[k] != str(FASTDDS_PROFILE)]
+    if named:
+        raise ValueError(f"--transport udp writes a Fast DDS profile of its own, and {named[0]} names "
+                         f"yours: unset it, or set the transports in your profile")
+    if discovery.upper() == "LOCALHOST" and (peers or environ.get("ROS_STATIC_PEERS")):
+        raise ValueError("--transport udp keeps the localhost discovery range on 127.0.0.1, where "
+                         "static peers are not: use --discovery subnet with --peers")
+
+
+def udp_profile(xml_text: str, loopback: bool) -> str:
+    """A Fast DDS profiles document like ``xml_text`` whose default participant has one transport,
+    UDPv4, and no built-in ones (so no shared memory: TRANSPORTS); the rest is unchanged.
+    ``loopback``: what rmw_fastrtps sets up for the localhost discovery range, less its
+    shared-memory transport: the transport bound to 127.0.0.1 alone, 127.0.0.1 as the initial
+    peer, LOCALHOST_PEER_PORTS participants probed there (and no multicast leaves the host).
+    ValueError if it has no default participant profile or already names transports."""
+    import xml.etree.ElementTree as ET
+    ET.register_namespace("", _PROFILES_NS)
+    root = ET.fromstring(xml_text)
+
+    def q(tag):
+        return f"{{{_PROFILES_NS}}}{tag}"
+
+    def sub(parent, tag, text=None):
+        e = ET.SubElement(parent, q(tag))
+        e.text = text
+        return e
+    participant = next((e for e in root.iter(q("participant")) if e.get("is_default_profile") == "true"), None)
+    if participant is None:
+        raise ValueError("no default participant profile")
+    if root.find(q("transport_descriptors")) is not None or participant.find(f"{q('rtps')}/{q('userTransports')}") is not None:
+        raise ValueError("the profile already names its transports")
+    descriptors = ET.Element(q("transport_descriptors"))
+    root.insert(0, descriptors)
+    udp = sub(descriptors, "transport_descriptor")
+    sub(udp, "transport_id", "fleet_udp")
+    sub(udp, "type", "UDPv4")
+    if loopback:
+        sub(sub(udp, "interfaceWhiteList"), "address", "127.0.0.1")
+        sub(udp, "maxInitialPeersRange", str(LOCALHOST_PEER_PORTS))
+    rtps = participant.find(q("rtps"))
+    if rtps is None:
+        rtps = sub(participant, "rtps")
+    # the schema's order: userTransports and useBuiltinTransports come before builtin
+    transports = ET.Element(q("userTransports"))
+    sub(transports, "transport_id", "fleet_udp")
+    builtin_off = ET.Element(q("useBuiltinTransports"))
+    builtin_off.text = "false"
+    rtps.insert(0, builtin_off)
+    rtps.insert(0, transports)
+    if loopback:
+        builtin = rtps.find(q("builtin"))
+        if builtin is None:
+            builtin = sub(rtps, "builtin")
+        peers = ET.Element(q("initialPeersList"))
+        sub(sub(sub(peers, "locator"), "udpv4"), "address", "127.0.0.1")
+        builtin.insert(0, peers)
     return ET.tostring(root, encoding="unicode")
 
 
@@ -130,17 +232,21 @@ class Launcher:
         from uav_msgs_py import qos
         from uav_msgs_py.fleet_node import NoQosEventsNode
         self.rclpy = rclpy
-        os.environ.update({k: env[k] for k in GRAPH_ENVS if k in env})
+        # what rmw reads as the participant is made, for the making only: a later mission in this
+        # process (another transport, say) starts from the user's environment again
+        graph = {k: env[k] for k in GRAPH_ENVS if k in env}
         self.domain = int(env.get("ROS_DOMAIN_ID", "0") or 0)
         self.ctx = Context()
         # with the fleet's own profile (not one the user named): announce faster (LAUNCHER_ANNOUNCE_S).
         # Fast DDS reads the profiles file once, when this process's first participant is made
-        ours = env.get(PROFILE_ENVS[0]) == str(FASTDDS_PROFILE) and not env.get(PROFILE_ENVS[1])
+        named = env.get(PROFILE_ENVS[0])
+        ours = named is not None and not env.get(PROFILE_ENVS[1]) and \
+            (named == str(FASTDDS_PROFILE) or Path(named).name == UDP_PROFILE_NAME)
         with tempfile.TemporaryDirectory() as tmp:
             profile = Path(tmp) / "fastdds_launcher.xml"
             if ours:
-                profile.write_text(announcing_profile(FASTDDS_PROFILE.read_text(), LAUNCHER_ANNOUNCE_S))
-            with environ_set({PROFILE_ENVS[0]: str(profile)} if ours else {}):
+                profile.write_text(announcing_profile(Path(named).read_text(), LAUNCHER_ANNOUNCE_S))
+            with environ_set({**graph, **({PROFILE_ENVS[0]: str(profile)} if ours else {})}):
                 rclpy.init(context=self.ctx, domain_id=self.domain)
                 self.node = NoQosEventsNode(f"fleet_launcher_{os.getpid()}", context=self.ctx,
                                             start_parameter_services=False, enable_rosout=False)

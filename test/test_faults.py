@@ -780,7 +780,19 @@ def _agent_pid(orchestrator: int, i: int, timeout: float = 30.0) -> int:
 
 # one process per vehicle: a pause stops one vehicle's computer, not a group of them;
 # 120 ticks (about a second of loop): a stop lands mid-mission, not in the teardown
-PAUSED_MISSION = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D", "--agents-per-process", "1"]
+# over UDP (--transport udp): under Fast DDS's shared memory a process stopped for over a second
+# could come back deaf for good to some of its writers (fleet_launch.supervise.TRANSPORTS), and
+# these tests, which stop one, failed so about once in five full suites (a simulator stopped 5 s
+# that never again heard one agent and the allocator); what they test is the fleet's handling of
+# a stopped computer, which reaches its peers over a network anyway
+PAUSED_MISSION = ["--n", "3", "--duration", "120", "--seed", "8", "--config", "D", "--agents-per-process", "1",
+                  "--transport", "udp"]
+
+
+def _shared_memory_mapped(pid: int) -> list[str]:
+    """The Fast DDS shared-memory files process ``pid`` has mapped (its segment, ports)."""
+    with open(f"/proc/{pid}/maps") as f:
+        return sorted({ln.split()[-1] for ln in f if "/dev/shm/fastrtps" in ln})
 
 
 @pytest.fixture(scope="module")
@@ -808,8 +820,10 @@ def _pause(pid: int, out: Path, seconds: float) -> int:
     ``out`` had recorded when it stopped."""
     os.kill(pid, signal.SIGSTOP)
     rows = _rows_recorded(out)
+    mapped = _shared_memory_mapped(pid)
     time.sleep(seconds)
     os.kill(pid, signal.SIGCONT)
+    assert mapped == [], f"the stopped process talks over shared memory: {mapped}"
     return rows
 
 
@@ -833,7 +847,8 @@ def test_a_paused_agent_is_slow_not_dead(tmp_path, ros_domain, paused_reference)
     pid = _agent_pid(proc.pid, 1)
     _wait_for_ticks(out, 3 * 10)
     rows = _pause(pid, out, 4.0)
-    # it fails about once in 5-8 full suites, never alone yet: every assert says what it can
+    # over shared memory it failed about once in 5-8 full suites, never alone (PAUSED_MISSION's
+    # transport): every assert says what it can
     took = f"reference {ref_s:.1f} s, paused mission {time.monotonic() - t1:.1f} s, stopped after {rows} rows"
     assert rows < 3 * 120, took                          # it was stopped before the end
     _paused_outcome(out, ref, took, tmp_path, proc)

@@ -236,6 +236,72 @@ def test_every_node_process_gets_the_fleet_dds_profile_unless_one_is_named(monke
 
 
 @pytest.mark.unit
+def test_the_udp_transport_is_the_fleet_profile_with_udp_alone(monkeypatch, tmp_path):
+    """--transport udp: the fleet's profile, its times unchanged, with one UDPv4 transport and
+    no built-in ones; under the localhost range bound to 127.0.0.1 with 127.0.0.1 as the initial
+    peer, and the children under the subnet range (rmw_fastrtps would add shared memory under
+    localhost)."""
+    import xml.etree.ElementTree as ET
+
+    from fleet_launch.supervise import (
+        FASTDDS_PROFILE,
+        UDP_PROFILE_NAME,
+        child_env,
+        udp_profile,
+    )
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_STATIC_PEERS",
+                "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        monkeypatch.delenv(var, raising=False)
+    env = child_env(transport="udp", profile_dir=tmp_path)
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(tmp_path / UDP_PROFILE_NAME)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    fleet = ET.fromstring(FASTDDS_PROFILE.read_text())
+    udp = ET.fromstring((tmp_path / UDP_PROFILE_NAME).read_text())
+    rtps = "p:participant/p:rtps"
+    assert [e.text for e in udp.findall("p:transport_descriptors/p:transport_descriptor/p:type", ns)] == ["UDPv4"]
+    assert udp.find("p:transport_descriptors/p:transport_descriptor/p:interfaceWhiteList/p:address", ns).text \
+        == "127.0.0.1"
+    assert udp.find(f"{rtps}/p:useBuiltinTransports", ns).text == "false"
+    assert udp.find(f"{rtps}/p:userTransports/p:transport_id", ns).text == "fleet_udp"
+    assert udp.find(f"{rtps}/p:builtin/p:initialPeersList/p:locator/p:udpv4/p:address", ns).text == "127.0.0.1"
+    for times in ("p:data_writer/p:times", "p:data_reader/p:times", f"{rtps}/p:builtin/p:discovery_config"):
+        assert ET.tostring(udp.find(times, ns)) == ET.tostring(fleet.find(times, ns)), times
+    # the subnet range: UDP on every interface, no initial peer of its own
+    env = child_env("subnet", "10.0.0.2", transport="udp", profile_dir=tmp_path)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET" and env["ROS_STATIC_PEERS"] == "10.0.0.2"
+    udp = ET.fromstring((tmp_path / UDP_PROFILE_NAME).read_text())
+    assert udp.find("p:transport_descriptors/p:transport_descriptor/p:interfaceWhiteList", ns) is None
+    assert udp.find(f"{rtps}/p:builtin/p:initialPeersList", ns) is None
+    # the default leaves the transports to rmw_fastrtps
+    env = child_env()
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE) and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    with pytest.raises(ValueError, match="already names its transports"):
+        udp_profile(udp_profile(FASTDDS_PROFILE.read_text(), True), True)
+
+
+@pytest.mark.unit
+def test_run_fleet_refuses_what_the_udp_transport_cannot_serve_in_one_line(cli, tmp_path, monkeypatch):
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_STATIC_PEERS"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    out = tmp_path / "out"
+    code, _, err = cli(run_fleet.main, ["--transport", "udp", "--peers", "10.0.0.2", "--out", str(out)])
+    says = ("run_fleet.py: error: --transport udp keeps the localhost discovery range on 127.0.0.1, where "
+            "static peers are not: use --discovery subnet with --peers")
+    assert code == 2 and err.strip().splitlines() == [says], err
+    from fleet_launch.supervise import FASTDDS_PROFILE, check_transport
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))     # the fleet's own: fine
+    check_transport("udp", "LOCALHOST", os.environ)
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/etc/mine.xml")
+    code, _, err = cli(run_fleet.main, ["--transport", "udp", "--out", str(out)])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "$FASTRTPS_DEFAULT_PROFILES_FILE names yours" in err
+    code, _, err = cli(run_fleet.main, ["--transport", "tcp", "--out", str(out)])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--transport" in err, err
+    assert not out.exists()                      # refused before anything was made
+
+
+@pytest.mark.unit
 def test_environ_set_puts_the_environment_back_even_after_an_error(monkeypatch):
     from fleet_cli.ros_env import environ_set
     monkeypatch.setenv("FLEET_TEST_HELD", "before")
@@ -293,7 +359,8 @@ def test_the_launchers_own_profile_does_not_reach_the_children(ros_domain, monke
     env = dict(child_env(), ROS_DOMAIN_ID=str(ros_domain))
     launcher = Launcher(env)
     try:
-        assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
+        # set for the making of its participant only, this process's environment is as it was
+        assert not any(os.environ.get(k) for k in PROFILE_ENVS)
         assert child_env()["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
     finally:
         launcher.node.destroy_node()
