@@ -214,8 +214,8 @@ def fleet_loop_cpu(out_dir: Path) -> dict | None:
 def inprocess_child(values: dict, out_dir: str, domain: int, plans: str = "", replay: bool = False) -> dict:
     """Fly one mission in-process (in a fresh spawned process); times, solves and peak memory.
 
-    The loop time runs from tick 0's sending to the mission's end, as the simulator times it
-    (``FleetSim.loop_s``); agent_<i>.json files are written as the nodes would, so
+    The loop time runs from the simulator leaving start-up (tick 0 published) to the mission's
+    end, seen between executor spins; agent_<i>.json files are written as the nodes would, so
     the mission can be replayed by :func:`micro_child`.  With ``plans`` (a file), every answer
     of ``AgentCore.plan`` is recorded there, or with ``replay`` read back from it instead of
     solving: the same mission, message for message, with no planning at all, whose loop is what
@@ -244,18 +244,22 @@ def inprocess_child(values: dict, out_dir: str, domain: int, plans: str = "", re
             return sol
         AgentCore.plan = plan            # this spawned process only
     p = MissionParams(**values)
-    marks: dict[str, float | None] = {}
+    marks: dict[str, float] = {}
 
-    def inspect(sim, _allocator, agents):
-        marks["loop"] = sim.loop_s          # as run_fleet.py's loop, between the same two moments
+    def during(fleet):
+        if "run" not in marks and fleet.sim.phase != "startup":
+            marks["run"] = time.monotonic()
+        if "end" not in marks and fleet.sim.done:
+            marks["end"] = time.monotonic()
+
+    def inspect(_sim, _allocator, agents):
         if out_dir:
             for a in agents:
                 (Path(out_dir) / f"agent_{a.i}.json").write_text(json.dumps(a.stats()))
 
-    # a generous wall limit: n = 64 on a slow machine must be measured, not cut short; no
-    # ``during``: the executor runs as in the campaign (inprocess.SPIN_SLICE_S)
-    s = run_inprocess(p, out_dir, domain_id=domain, wall_timeout_s=3600.0, inspect=inspect)
-    loop = marks.get("loop")
+    # a generous wall limit: n = 64 on a slow machine must be measured, not cut short
+    s = run_inprocess(p, out_dir, domain_id=domain, wall_timeout_s=3600.0, during=during, inspect=inspect)
+    loop = marks["end"] - marks["run"] if "run" in marks and "end" in marks else None
     if plans and not replay:
         Path(plans).write_bytes(pickle.dumps(answers))
     return {"ticks": s["ticks"], "interrupted": s["interrupted"], "wall_s": s["wall_s"], "loop_s": loop,

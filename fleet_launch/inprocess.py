@@ -18,7 +18,6 @@ from typing import Any, Callable
 import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
-from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray
 
 from exit_allocator.node import ExitAllocator
@@ -32,14 +31,6 @@ from uav_msgs_py.node_main import make_executor
 
 # after the simulator is done: how long the others get to read the final status (wall s)
 FINAL_STATUS_S = 2.0
-# How long the executor runs events before the mission loop looks again (s), when nothing must
-# see every event (run_inprocess's ``during``).  The EventsExecutor's spin_once returns after one
-# event, and the quick start's loop handled some forty a tick that way, each a return into
-# Python and a call back; in slices the events stay in the executor's C++ loop.  Quick start,
-# seven interleaved pairs (2026-12-25, calibration 11.7-25.0 ms): loop / solve CPU 1.72-1.90
-# (mean 1.81) event by event, 1.65-1.85 (mean 1.74) in slices.  The mission's end is seen up to
-# one slice late (FleetSim.loop_s times the loop itself).
-SPIN_SLICE_S = 0.01
 KILLED_STATUS = 128 + 9          # a process ended by SIGKILL, as a shell reports it
 
 
@@ -134,8 +125,7 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
     With ``out_dir`` the nodes write what they write under run_fleet.py: the simulator
     ``trajectories.csv`` and ``summary.json``, each agent its ``agent_<i>.json``, the allocator its
     ``exit_allocator.json``.
-    ``during(fleet)`` is called after every event the executor handles (fault injection at an
-    exact tick); without it the executor runs in slices of SPIN_SLICE_S;
+    ``during(fleet)`` is called after every executor spin (fault injection);
     ``extra_nodes(ctx)`` returns more nodes to spin alongside (a stranger on the domain, a
     listener); ``inspect(sim, allocator, agents)`` is called before the nodes are destroyed;
     ``wait_for_nodes`` names extra nodes the simulator waits for before tick 0 (a recorder);
@@ -158,11 +148,8 @@ def run_inprocess(p: MissionParams, out_dir: str = "", domain_id: int | None = N
         t0 = time.monotonic()
         timed_out = False
         while not sim.done:
-            if during is None:
-                # a Future per slice: the executor adds a callback to it at every call
-                fleet.executor.spin_until_future_complete(Future(), timeout_sec=SPIN_SLICE_S)
-            else:
-                fleet.spin_once(0.05)
+            fleet.spin_once(0.05)
+            if during is not None:
                 during(fleet)
             if time.monotonic() - t0 > wall_timeout_s:
                 timed_out = True

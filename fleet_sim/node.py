@@ -90,8 +90,6 @@ class FleetSim(FleetNode):
         self.phase = "startup"
         self._ready_since = None
         self._t_start = time.monotonic()
-        self._t_run: float | None = None        # tick 0 sent (monotonic s)
-        self._t_done: float | None = None       # the mission's end, its results written
         self._tick_wall = None
         self._sent_at = None               # when the current tick's messages last went out (awake_time)
         self._tick_awake = None            # when the current tick went out (awake_time)
@@ -455,17 +453,7 @@ class FleetSim(FleetNode):
         self.get_logger().info(f"mission {'interrupted' if interrupted else 'complete'} at tick "
                                f"{self.world.tick}: Expl {m['expl_pct']:.1f} %, min separation "
                                f"{m['min_separation_m']:.2f} m, mean d_exit {m['d_exit_mean_m']}")
-        self._t_done = time.monotonic()
         self.done = True
-
-    @property
-    def loop_s(self) -> float | None:
-        """Wall s from tick 0's sending to the mission's end (its results written): what
-        run_fleet.py's figures read between the two log lines ("fleet ready: tick 0", "mission
-        complete"); None before both."""
-        if self._t_run is None or self._t_done is None:
-            return None
-        return self._t_done - self._t_run
 
     def _stream_rows(self) -> None:
         if self._csv is not None:

@@ -75,25 +75,6 @@ def test_either_executor_flies_the_same_mission(ros_domain, tmp_path, run_inproc
     assert (tmp_path / "events" / "trajectories.csv").read_text() == (tmp_path / "single" / "trajectories.csv").read_text()
 
 
-def test_the_mission_flies_the_same_in_slices_and_event_by_event(ros_domain, tmp_path, run_inprocess):
-    """Without a ``during`` hook the executor runs in slices (inprocess.SPIN_SLICE_S), with one it
-    returns after every event: the same trajectories; the simulator times its loop either way
-    (FleetSim.loop_s, from tick 0's sending to the end), within the mission's wall time."""
-    p = MissionParams(config="D", duration_s=25.0, seed=6, n_vehicles=3)
-    loops, events = {}, []
-
-    def grab(name):
-        return lambda sim, _allocator, _agents: loops.update({name: sim.loop_s})
-    sliced = run_inprocess(p, out_dir=str(tmp_path / "sliced"), domain_id=ros_domain, inspect=grab("sliced"))
-    each = run_inprocess(p, out_dir=str(tmp_path / "each"), domain_id=ros_domain, inspect=grab("each"),
-                         during=lambda fleet: events.append(fleet.tick))
-    assert sliced["ticks"] == each["ticks"] == 25 and not sliced["interrupted"] and not each["interrupted"]
-    assert len(events) > 25 * 3 and events == sorted(events)    # called event by event, ticks in order
-    assert (tmp_path / "sliced" / "trajectories.csv").read_text() == (tmp_path / "each" / "trajectories.csv").read_text()
-    for name, run in (("sliced", sliced), ("each", each)):
-        assert 0.0 < loops[name] < run["wall_s"], (name, loops[name], run["wall_s"])
-
-
 def test_capacities_hold_in_every_broadcast_of_a_reallocating_mission(ros_domain, tmp_path, assignment_log, run_inprocess):
     p = MissionParams(config="D", n_vehicles=6, n_exits=3, exit_capacity=2, duration_s=120.0, seed=5,
                       realloc_period_s=10.0)
