@@ -23,13 +23,14 @@ SCRIPT = ROOT / "scripts" / "run_fleet.py"
 MISSION = ["--n", "3", "--duration", "40", "--seed", "5", "--config", "D", "--quiet"]
 
 
-@pytest.fixture(params=["multicast", "static"])
+@pytest.fixture(params=["multicast", "static", "udp"])
 def two_hosts(request):
     """Two namespaces; with "multicast" a multicast route on the link (SUBNET discovery), with
-    "static" none, so that only ROS_STATIC_PEERS can join them."""
+    "static" none, so that only ROS_STATIC_PEERS can join them; "udp" is "multicast" with the
+    node processes on UDP alone (run_fleet.py --transport udp)."""
     from fleet_launch.netns import NetnsUnavailable, TwoHosts
     try:
-        hosts = TwoHosts(f"{os.getpid() % 100000}{request.param[0]}", multicast=request.param == "multicast")
+        hosts = TwoHosts(f"{os.getpid() % 100000}{request.param[0]}", multicast=request.param != "static")
         with hosts:
             yield hosts.a, hosts.b, request.param
     except NetnsUnavailable as exc:
@@ -100,8 +101,8 @@ def test_a_mission_split_across_two_hosts_flies_as_on_one(two_hosts, tmp_path, r
     one_wall = time.monotonic() - t0
     assert code == 0, log
     t0 = time.monotonic()
-    if how == "multicast":
-        net_a = net_b = ["--discovery", "subnet"]
+    if how in ("multicast", "udp"):
+        net_a = net_b = ["--discovery", "subnet"] + (["--transport", "udp"] if how == "udp" else [])
     else:                                   # no multicast: each host names the other
         net_a, net_b = ["--peers", "198.18.0.2"], ["--peers", "198.18.0.1"]
     # the agents' host first: the split start must wait for the other host, and say so
