@@ -429,9 +429,11 @@ class FleetSim(FleetNode):
 
     def diagnostic_values(self) -> dict:
         w = self.world
+        # a paced tick not sent yet waits for the wall clock, not for anyone
+        waiting = self.phase == "running" and not self._pending_publish
         return {"ticks_done": w.tick, "live": len(w.live), "lost": len(w.lost),
                 "waiting_for": ",".join(f"uav_{i}" for i in w.live_ids()
-                                        if i not in self._cmds and i not in w.lost) if self.phase == "running" else ""}
+                                        if i not in self._cmds and i not in w.lost) if waiting else ""}
 
     # -- end of mission ------------------------------------------------------------------
     def summary(self, interrupted: bool) -> dict:
