@@ -161,7 +161,7 @@ def udp_profile(xml_text: str, loopback: bool) -> str:
     rtps = participant.find(q("rtps"))
     if rtps is None:
         rtps = sub(participant, "rtps")
-    # the schema's order: userTransports and useBuiltinTransports come before builtin
+    # first, where a reader of the profile looks (the schema leaves the order free: xs:all)
     transports = ET.Element(q("userTransports"))
     sub(transports, "transport_id", "fleet_udp")
     builtin_off = ET.Element(q("useBuiltinTransports"))
