@@ -87,25 +87,44 @@ def child_env(discovery: str | None = None, peers: str | None = None, transport:
     return env
 
 
+def _default_participant(xml_text: str):
+    """``xml_text`` parsed (ElementTree, the profiles namespace kept as the default one) and its
+    default participant profile: (root, participant); ValueError if it has none."""
+    import xml.etree.ElementTree as ET
+    ET.register_namespace("", _PROFILES_NS)
+    root = ET.fromstring(xml_text)
+    participant = next((e for e in root.iter(_q("participant")) if e.get("is_default_profile") == "true"), None)
+    if participant is None:
+        raise ValueError("no default participant profile")
+    return root, participant
+
+
+def _q(tag: str) -> str:
+    """A tag of the Fast DDS profiles namespace, as ElementTree names it."""
+    return f"{{{_PROFILES_NS}}}{tag}"
+
+
+def _child(parent, tag: str):
+    """``parent``'s ``tag`` element, made (last) if it has none."""
+    import xml.etree.ElementTree as ET
+    found = parent.find(_q(tag))
+    return found if found is not None else ET.SubElement(parent, _q(tag))
+
+
+def _profiles_text(root) -> str:
+    import xml.etree.ElementTree as ET
+    return ET.tostring(root, encoding="unicode")
+
+
 def announcing_profile(xml_text: str, period_s: float) -> str:
     """A Fast DDS profiles document like ``xml_text`` whose default participant profile
     announces itself every ``period_s`` (``rtps/builtin/discovery_config/leaseAnnouncement``);
     the rest is unchanged.  ValueError if it has no default participant profile."""
-    import xml.etree.ElementTree as ET
-    ET.register_namespace("", _PROFILES_NS)
-    root = ET.fromstring(xml_text)
-
-    def child(parent, tag):
-        found = parent.find(f"{{{_PROFILES_NS}}}{tag}")
-        return found if found is not None else ET.SubElement(parent, f"{{{_PROFILES_NS}}}{tag}")
-    participant = next((e for e in root.iter(f"{{{_PROFILES_NS}}}participant")
-                        if e.get("is_default_profile") == "true"), None)
-    if participant is None:
-        raise ValueError("no default participant profile")
-    lease = child(child(child(child(participant, "rtps"), "builtin"), "discovery_config"), "leaseAnnouncement")
+    root, participant = _default_participant(xml_text)
+    lease = _child(_child(_child(_child(participant, "rtps"), "builtin"), "discovery_config"), "leaseAnnouncement")
     sec, nsec = divmod(round(period_s * 1e9), 1_000_000_000)
-    child(lease, "sec").text, child(lease, "nanosec").text = str(sec), str(nsec)
-    return ET.tostring(root, encoding="unicode")
+    _child(lease, "sec").text, _child(lease, "nanosec").text = str(sec), str(nsec)
+    return _profiles_text(root)
 
 
 def check_transport(transport: str, discovery: str, environ, peers: str | None = None) -> None:
@@ -135,47 +154,34 @@ def udp_profile(xml_text: str, loopback: bool) -> str:
     peer, LOCALHOST_PEER_PORTS participants probed there (and no multicast leaves the host).
     ValueError if it has no default participant profile or already names transports."""
     import xml.etree.ElementTree as ET
-    ET.register_namespace("", _PROFILES_NS)
-    root = ET.fromstring(xml_text)
+    root, participant = _default_participant(xml_text)
+    if root.find(_q("transport_descriptors")) is not None or \
+            participant.find(f"{_q('rtps')}/{_q('userTransports')}") is not None:
+        raise ValueError("the profile already names its transports")
 
-    def q(tag):
-        return f"{{{_PROFILES_NS}}}{tag}"
-
-    def sub(parent, tag, text=None):
-        e = ET.SubElement(parent, q(tag))
+    def element(tag, text=None, parent=None):
+        e = ET.Element(_q(tag)) if parent is None else ET.SubElement(parent, _q(tag))
         e.text = text
         return e
-    participant = next((e for e in root.iter(q("participant")) if e.get("is_default_profile") == "true"), None)
-    if participant is None:
-        raise ValueError("no default participant profile")
-    if root.find(q("transport_descriptors")) is not None or participant.find(f"{q('rtps')}/{q('userTransports')}") is not None:
-        raise ValueError("the profile already names its transports")
-    descriptors = ET.Element(q("transport_descriptors"))
+    descriptors = element("transport_descriptors")
     root.insert(0, descriptors)
-    udp = sub(descriptors, "transport_descriptor")
-    sub(udp, "transport_id", "fleet_udp")
-    sub(udp, "type", "UDPv4")
+    udp = element("transport_descriptor", parent=descriptors)
+    element("transport_id", "fleet_udp", udp)
+    element("type", "UDPv4", udp)
     if loopback:
-        sub(sub(udp, "interfaceWhiteList"), "address", "127.0.0.1")
-        sub(udp, "maxInitialPeersRange", str(LOCALHOST_PEER_PORTS))
-    rtps = participant.find(q("rtps"))
-    if rtps is None:
-        rtps = sub(participant, "rtps")
+        element("address", "127.0.0.1", element("interfaceWhiteList", parent=udp))
+        element("maxInitialPeersRange", str(LOCALHOST_PEER_PORTS), udp)
+    rtps = _child(participant, "rtps")
     # first, where a reader of the profile looks (the schema leaves the order free: xs:all)
-    transports = ET.Element(q("userTransports"))
-    sub(transports, "transport_id", "fleet_udp")
-    builtin_off = ET.Element(q("useBuiltinTransports"))
-    builtin_off.text = "false"
-    rtps.insert(0, builtin_off)
+    rtps.insert(0, element("useBuiltinTransports", "false"))
+    transports = element("userTransports")
+    element("transport_id", "fleet_udp", transports)
     rtps.insert(0, transports)
     if loopback:
-        builtin = rtps.find(q("builtin"))
-        if builtin is None:
-            builtin = sub(rtps, "builtin")
-        peers = ET.Element(q("initialPeersList"))
-        sub(sub(sub(peers, "locator"), "udpv4"), "address", "127.0.0.1")
-        builtin.insert(0, peers)
-    return ET.tostring(root, encoding="unicode")
+        peers = element("initialPeersList")
+        element("address", "127.0.0.1", element("udpv4", parent=element("locator", parent=peers)))
+        _child(rtps, "builtin").insert(0, peers)
+    return _profiles_text(root)
 
 
 def exit_status(returncode: int | None) -> int:
