@@ -165,15 +165,17 @@ def loop_seconds_from_log(path: Path) -> float | None:
 
 
 def agent_cpu_per_tick_ms(out_dir: Path) -> list[float]:
-    """Each agent process's CPU time per tick once running (all its threads: rclpy, DDS, the
-    solve), from agent_<i>.json: what one vehicle's computer pays per step."""
+    """Each agent's share of its process's CPU time per tick once running (all its threads:
+    rclpy, DDS, the solves), from the ``loop_cpu`` of agent_<i>.json (FleetNode.loop_cpu, tick 0
+    heard to the last tick heard): what one vehicle's computer pays per step."""
     out = []
     for f in sorted(out_dir.glob("agent_*.json")):
         stats = json.loads(f.read_text())
-        ticks = stats.get("ticks_solved", 0) - 1
-        if stats.get("loop_cpu_s") is not None and ticks > 0:
+        rec = stats.get("loop_cpu")
+        ticks = rec["last_tick"] - rec["first_tick"] if rec else 0
+        if ticks > 0:
             # a process that runs K agents spends its CPU on all K: this vehicle's share
-            out.append(1000.0 * stats["loop_cpu_s"] / ticks / stats.get("process_agents", 1))
+            out.append(1000.0 * rec["process_cpu_s"] / ticks / stats.get("process_agents", 1))
     return out
 
 

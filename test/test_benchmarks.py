@@ -80,6 +80,23 @@ def test_the_fleet_s_loop_cpu_counts_each_process_once_by_hand(tmp_path):
 
 
 @pytest.mark.unit
+def test_each_vehicle_s_cpu_per_tick_is_its_share_of_its_process_by_hand(tmp_path):
+    from fleet_launch.bench import agent_cpu_per_tick_ms
+
+    def write(i, loop_cpu, agents=1):
+        (tmp_path / f"agent_{i}.json").write_text(json.dumps({"vehicle": i, "process_agents": agents,
+                                                              "loop_cpu": loop_cpu}))
+    # a process of two agents: 0.6 s over ticks 0 .. 300 is 2 ms a tick, 1 ms each; one alone,
+    # 0.45 s over ticks 10 .. 310: 1.5 ms; one that never heard a tick, or only one, has no figure
+    write(0, {"first_tick": 0, "last_tick": 300, "process_cpu_s": 0.6}, 2)
+    write(1, {"first_tick": 0, "last_tick": 300, "process_cpu_s": 0.6}, 2)
+    write(2, {"first_tick": 10, "last_tick": 310, "process_cpu_s": 0.45})
+    write(3, None)
+    write(4, {"first_tick": 7, "last_tick": 7, "process_cpu_s": 0.0})
+    assert agent_cpu_per_tick_ms(tmp_path) == [pytest.approx(1.0), pytest.approx(1.0), pytest.approx(1.5)]
+
+
+@pytest.mark.unit
 def test_aggregation_and_markdown_rows_by_hand():
     records = [
         _rec("A", 1, 10.0, True, 1.0, 3.5, 1.25),

@@ -65,10 +65,6 @@ class UavAgent(FleetNode):
         self.core = AgentCore(self.p, vid)
         self.next_tick = 0
         self.plans: list = []          # what agent_<i>.json keeps of each solve, for figures
-        # process CPU time (all threads: rclpy, DDS, the solve) at the first and latest solve's end,
-        # what this vehicle costs per tick once running (bench_perf.py's scaling sweep)
-        self._cpu_first: float | None = None
-        self._cpu_last: float | None = None
         self.exits: np.ndarray | None = None
         self.assignments: dict[int, np.ndarray] = {}           # round -> exit of every vehicle
         self.exit_of: np.ndarray | None = None                  # the assignment in force
@@ -361,9 +357,6 @@ class UavAgent(FleetNode):
         # kept as an array (not lists of floats) until stats(): a mission's lists were tens of
         # thousands of objects for the garbage collector to go through, in the loop
         self.plans.append((k, sol.states[:, :2].copy()))
-        self._cpu_last = time.process_time()
-        if self._cpu_first is None:
-            self._cpu_first = self._cpu_last
         self.next_tick = k + 1
         for rnd in [r for r in self.assignments if r < self.p.round_of(k)]:
             del self.assignments[rnd]
@@ -440,13 +433,12 @@ class UavAgent(FleetNode):
         return {"vehicle": self.i, "ticks_solved": len(self.core.solve_ms), "refined": self.core.refined,
                 "solve_ms": np.round(self.core.solve_ms, 4).tolist(),
                 "solve_cpu_ms": np.round(self.core.solve_cpu_ms, 4).tolist(),
-                # process CPU seconds from the end of the first solve to the end of the last one
-                "loop_cpu_s": None if self._cpu_first is None else self._cpu_last - self._cpu_first,
-                # the agents sharing that process (uav_agent.group): loop_cpu_s is theirs together
-                "process_agents": self.process_agents,
-                # the process's CPU from tick 0 heard to the last (FleetNode.loop_cpu): the fleet's
-                # CPU outside the solves is added up from these (fleet_launch.bench)
+                # the process's CPU from tick 0 heard to the last (FleetNode.loop_cpu): what this
+                # vehicle's computer pays per tick, and the fleet's CPU outside the solves, are
+                # worked out from it (fleet_launch.bench)
                 "loop_cpu": self.loop_cpu(),
+                # the agents sharing that process (uav_agent.group): its loop_cpu is theirs together
+                "process_agents": self.process_agents,
                 # what scored the candidates, and what evaluated the SQP's derivatives (c, vm, none)
                 "kernel": self.core.planner.kernel, "sqp_code": self.core.planner.sqp_code,
                 # [tick, [[x, y] per predicted step, current position first]] per solved tick
