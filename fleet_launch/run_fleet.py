@@ -21,6 +21,7 @@ import faulthandler
 import json
 import math
 import os
+import secrets
 import signal
 import statistics
 import sys
@@ -425,36 +426,40 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     sim_code = None
     launcher = None
     plotter = None
+    # the mission's id, drawn where its simulator runs and handed to every node started here (the
+    # simulator announces it; a node elsewhere takes it from that announcement): departures are
+    # stamped with it, so that another mission's on the domain change nothing here
+    mission = {"mission_id": secrets.token_hex(8)} if here.sim else {}
     try:
         pf = a.params_file
         sim = None
         if a.record:      # first, so that it is there when the simulator looks for it
-            procs.append(start(topics.RECORDER_NODE, "fleet_record.node", ros_args(p, pf, {"out_dir": str(out)}),
-                               logs, env))
+            procs.append(start(topics.RECORDER_NODE, "fleet_record.node",
+                               ros_args(p, pf, {"out_dir": str(out), **mission}), logs, env))
         if here.sim:
             sim = start(topics.SIM_NODE, "fleet_sim.node", ros_args(p, pf, {
-                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}), logs, env,
-                [(codec.SIMULATOR, 0)])
+                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else "", **mission}),
+                logs, env, [(codec.SIMULATOR, 0)])
             procs.append(sim)
         if here.allocator:
-            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", ros_args(p, pf, {"out_dir": str(out)}),
-                               logs, env,
-                               [(codec.ALLOCATOR, 0)]))
+            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node",
+                               ros_args(p, pf, {"out_dir": str(out), **mission}), logs, env, [(codec.ALLOCATOR, 0)]))
         if a.rviz:
-            procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, {}), logs, env))
+            procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, mission), logs, env))
         for ids in here.groups:
             names = [topics.agent_node_name(i) for i in ids]
             if len(ids) == 1:            # one node per process: the node's own executable
                 procs.append(start(names[0], "uav_agent.node",
-                                   ros_args(p, pf, {"vehicle_id": ids[0], "out_dir": str(out)}) +
+                                   ros_args(p, pf, {"vehicle_id": ids[0], "out_dir": str(out), **mission}) +
                                    ["-r", f"__node:={names[0]}"], logs, env, [(codec.AGENT, ids[0])]))
             else:
                 procs.append(start(f"uav_agents_{ids[0]}-{ids[-1]}", "uav_agent.group",
-                                   ["--ids", ",".join(map(str, ids)), *ros_args(p, pf, {"out_dir": str(out)})],
+                                   ["--ids", ",".join(map(str, ids)),
+                                    *ros_args(p, pf, {"out_dir": str(out), **mission})],
                                    logs, env, [(codec.AGENT, i) for i in ids], names))
         # after the children: its rclpy start-up overlaps theirs (a child that exits meanwhile is
         # still seen, and announced, by the first look of watch_mission)
-        launcher = Launcher(env)
+        launcher = Launcher(env, mission.get("mission_id"))
         launchers.append(launcher)
         print(f"started {len(procs)} processes (ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, discovery "
               f"{discovery_range(a)}{', UDP only' if a.transport == 'udp' else ''}); logs in {logs}", flush=True)

@@ -228,9 +228,11 @@ class Launcher:
     """This host's orchestrator on the ROS graph: a participant of its own that says when one of
     its children's processes exits (``/fleet/departures``: the others then stop waiting for it
     at once instead of after ``partition_timeout_s``), and sees which fleet nodes are on the
-    domain.  It publishes and reads the graph only, so it needs no executor."""
+    domain.  It publishes and reads the graph only, so it needs no executor.  ``mission_id``: the
+    mission of this host's simulator (run_fleet.py draws it), which its departures are stamped
+    with (codec.encode_departure); without the simulator here they go unstamped."""
 
-    def __init__(self, env: dict):
+    def __init__(self, env: dict, mission_id: str | None = None):
         import rclpy
         from rclpy.context import Context
         from std_msgs.msg import Int32MultiArray
@@ -238,6 +240,7 @@ class Launcher:
         from uav_msgs_py import qos
         from uav_msgs_py.fleet_node import NoQosEventsNode
         self.rclpy = rclpy
+        self.mission_id = mission_id
         # what rmw reads as the participant is made, for the making only: a later mission in this
         # process (another transport, say) starts from the user's environment again
         graph = {k: env[k] for k in GRAPH_ENVS if k in env}
@@ -265,7 +268,7 @@ class Launcher:
         from uav_msgs_py import codec
         proc.announced = True
         for role in proc.roles:
-            self.pub.publish(codec.encode_departure(*role, exit_status(proc.returncode)))
+            self.pub.publish(codec.encode_departure(*role, exit_status(proc.returncode), self.mission_id))
 
     def node_names(self) -> set[str]:
         return set(self.node.get_node_names())

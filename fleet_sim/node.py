@@ -119,7 +119,7 @@ class FleetSim(FleetNode):
         if self.out_dir:
             Path(self.out_dir).mkdir(parents=True, exist_ok=True)
             self._csv = TrajectoryWriter(Path(self.out_dir) / "trajectories.csv")
-        self.sim_id = secrets.token_hex(8)
+        self.sim_id = self.mission_id_parameter() or secrets.token_hex(8)      # the mission's id
         self.identity_pub = self.create_publisher(String, topics.SIMULATOR, qos.LATCHED)
         self.create_subscription(String, topics.SIMULATOR, self._on_simulator, qos.LATCHED_READER)
         self.identity_pub.publish(codec.encode_simulator(
@@ -127,10 +127,10 @@ class FleetSim(FleetNode):
         self.exits_pub.publish(codec.encode_exits(self.scenario.exits, self.scenario.capacities))
         self.initial_pub.publish(codec.encode_states(self.scenario.states))
         self._publish_map()
-        self.join_departures(n)
+        self.join_departures(n, mission_id=self.sim_id)
         self.start_diagnostics(topics.SIM_NODE)
         self.timer = self.create_timer(0.01, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.log_start(f"scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
+        self.log_start(f"mission {self.sim_id}, scenario seed {self.p.seed}: {n} vehicles, {len(self.scenario.exits)} exits, "
                        f"{self.p.n_ticks} ticks of {self.p.dt_s} s; waiting for the fleet")
 
     # -- helpers -------------------------------------------------------------------------

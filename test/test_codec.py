@@ -123,13 +123,28 @@ def test_initial_states_round_trip_and_validation():
 def test_departures_round_trip_and_validation():
     msg = codec.encode_departure(codec.AGENT, 2, 137)
     assert list(msg.data) == [0, 2, 137]
-    assert codec.decode_departure(msg, 3) == (codec.AGENT, 2, 137)
-    assert codec.decode_departure(codec.encode_departure(codec.SIMULATOR, 0, 0), 3) == (codec.SIMULATOR, 0, 0)
+    assert codec.decode_departure(msg, 3) == (codec.AGENT, 2, 137, None)
+    assert codec.decode_departure(codec.encode_departure(codec.SIMULATOR, 0, 0), 3) == (codec.SIMULATOR, 0, 0, None)
     assert codec.departed_node(codec.AGENT, 2) == "uav_agent_2"
     assert codec.departed_node(codec.ALLOCATOR, 0) == "exit_allocator"
-    for bad in ([0, 3, 0], [1, 1, 0], [5, 0, 0], [0, 0], [0, 0, 0, 0], [0, -1, 0], [0, 0, 999]):
+    for bad in ([0, 3, 0], [1, 1, 0], [5, 0, 0], [0, 0], [0, 0, 0, 0], [0, -1, 0], [0, 0, 999], [0, 0, 0, 1, 2, 3],
+                [5, 0, 0, 1, 2]):
         with pytest.raises(codec.MessageError):
             codec.decode_departure(Int32MultiArray(data=bad), 3)
+
+
+def test_a_departure_carries_its_mission_s_id_as_two_int32_by_hand():
+    # 0x01234567 = 19088743; 0x89abcdef = 2309737967, above 2**31 - 1: as int32, 2309737967 - 2**32
+    assert codec.mission_words("0123456789abcdef") == (19088743, -1985229329)
+    msg = codec.encode_departure(codec.SIMULATOR, 0, 6, "0123456789abcdef")
+    assert list(msg.data) == [1, 0, 6, 19088743, -1985229329] and msg.layout.dim[0].size == 5
+    assert codec.decode_departure(msg, 3) == (codec.SIMULATOR, 0, 6, "0123456789abcdef")
+    for mission in ("ffffffff00000000", "00000000ffffffff", "8000000000000001"):
+        assert codec.decode_departure(codec.encode_departure(codec.AGENT, 1, 4, mission), 3)[3] == mission
+    assert list(codec.encode_departure(codec.AGENT, 1, 4, "ffffffff00000000").data)[3:] == [-1, 0]
+    for bad in ("0123456789ABCDEF", "0123", "0123456789abcdef0", "g123456789abcdef"):
+        with pytest.raises(ValueError, match="16 lowercase hex digits"):
+            codec.mission_words(bad)
 
 
 

@@ -333,6 +333,49 @@ def test_exits_and_starts_that_change_in_flight_are_dropped(ros_domain, tmp_path
 
 
 @pytest.mark.ros
+def test_departures_of_another_mission_change_nothing(ros_domain, tmp_path, run_inprocess):
+    """Another mission's orchestrator on the domain says that its simulator and its uav_1 left
+    (departures stamped with its mission's id): every node here knows its own mission, nobody
+    leaves or is declared lost, and the trajectories are the clean run's.  The same news of uav_1
+    stamped with this mission's id is this mission's uav_1 gone."""
+    from uav_msgs_py import qos
+    from uav_msgs_py.fleet_node import NoQosEventsNode
+    p = MissionParams(config="C", n_vehicles=3, duration_s=25.0, seed=4, **FAST)
+    held = {}
+
+    def other_launcher(ctx):
+        node = NoQosEventsNode("fleet_launcher_other", context=ctx)
+        held["pub"] = node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+        return [node]
+
+    def depart(mission):
+        def during(fleet):
+            if fleet.tick == 5 and "sent" not in held:
+                held["sent"] = True
+                held["pub"].publish(codec.encode_departure(codec.AGENT, 1, 137, mission or fleet.sim.sim_id))
+                if mission:
+                    held["pub"].publish(codec.encode_departure(codec.SIMULATOR, 0, 6, mission))
+        return during
+
+    def grab(sim, alloc, agents):
+        held["missions"] = [sim.sim_id, sim.mission_id, alloc.mission_id, *(a.mission_id for a in agents)]
+        held["left"] = [a.exit_code for a in agents if a.done and a.exit_code]
+
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    other = run_inprocess(p, out_dir=str(tmp_path / "other"), domain_id=ros_domain, extra_nodes=other_launcher,
+                          during=depart("ffffffff00000001"), inspect=grab)
+    assert held["sent"] and len(set(held["missions"])) == 1 and held["missions"][0] != "ffffffff00000001"
+    assert other["ticks"] == clean["ticks"] == 25 and not other["interrupted"]
+    assert other["lost_vehicles"] == [] and held["left"] == []
+    assert _csv_difference(tmp_path / "clean", tmp_path / "other") is None
+    held.clear()
+    ours = run_inprocess(p, out_dir=str(tmp_path / "ours"), domain_id=ros_domain, extra_nodes=other_launcher,
+                         during=depart(None), inspect=grab)
+    assert held["sent"] and ours["ticks"] == 25 and [v["vehicle"] for v in ours["lost_vehicles"]] == [1]
+    assert 5 <= ours["lost_vehicles"][0]["tick"] <= 6
+
+
+@pytest.mark.ros
 def test_a_second_simulator_on_the_domain_ends_the_mission(ros_domain, tmp_path, run_inprocess):
     """Another simulator's identity heard mid-mission: the mission ends at once with status 6 and
     partial results marked interrupted; its own identity, heard back, and malformed ones do not."""

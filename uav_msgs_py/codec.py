@@ -24,12 +24,16 @@ message.  Encodings of the multi-array topics (all indices 0-based):
   ``vehicles`` x ``x_y_v_psi_omega``.
 * status, ``Int32MultiArray``: ``[tick, phase, live_id ...]``, ``data_offset = 2``; phase is
   :data:`RUNNING`, :data:`ENDED` (the final tick, no command expected) or :data:`ABORTED`.
-* departure, ``Int32MultiArray``: ``[role, index, exit_status]``, ``data_offset = 0``; role
+* departure, ``Int32MultiArray``: ``[role, index, exit_status]`` or, from a sender that knows
+  its mission, ``[role, index, exit_status, id_high, id_low]``, ``data_offset = 0``; role
   :data:`AGENT` (index = vehicle), :data:`SIMULATOR` or :data:`ALLOCATOR` (index 0); the exit
-  status as a shell gives it (128 + n for signal n; 0 for a clean leave).
+  status as a shell gives it (128 + n for signal n; 0 for a clean leave); ``id_high``,
+  ``id_low`` the mission's id (its simulator's ``id``, below) as two 32-bit halves, each read
+  as a signed int32 (:func:`mission_words`): a fleet node ignores a departure of another mission.
 * simulator identity, ``std_msgs/String`` (readable with ``ros2 topic echo``):
   ``fleet_sim id=<16 hex digits> host=<hostname> pid=<pid> started=<UTC time>``; ``id`` is
-  drawn at random by each simulator, so two of them on one domain tell each other apart.
+  the mission's: given by the orchestrator that starts the simulator (``mission_id``), else
+  drawn at random by the simulator, so two missions on one domain tell each other apart.
 
 Times are sim time: tick k is stamped ``k * dt``.
 
@@ -457,25 +461,40 @@ def decode_status(msg: Int32MultiArray | bytes, n_vehicles: int) -> tuple[int, i
     return tick, phase, sorted(live)
 
 
-def encode_departure(role: int, index: int, status: int) -> Int32MultiArray:
+MISSION_ID = re.compile(r"[0-9a-f]{16}")
+
+
+def mission_words(mission_id: str) -> tuple[int, int]:
+    """A mission id (16 hex digits: 64 bits) as the two signed int32 of a departure, high half
+    first: ``0123456789abcdef`` is (0x01234567, 0x89abcdef - 2**32)."""
+    if not MISSION_ID.fullmatch(mission_id):
+        raise ValueError(f"mission id {mission_id!r} is not 16 lowercase hex digits")
+    return tuple(int(mission_id[k:k + 8], 16) - ((int(mission_id[k], 16) >= 8) << 32) for k in (0, 8))
+
+
+def encode_departure(role: int, index: int, status: int, mission_id: str | None = None) -> Int32MultiArray:
+    """A departure, stamped with ``mission_id`` when the sender knows its mission."""
+    words = [] if mission_id is None else list(mission_words(mission_id))
     msg = Int32MultiArray()
-    _layout(msg, [("role_index_status", 3)], 0)
-    msg.data = [int(role), int(index), int(status)]
+    _layout(msg, [("role_index_status" + ("_mission" if words else ""), 3 + len(words))], 0)
+    msg.data = [int(role), int(index), int(status), *words]
     return msg
 
 
-def decode_departure(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, int]:
+def decode_departure(msg: Int32MultiArray, n_vehicles: int) -> tuple[int, int, int, str | None]:
+    """(role, index, exit status, mission id or None for an unstamped departure)."""
     data = np.asarray(msg.data, dtype=np.int64)
-    if data.size != 3:
-        raise MessageError(f"departure of {data.size} numbers, expected 3")
-    role, index, status = (int(x) for x in data)
+    if data.size not in (3, 5):
+        raise MessageError(f"departure of {data.size} numbers, expected 3 (or 5 with the mission's id)")
+    role, index, status = (int(x) for x in data[:3])
     if role not in ROLE_NAMES or not (0 <= index < (n_vehicles if role == AGENT else 1)) or \
             not -255 <= status <= 255:
-        raise MessageError(f"departure {data.tolist()} names an unknown role, index or exit status")
-    return role, index, status
+        raise MessageError(f"departure {data[:3].tolist()} names an unknown role, index or exit status")
+    mission = None if data.size == 3 else "".join(f"{int(w) & 0xFFFFFFFF:08x}" for w in data[3:])
+    return role, index, status, mission
 
 
-_SIMULATOR_ID = re.compile(r"fleet_sim id=(?P<id>[0-9a-f]{16}) host=(?P<host>[A-Za-z0-9._-]{1,253}) "
+_SIMULATOR_ID = re.compile(r"fleet_sim id=(?P<id>" + MISSION_ID.pattern + r") host=(?P<host>[A-Za-z0-9._-]{1,253}) "
                            r"pid=(?P<pid>[0-9]{1,10}) started=(?P<started>[0-9T:Z-]{1,32})")
 
 

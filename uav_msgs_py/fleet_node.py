@@ -10,7 +10,7 @@ import traceback
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 
-from std_msgs.msg import Int32MultiArray
+from std_msgs.msg import Int32MultiArray, String
 
 from . import codec, qos, topics
 
@@ -111,6 +111,8 @@ class FleetNode(NoQosEventsNode):
         self._tick_cpu: list | None = None
         self.departed: dict[tuple[int, int], int] = {}   # (role, index) -> exit status, as heard
         self._me: tuple[int, int] | None = None
+        self.mission_id: str | None = None                # this node's mission (join_departures)
+        self._mission_param: str | None = None
         self._departure_pub = None
         self._diag_pub = None
 
@@ -340,21 +342,59 @@ class FleetNode(NoQosEventsNode):
         return got
 
     # -- departures --------------------------------------------------------------------
-    def join_departures(self, n_vehicles: int, me: tuple[int, int] | None = None) -> None:
+    def mission_id_parameter(self) -> str:
+        """The ``mission_id`` parameter ('' when not given), declared on first use.
+
+        The orchestrator that starts the simulator draws the mission's id and hands it to every
+        node it starts (run_fleet.py); the simulator announces it as its own id.  Nodes started
+        without it (on another host, in-process) take the first simulator identity they hear."""
+        if self._mission_param is None:
+            value = self.declare_parameter("mission_id", "", ParameterDescriptor(
+                description="the mission's id, 16 lowercase hex digits ('': the simulator draws one, the other "
+                            "nodes take the simulator's from /fleet/simulator); departures of other missions "
+                            "are ignored", read_only=True)).value
+            if value and not codec.MISSION_ID.fullmatch(value):
+                raise ValueError(f"mission_id={value!r}: 16 lowercase hex digits, or '' (the simulator's)")
+            self._mission_param = value
+        return self._mission_param
+
+    def join_departures(self, n_vehicles: int, me: tuple[int, int] | None = None,
+                        mission_id: str | None = None) -> None:
         """Hear who leaves the mission (``/fleet/departures``, latched: also those who left
         before this node came), and with ``me`` = (role, index) say so when this node leaves
-        (:meth:`announce_departure`).  Each departure is handed once to :meth:`on_departure`."""
+        (:meth:`announce_departure`).  Each departure of this mission is handed once to
+        :meth:`on_departure`.
+
+        The mission is ``mission_id`` (the simulator's own), else the ``mission_id`` parameter,
+        else the id of the first simulator identity heard on ``/fleet/simulator``.  A departure
+        stamped with another mission's id is ignored: a second mission started on the domain
+        ends at once (fleet_sim), and its orchestrator's news of its simulator's exit had reached
+        this mission's agents, which left; their mission then ended with no vehicle left instead
+        of naming the other mission.  An unstamped departure (from a sender that did not know its
+        mission) counts for every mission, as before."""
         self._n_departures = n_vehicles
         self._me = me
+        self.mission_id = mission_id or self.mission_id_parameter() or None
+        if self.mission_id is None:
+            self.create_subscription(String, topics.SIMULATOR, self._on_mission, qos.LATCHED_READER)
         self.create_subscription(Int32MultiArray, topics.DEPARTURES, self._on_departure_msg, qos.DEPARTURES)
         if me is not None:
             self._departure_pub = self.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+
+    def _on_mission(self, msg: String) -> None:
+        got = self.decode("simulator", "simulator identity", codec.decode_simulator, msg)
+        if got is not None and self.mission_id is None:
+            self.mission_id = got["id"]
 
     def _on_departure_msg(self, msg: Int32MultiArray) -> None:
         got = self.decode("departure", "departure", codec.decode_departure, msg, self._n_departures)
         if got is None:
             return
-        role, index, status = got
+        role, index, status, mission = got
+        if mission is not None and self.mission_id is not None and mission != self.mission_id:
+            self.warn("othermission", f"ignored the departure of {codec.departed_node(role, index)} (exit status "
+                      f"{status}) of mission {mission}: this is mission {self.mission_id}")
+            return
         if (role, index) == self._me or (role, index) in self.departed:
             return                         # an earlier incarnation of this node, or heard already
         self.departed[(role, index)] = status
@@ -379,7 +419,7 @@ class FleetNode(NoQosEventsNode):
         if self._departure_pub is None or (self.done and status == 0):
             return
         try:
-            self._departure_pub.publish(codec.encode_departure(*self._me, status))
+            self._departure_pub.publish(codec.encode_departure(*self._me, status, self.mission_id))
             self._departure_pub.wait_for_all_acked(Duration(seconds=1.0))
         except (InvalidHandle, RuntimeError):
             pass
