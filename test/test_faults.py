@@ -332,6 +332,18 @@ def test_exits_and_starts_that_change_in_flight_are_dropped(ros_domain, tmp_path
     assert _csv_difference(tmp_path / "clean", tmp_path / "moved") is None
 
 
+def _writer(name: str, held: dict, msg_type, topic: str, qos_profile):
+    """``extra_nodes`` for run_inprocess: a node of its own on the fleet's context (another
+    simulator, another mission's orchestrator) whose one publisher on ``topic`` it leaves in
+    ``held["pub"]``."""
+    def make(ctx):
+        from uav_msgs_py.fleet_node import NoQosEventsNode
+        node = NoQosEventsNode(name, context=ctx)
+        held["pub"] = node.create_publisher(msg_type, topic, qos_profile)
+        return [node]
+    return make
+
+
 @pytest.mark.ros
 def test_departures_of_another_mission_change_nothing(ros_domain, tmp_path, run_inprocess):
     """Another mission's orchestrator on the domain says that its simulator and its uav_1 left
@@ -339,14 +351,9 @@ def test_departures_of_another_mission_change_nothing(ros_domain, tmp_path, run_
     leaves or is declared lost, and the trajectories are the clean run's.  The same news of uav_1
     stamped with this mission's id is this mission's uav_1 gone."""
     from uav_msgs_py import qos
-    from uav_msgs_py.fleet_node import NoQosEventsNode
     p = MissionParams(config="C", n_vehicles=3, duration_s=25.0, seed=4, **FAST)
     held = {}
-
-    def other_launcher(ctx):
-        node = NoQosEventsNode("fleet_launcher_other", context=ctx)
-        held["pub"] = node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
-        return [node]
+    other_launcher = _writer("fleet_launcher_other", held, Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
 
     def depart(mission):
         def during(fleet):
@@ -380,14 +387,9 @@ def test_a_second_simulator_on_the_domain_ends_the_mission(ros_domain, tmp_path,
     """Another simulator's identity heard mid-mission: the mission ends at once with status 6 and
     partial results marked interrupted; its own identity, heard back, and malformed ones do not."""
     from uav_msgs_py import qos
-    from uav_msgs_py.fleet_node import NoQosEventsNode
     p = MissionParams(config="C", n_vehicles=3, duration_s=60.0, seed=5)
     held = {}
-
-    def other_simulator(ctx):
-        node = NoQosEventsNode("other_sim", context=ctx)
-        held["pub"] = node.create_publisher(String, topics.SIMULATOR, qos.LATCHED)
-        return [node]
+    other_simulator = _writer("other_sim", held, String, topics.SIMULATOR, qos.LATCHED)
 
     def announce(fleet):
         if fleet.tick == 3 and "bad" not in held:
