@@ -131,6 +131,16 @@ def test_a_bad_executor_choice_is_one_line_and_status_2(ros_domain):
     assert r.stderr.strip() == "error: FLEET_EXECUTOR='multi': expected events or single"
 
 
+@pytest.mark.system
+@pytest.mark.parametrize("module", ["fleet_sim.node", "exit_allocator.node"])
+def test_a_bad_mission_id_is_one_line_and_status_2(ros_domain, module):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "mission_id:=0123456789ABCDEF"],
+                       capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "error: mission_id='0123456789ABCDEF': 16 lowercase hex digits, or '' (the simulator's)"
+
+
 GROUP = """
 import sys, time
 sys.path.insert(0, {root!r})
