@@ -136,7 +136,7 @@ def test_a_bad_executor_choice_is_one_line_and_status_2(ros_domain):
 def test_a_bad_mission_id_is_one_line_and_status_2(ros_domain, module):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), PYTHONPATH=str(ROOT))
     r = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "mission_id:=0123456789ABCDEF"],
-                       capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
+                       capture_output=True, text=True, timeout=60, env=env, cwd=ROOT, check=False)
     assert r.returncode == 2
     assert r.stderr.strip() == "error: mission_id='0123456789ABCDEF': 16 lowercase hex digits, or '' (the simulator's)"
 
