@@ -541,7 +541,7 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
                       "solve": solve_block(wall, cpu), "nodes": m["nodes"],
                       "orchestrator_peak_rss_mib": m["orchestrator_peak_rss_mib"]},
         "run_fleet_2": {"loop_s": loop_2, "solve": solve_block(wall_2, cpu_2)},
-        "run_fleet_numpy": {"solve": solve_block(ref_wall, ref_cpu),
+        "run_fleet_numpy": {"loop_s": [loop_n, loop_n2], "solve": solve_block(ref_wall, ref_cpu),
                             "solve_2": solve_block(ref_wall_2, ref_cpu_2),
                             "kernels": sorted({json.loads(a.read_text())["kernel"]
                                                for a in (tmp / "fleet_numpy").glob("agent_*.json")})},
@@ -571,6 +571,11 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
         "run_fleet_2_loop_over_solve_cpu_per_core": per_core(loop_2, cpu_2),
         # the same ratio on the numpy reference path: the overhead the targets were set against
         "run_fleet_numpy_loop_over_solve_cpu_per_core": [per_core(loop_n, ref_cpu), per_core(loop_n2, ref_cpu_2)],
+        # what the user waits for: the whole loop of the numpy path's two missions against the
+        # kernel's two (a figure that, unlike the ratios to the solve CPU, does not grow as the
+        # planner gets faster)
+        "run_fleet_loop_numpy_over_kernel": (loop_n + loop_n2) / (loop + loop_2)
+        if loop and loop_2 and loop_n and loop_n2 else None,
         "run_fleet_cpu_median_numpy_over_kernel": percentiles(ref_cpu + ref_cpu_2)["median"]
         / percentiles(cpu + cpu_2)["median"] if all(med.values()) else None,
         "run_fleet_cpu_median_numpy_over_kernel_pairs": [med["n1"] / med["k1"], med["n2"] / med["k2"]]
@@ -604,6 +609,9 @@ def bench_fleet(p, tmp: Path, domain: int, report: dict) -> Path:
     print(f"    run_fleet.py: loop / (solve CPU / {cores} cores) {_f(q['run_fleet_loop_over_solve_cpu_per_core'])} "
           f"(the second kernel mission: {_f(q['run_fleet_2_loop_over_solve_cpu_per_core'])}; the numpy path's two: "
           f"{', '.join(_f(v) for v in q['run_fleet_numpy_loop_over_solve_cpu_per_core'])})")
+    print(f"    run_fleet.py: the numpy path's loops / the kernel's, both missions each: "
+          f"{_f(q['run_fleet_loop_numpy_over_kernel'])}x ({_f(loop_n)} + {_f(loop_n2)} s against "
+          f"{_f(loop)} + {_f(loop_2)} s)")
     print(f"    in-process:   loop / solve CPU {_f(q['inprocess_loop_over_solve_cpu'])}; the same mission with "
           f"every answer replayed (no planning) loops in {_f(floor['loop_s'])} s, "
           f"{_f(q['inprocess_replayed_loop_over_solve_cpu'])} x the solve CPU by itself")

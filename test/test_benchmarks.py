@@ -329,6 +329,10 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
         assert acc["cpu_ms_per_tick"] == pytest.approx(sum(acc["processes_ms_per_tick"].values()))
         assert acc["cpu_ms_per_tick"] > acc["solve_cpu_ms_per_tick"] > 0 and 0.0 < acc["cores_busy"] <= 1.05
     assert len(fleet["ratios"]["run_fleet_numpy_loop_over_solve_cpu_per_core"]) == 2
+    loops_n = fleet["run_fleet_numpy"]["loop_s"]
+    assert fleet["ratios"]["run_fleet_loop_numpy_over_kernel"] == pytest.approx(
+        sum(loops_n) / (rf["loop_s"] + fleet["run_fleet_2"]["loop_s"]))
+    assert "the numpy path's loops / the kernel's, both missions each: " in r.stdout
     assert fleet["loop_cpu"]["inprocess"]["ticks"] == 10 and "x the solve CPU (the 1.5x loop target leaves at most 0.5 x" in r.stdout
     for block in (rf["solve"], fleet["run_fleet_numpy"]["solve"], fleet["inprocess"]["solve"]):
         assert block["vehicle_steps"] == 2 * 10
