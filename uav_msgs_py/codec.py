@@ -469,7 +469,7 @@ def mission_words(mission_id: str) -> tuple[int, int]:
     first: ``0123456789abcdef`` is (0x01234567, 0x89abcdef - 2**32)."""
     if not MISSION_ID.fullmatch(mission_id):
         raise ValueError(f"mission id {mission_id!r} is not 16 lowercase hex digits")
-    return tuple(int(mission_id[k:k + 8], 16) - ((int(mission_id[k], 16) >= 8) << 32) for k in (0, 8))
+    return tuple(int.from_bytes(bytes.fromhex(mission_id[k:k + 8]), "big", signed=True) for k in (0, 8))
 
 
 def encode_departure(role: int, index: int, status: int, mission_id: str | None = None) -> Int32MultiArray:
