@@ -430,32 +430,33 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     # simulator announces it; a node elsewhere takes it from that announcement): departures are
     # stamped with it, so that another mission's on the domain change nothing here
     mission = {"mission_id": secrets.token_hex(8)} if here.sim else {}
+
+    def node_args(extra: dict) -> list[str]:
+        """A child's ROS arguments: every mission value, then ``extra`` and the mission's id."""
+        return ros_args(p, a.params_file, {**extra, **mission})
     try:
-        pf = a.params_file
         sim = None
         if a.record:      # first, so that it is there when the simulator looks for it
-            procs.append(start(topics.RECORDER_NODE, "fleet_record.node",
-                               ros_args(p, pf, {"out_dir": str(out), **mission}), logs, env))
+            procs.append(start(topics.RECORDER_NODE, "fleet_record.node", node_args({"out_dir": str(out)}), logs, env))
         if here.sim:
-            sim = start(topics.SIM_NODE, "fleet_sim.node", ros_args(p, pf, {
-                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else "", **mission}),
+            sim = start(topics.SIM_NODE, "fleet_sim.node", node_args({
+                "out_dir": str(out), "wait_for_nodes": topics.RECORDER_NODE if a.record else ""}),
                 logs, env, [(codec.SIMULATOR, 0)])
             procs.append(sim)
         if here.allocator:
-            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node",
-                               ros_args(p, pf, {"out_dir": str(out), **mission}), logs, env, [(codec.ALLOCATOR, 0)]))
+            procs.append(start(topics.ALLOCATOR_NODE, "exit_allocator.node", node_args({"out_dir": str(out)}),
+                               logs, env, [(codec.ALLOCATOR, 0)]))
         if a.rviz:
-            procs.append(start(topics.VIZ_NODE, "fleet_viz.node", ros_args(p, pf, mission), logs, env))
+            procs.append(start(topics.VIZ_NODE, "fleet_viz.node", node_args({}), logs, env))
         for ids in here.groups:
             names = [topics.agent_node_name(i) for i in ids]
             if len(ids) == 1:            # one node per process: the node's own executable
                 procs.append(start(names[0], "uav_agent.node",
-                                   ros_args(p, pf, {"vehicle_id": ids[0], "out_dir": str(out), **mission}) +
+                                   node_args({"vehicle_id": ids[0], "out_dir": str(out)}) +
                                    ["-r", f"__node:={names[0]}"], logs, env, [(codec.AGENT, ids[0])]))
             else:
                 procs.append(start(f"uav_agents_{ids[0]}-{ids[-1]}", "uav_agent.group",
-                                   ["--ids", ",".join(map(str, ids)),
-                                    *ros_args(p, pf, {"out_dir": str(out), **mission})],
+                                   ["--ids", ",".join(map(str, ids)), *node_args({"out_dir": str(out)})],
                                    logs, env, [(codec.AGENT, i) for i in ids], names))
         # after the children: its rclpy start-up overlaps theirs (a child that exits meanwhile is
         # still seen, and announced, by the first look of watch_mission)
