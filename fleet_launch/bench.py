@@ -735,10 +735,18 @@ def bench_tick_trace(p, tmp: Path, domain: int, report: dict) -> None:
         raise RuntimeError(f"the traced run_fleet.py mission exited {m['exit_code']}; see {tmp}")
     links = tick_trace.analyse(tick_trace.read(marks))
     report["fleet"]["tick_trace"] = links
-    print(f"  one tick, traced through run_fleet.py (medians in ms over {links['tick']['count']} ticks; "
-          f"the marks themselves cost about 1 us each):")
+    print(f"  one tick, traced through run_fleet.py (medians in ms over {links['tick']['count']} ticks: the wall "
+          f"time, and where one thread spans a link, that thread's CPU; the marks cost about 2 us each):")
     for name, label in tick_trace.LINKS:
-        print(f"    {label:92s} {_f(links[name]['median_ms'])}")
+        c = links[name]["cpu_median_ms"]
+        print(f"    {label:92s} {_f(links[name]['median_ms']):>6s}" + (f"   CPU {_f(c)}" if c is not None else ""))
+    for name, label in tick_trace.THREADS:
+        print(f"    {label:92s} {'':6s}   CPU {_f(links[name]['cpu_median_ms'])}")
+    besides = tick_trace.besides(links)
+    report["fleet"]["tick_trace_besides"] = besides
+    print(f"    so, medians subtracted: the simulator's thread spends {_f(besides['sim_ms'])} ms a tick besides sending "
+          f"and stepping (commands taken and decoded, the executor, timers); an agent's share spends "
+          f"{_f(besides['agent_ms'])} ms besides its solve (messages taken and decoded, the executor)")
 
 
 def bench_scaling_processes(a, plan: dict, tmp: Path, domain: int, report: dict) -> None:

@@ -4,16 +4,19 @@ A tick of a fleet over DDS is a chain: the simulator sends tick k (``FleetSim._p
 each agent process takes it and its agents solve one after another (``UavAgent._solve``, the
 plan itself ``AgentCore.plan``), every command reaches the simulator (``FleetSim._on_cmd``),
 which steps the world and sends tick k + 1.  :func:`install` wraps those methods so that each
-call leaves ``(CLOCK_MONOTONIC ns, point, tick, vehicle)`` behind (the clock is the host's, so
-the marks of all processes on one host line up), and :func:`analyse` turns a run's marks into
-medians over the ticks of each link of the chain.
+call leaves ``(CLOCK_MONOTONIC ns, thread CPU ns, point, tick, vehicle)`` behind (the clock is
+the host's, so the marks of all processes on one host line up; the CPU is the marking thread's,
+the node's executor thread), and :func:`analyse` turns a run's marks into medians over the ticks
+of each link of the chain, wall time and, for a link that one thread spans, that thread's CPU:
+where a tick's wall time goes, and how much of it the nodes' threads spend working.
 
 Nothing in the nodes refers to this module.  ``bench_perf.py`` flies one traced mission
 through run_fleet.py: it puts a ``sitecustomize`` calling :func:`install_from_env` on the node
 processes' path (:func:`site_dir`) and names the directory for the marks in ``$FLEET_TICK_TRACE``;
 each process writes ``trace_<pid>.tsv`` there when it exits.  In one process (the tests),
-:func:`tracing` does the same and takes the wrappers off again.  A mark costs about a
-microsecond, a tick's 20-30 marks a few per cent of a tick of 4 vehicles.
+:func:`tracing` does the same and takes the wrappers off again.  A mark costs about 2
+microseconds (the thread's CPU clock is a system call), a tick's 20-30 marks a few per cent of a
+tick of 4 vehicles.
 """
 from __future__ import annotations
 
@@ -43,7 +46,7 @@ _POINTS = (
 
 class _Recorder:
     def __init__(self):
-        self.marks: list[tuple[int, str, int, int]] = []
+        self.marks: list[tuple[int, int, str, int, int]] = []
         self.undo: list[tuple[type, str, object]] = []
 
     def wrap(self, cls: type, method: str, point: str, vehicle: str | None) -> None:
@@ -59,11 +62,11 @@ class _Recorder:
 
         def traced(obj, *args, **kwargs):
             k, v = tick_and_vehicle(obj, args)
-            marks.append((time.monotonic_ns(), point + "+", k, v))
+            marks.append((time.monotonic_ns(), time.thread_time_ns(), point + "+", k, v))
             try:
                 return original(obj, *args, **kwargs)
             finally:
-                marks.append((time.monotonic_ns(), point + "-", k, v))
+                marks.append((time.monotonic_ns(), time.thread_time_ns(), point + "-", k, v))
         traced.__wrapped__ = original
         setattr(cls, method, traced)
         self.undo.append((cls, method, original))
@@ -84,7 +87,7 @@ class _Recorder:
 
     def dump(self, out_dir: Path) -> Path:
         path = Path(out_dir) / f"trace_{os.getpid()}.tsv"
-        path.write_text("".join(f"{t}\t{p}\t{k}\t{v}\n" for t, p, k, v in self.marks))
+        path.write_text("".join(f"{t}\t{c}\t{p}\t{k}\t{v}\n" for t, c, p, k, v in self.marks))
         return path
 
 
@@ -169,13 +172,15 @@ def site_dir(tmp: Path) -> Path:
     return d
 
 
-def read(trace_dir: str | Path) -> list[tuple[int, str, int, int]]:
-    """Every mark of a run, from all its processes."""
+def read(trace_dir: str | Path) -> list[tuple[int, int, str, int, int, int]]:
+    """Every mark of a run, from all its processes: (monotonic ns, thread CPU ns, point, tick,
+    vehicle, the process's pid)."""
     out = []
     for f in Path(trace_dir).glob("trace_*.tsv"):
+        pid = int(f.stem.split("_")[1])
         for line in f.read_text().splitlines():
-            t, p, k, v = line.split("\t")
-            out.append((int(t), p, int(k), int(v)))
+            t, c, p, k, v = line.split("\t")
+            out.append((int(t), int(c), p, int(k), int(v), pid))
     return out
 
 
@@ -190,53 +195,94 @@ LINKS = (
     ("to_last_command", "last plan done to the simulator taking the last command"),
     ("stepping", "the last command taken to the next tick sent (the simulator's step)"),
 )
+# a whole tick of a node's thread, in CPU: what it spends besides the links above (taking and
+# decoding messages, the executor, timers) is this less the links it spans
+THREADS = (
+    ("sim_thread", "the simulator's thread, tick k sent to tick k + 1 sent"),
+    ("agent_thread", "an agent's share of its process's thread, its solve of tick k to its solve of k + 1"),
+)
 
 
-def analyse(marks: list[tuple[int, str, int, int]], skip: int = 5) -> dict:
-    """Medians in ms over the ticks of each link of :data:`LINKS`, and how many ticks they cover.
+def analyse(marks: list[tuple[int, int, str, int, int, int]], skip: int = 5) -> dict:
+    """Medians in ms over the ticks of each link of :data:`LINKS` (wall time, and for a link
+    within one thread, ``cpu_median_ms``: that thread's CPU), and of each whole-tick thread of
+    :data:`THREADS` (CPU); with how many ticks (solves) each covers.
 
     Ticks in the first and last ``skip`` are left out (start-up, the end; a quarter each of a
-    shorter run).  A tick counts for a
-    link only when it has every mark that link needs.  Per agent: ``plan`` and ``solve_rest``
-    are medians over every solve.  The first command callback that completes a tick is the one
-    the simulator steps in, so ``to_last_command`` and ``stepping`` use the last ``cmd+`` mark
-    of the tick.
+    shorter run).  A tick counts for a link only when it has every mark that link needs.  Per
+    agent: ``plan`` and ``solve_rest`` are medians over every solve.  The first command callback
+    that completes a tick is the one the simulator steps in, so ``to_last_command`` and
+    ``stepping`` use the last ``cmd+`` mark of the tick.  An agent's thread share is its
+    process's thread CPU over the tick divided by the agents traced in that process (a group
+    solves its agents one after another on one thread; in-process, the simulator's work is on
+    that thread too).
     """
-    first: dict[tuple[str, int], int] = {}
-    last: dict[tuple[str, int], int] = {}
-    spans: dict[tuple[str, int, int], list[int]] = defaultdict(list)
-    for t, p, k, v in sorted(marks):
-        first.setdefault((p, k), t)
-        last[(p, k)] = t
+    first: dict[tuple[str, int], tuple[int, int]] = {}
+    last: dict[tuple[str, int], tuple[int, int]] = {}
+    spans: dict[tuple[str, int, int], list[tuple[int, int, int]]] = defaultdict(list)
+    agents_of: dict[int, set[int]] = defaultdict(set)
+    for t, c, p, k, v, pid in sorted(marks):
+        first.setdefault((p, k), (t, c))
+        last[(p, k)] = (t, c)
         if p in ("solve+", "solve-", "plan+", "plan-"):
-            spans[(p, k, v)].append(t)
+            spans[(p, k, v)].append((t, c, pid))
+            agents_of[pid].add(v)
     ticks = sorted(k for (p, k) in first if p == "send+")
     skip = min(skip, len(ticks) // 4)
     ticks = ticks[skip:len(ticks) - skip]
-    out: dict[str, list[float]] = defaultdict(list)
+    wall: dict[str, list[float]] = defaultdict(list)
+    cpu: dict[str, list[float]] = defaultdict(list)
 
     def ms(a, b):
         return (b - a) / 1e6
+
+    def both(name, a, b):
+        """A link within one thread, from mark a to mark b ((wall ns, CPU ns) each)."""
+        wall[name].append(ms(a[0], b[0]))
+        cpu[name].append(ms(a[1], b[1]))
     for k in ticks:
         sent, nxt = first.get(("send+", k)), first.get(("send+", k + 1))
         if nxt is not None:
-            out["tick"].append(ms(sent, nxt))
+            both("tick", sent, nxt)
         if ("send-", k) in first:
-            out["sending"].append(ms(sent, first[("send-", k)]))
+            both("sending", sent, first[("send-", k)])
         if ("solve+", k) in first:
-            out["to_first_solve"].append(ms(sent, first[("solve+", k)]))
+            wall["to_first_solve"].append(ms(sent[0], first[("solve+", k)][0]))
         if ("solve+", k) in first and ("plan-", k) in last:
-            out["agents"].append(ms(first[("solve+", k)], last[("plan-", k)]))
+            wall["agents"].append(ms(first[("solve+", k)][0], last[("plan-", k)][0]))
         if ("plan-", k) in last and ("cmd+", k) in last:
-            out["to_last_command"].append(ms(last[("plan-", k)], last[("cmd+", k)]))
+            wall["to_last_command"].append(ms(last[("plan-", k)][0], last[("cmd+", k)][0]))
         if ("cmd+", k) in last and nxt is not None:
-            out["stepping"].append(ms(last[("cmd+", k)], nxt))
-    for (p, k, v), ts in spans.items():
+            both("stepping", last[("cmd+", k)], nxt)
+    for (p, k, v), marks_at in spans.items():
         if p != "solve+" or k not in ticks:
             continue
+        start = marks_at[0]
         s_end, p_start, p_end = spans.get(("solve-", k, v)), spans.get(("plan+", k, v)), spans.get(("plan-", k, v))
         if s_end and p_start and p_end:
-            out["plan"].append(ms(p_start[0], p_end[0]))
-            out["solve_rest"].append(ms(ts[0], s_end[0]) - ms(p_start[0], p_end[0]))
-    return {name: {"median_ms": statistics.median(out[name]) if out[name] else None, "count": len(out[name])}
-            for name, _ in LINKS}
+            both("plan", p_start[0], p_end[0])
+            wall["solve_rest"].append(ms(start[0], s_end[0][0]) - ms(p_start[0][0], p_end[0][0]))
+            cpu["solve_rest"].append(ms(start[1], s_end[0][1]) - ms(p_start[0][1], p_end[0][1]))
+        after = spans.get(("solve+", k + 1, v))
+        if after and after[0][2] == start[2]:
+            cpu["agent_thread"].append(ms(start[1], after[0][1]) / len(agents_of[start[2]]))
+    cpu["sim_thread"] = cpu.pop("tick", [])
+    with_cpu = {"sending", "plan", "solve_rest", "stepping"}
+
+    def median(values):
+        return statistics.median(values) if values else None
+    out = {name: {"median_ms": median(wall[name]), "count": len(wall[name]),
+                  "cpu_median_ms": median(cpu[name]) if name in with_cpu else None}
+           for name, _ in LINKS}
+    out.update({name: {"cpu_median_ms": median(cpu[name]), "count": len(cpu[name])} for name, _ in THREADS})
+    return out
+
+
+def besides(links: dict) -> dict:
+    """From :func:`analyse`'s medians: the simulator's thread CPU a tick besides sending and
+    stepping, and an agent's thread share besides its solve (ms; None without the figures).
+    Medians subtracted: an account, not a median of differences."""
+    def less(whole, *parts):
+        values = [links[whole]["cpu_median_ms"]] + [links[p]["cpu_median_ms"] for p in parts]
+        return None if any(v is None for v in values) else values[0] - sum(values[1:])
+    return {"sim_ms": less("sim_thread", "sending", "stepping"), "agent_ms": less("agent_thread", "plan", "solve_rest")}

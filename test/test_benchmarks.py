@@ -357,7 +357,13 @@ def test_bench_perf_tiny(tmp_path, ros_domain):
     trace = fleet["tick_trace"]
     assert trace["plan"]["count"] == 2 * trace["to_first_solve"]["count"] == 2 * 7
     assert trace["tick"]["median_ms"] > trace["agents"]["median_ms"] > trace["plan"]["median_ms"] > 0
-    assert "one tick, traced through run_fleet.py" in r.stdout
+    # the CPU of the thread that spans a link, within its wall time; a whole tick of each thread
+    assert 0 < trace["plan"]["cpu_median_ms"] <= trace["plan"]["median_ms"] + 0.01
+    assert 0 < trace["stepping"]["cpu_median_ms"] <= trace["stepping"]["median_ms"] + 0.01
+    assert trace["sim_thread"]["count"] == 7 and trace["agent_thread"]["count"] == 2 * 7
+    assert trace["agent_thread"]["cpu_median_ms"] > 0 and trace["sim_thread"]["cpu_median_ms"] > 0
+    assert set(fleet["tick_trace_besides"]) == {"sim_ms", "agent_ms"}
+    assert "one tick, traced through run_fleet.py" in r.stdout and "besides its solve" in r.stdout
     micro = rep["micro"]
     assert micro["source"] == "fleet" and micro["vehicle_steps"] == 2 * 10
     # the tests run with FLEET_SQP_CODEGEN=off: no compiled variant to set beside the VM
