@@ -26,6 +26,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from fleet_cli.teardown import exit_now
 from fleet_core.capacity import within_capacity
 from fleet_core.metrics import distance_matrix
 from uav_msgs_py import codec, qos, topics
@@ -207,4 +208,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

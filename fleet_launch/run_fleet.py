@@ -34,6 +34,7 @@ from fleet_cli.args import OneLineParser, fail, prog_name, writable_dir
 from fleet_cli.children import stacks_on_sigusr1
 from fleet_cli.ros_env import check_domain, executor_choice, kernel_choice, rmw_choice, sqp_codegen_choice
 from fleet_cli.shm import SHM_DIR, remove_zombie_segments
+from fleet_cli.teardown import exit_now
 from fleet_core.metrics import percentiles
 from fleet_core.params import MissionParams, all_specs, ros_params_yaml
 from fleet_results.figure import plot_mission
@@ -531,4 +532,4 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

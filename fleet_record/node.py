@@ -35,6 +35,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rosbags.interfaces import Qos
 from std_msgs.msg import Int32MultiArray
 
+from fleet_cli.teardown import exit_now
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
@@ -200,4 +201,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

@@ -50,6 +50,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 
 from fleet_cli.ros_env import executor_choice
+from fleet_cli.teardown import exit_now
 from fleet_core.capacity import within_capacity
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
@@ -482,4 +483,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

@@ -28,6 +28,7 @@ from rclpy.duration import Duration
 from std_msgs.msg import ColorRGBA, Float64MultiArray, Int32MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
+from fleet_cli.teardown import exit_now
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
@@ -178,4 +179,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

@@ -292,3 +292,34 @@ def test_a_usr1_as_the_process_finalizes_is_ignored_not_fatal(how, code, lines):
                        text=True, timeout=30, check=False)
     assert r.returncode == code and r.stdout.split() == lines, r.stderr
     assert "Current thread" in r.stderr
+
+
+LEAVE = """
+import atexit, ctypes, sys
+sys.path.insert(0, {root!r})
+from fleet_cli.teardown import exit_now
+
+class Held:
+    def __del__(self):                   # what the interpreter's finalization would call
+        print("finalized")
+
+held = Held()
+atexit.register(lambda: print("atexit handler;", end=" "))
+sys.stdout.write("python buffer;")       # no newline to a pipe: still buffered
+sys.stdout.write(" ")
+ctypes.CDLL(None).printf(b"c buffer;")   # C stdio to a pipe: buffered until flushed
+exit_now(5)
+print("after")
+"""
+
+
+@pytest.mark.unit
+def test_exit_now_runs_the_atexit_handlers_flushes_both_buffers_and_skips_finalization():
+    """fleet_cli.teardown.exit_now, as every node process leaves: the status it is given, the
+    atexit handlers (tick_trace's dump) and everything still buffered, in Python or in C; and not
+    the finalization (a module global's __del__ would print)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}     # buffered, as a node's log is
+    r = subprocess.run([sys.executable, "-c", LEAVE.format(root=str(ROOT))], capture_output=True,
+                       text=True, timeout=30, check=False, env=env)
+    assert r.returncode == 5, r.stderr
+    assert r.stdout == "python buffer; atexit handler; c buffer;", r.stdout

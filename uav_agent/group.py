@@ -30,6 +30,7 @@ from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from fleet_cli.args import OneLineParser, parse_ids
+from fleet_cli.teardown import exit_now
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import NoQosEventsNode
 from uav_msgs_py.node_main import run_nodes
@@ -121,4 +122,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

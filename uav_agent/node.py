@@ -31,6 +31,7 @@ from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from fleet_cli.teardown import exit_now
 from uav_msgs_py import codec, qos, topics
 from uav_msgs_py.fleet_node import FleetNode
 from uav_msgs_py.node_main import run_node
@@ -460,4 +461,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())
