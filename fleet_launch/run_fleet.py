@@ -29,6 +29,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 from fleet_cli.args import OneLineParser, fail, prog_name, writable_dir
 from fleet_cli.children import stacks_on_sigusr1
@@ -531,5 +532,11 @@ def _fly(a, p: MissionParams, prog: str, stop: dict, here: HostPlan, launchers: 
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> NoReturn:
+    """The ``fleet-run`` command and ``scripts/run_fleet.py``: :func:`main`, then the process ends
+    at once (fleet_cli.teardown.exit_now) instead of taking its imports apart first."""
     exit_now(main())
+
+
+if __name__ == "__main__":
+    cli()
