@@ -410,7 +410,14 @@ class FleetSim(FleetNode):
             self._advance()
 
     def on_departure(self, role: int, index: int, status: int) -> None:
-        """A node's process exited (its host's orchestrator says so) or it left on its own."""
+        """A node's process exited (its host's orchestrator says so) or it left on its own.
+
+        Not while this process is being stopped (``stop_requested``): run_fleet.py signals the
+        simulator before the others, so a node leaving then leaves with the mission, and an agent
+        would otherwise be named lost in the interrupted mission's summary (4 of 14 Ctrl-C or
+        SIGTERM missions did)."""
+        if self.stop_requested:
+            return
         w = self.world
         if role == codec.AGENT:
             if self.phase == "startup":

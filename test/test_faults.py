@@ -383,6 +383,35 @@ def test_departures_of_another_mission_change_nothing(ros_domain, tmp_path, run_
 
 
 @pytest.mark.ros
+def test_an_agent_leaving_as_the_simulator_is_stopped_is_not_counted_lost(ros_domain, tmp_path, run_inprocess):
+    """A simulator being stopped (run_nodes sets ``stop_requested`` at its SIGINT or SIGTERM,
+    before run_fleet.py signals the agents) hears uav_1 leave with status 130: it leaves with the
+    mission, so the summary names nobody lost.  The same news without the stop is uav_1 lost at
+    tick 5-6 (test_departures_of_another_mission_change_nothing); here the stop is the flag alone,
+    so the mission flies on to its end, the clean run's."""
+    from uav_msgs_py import qos
+    p = MissionParams(config="C", n_vehicles=3, duration_s=25.0, seed=4, **FAST)
+    held = {}
+    launcher = _writer("fleet_launcher_here", held, Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+
+    def stopping(fleet):
+        if fleet.tick == 5 and "sent" not in held:
+            held["sent"] = True
+            fleet.sim.stop_requested = True
+            held["pub"].publish(codec.encode_departure(codec.AGENT, 1, 130, fleet.sim.sim_id))
+
+    def grab(sim, alloc, agents):
+        held["heard"] = sim.gone(codec.AGENT, 1)
+
+    clean = run_inprocess(p, out_dir=str(tmp_path / "clean"), domain_id=ros_domain)
+    s = run_inprocess(p, out_dir=str(tmp_path / "stopped"), domain_id=ros_domain, extra_nodes=launcher,
+                      during=stopping, inspect=grab)
+    assert held["sent"] and held["heard"]                 # the departure reached the simulator
+    assert s["ticks"] == clean["ticks"] == 25 and s["lost_vehicles"] == []
+    assert _csv_difference(tmp_path / "clean", tmp_path / "stopped") is None
+
+
+@pytest.mark.ros
 def test_a_second_simulator_on_the_domain_ends_the_mission(ros_domain, tmp_path, run_inprocess):
     """Another simulator's identity heard mid-mission: the mission ends at once with status 6 and
     partial results marked interrupted; its own identity, heard back, and malformed ones do not."""

@@ -323,3 +323,39 @@ def test_exit_now_runs_the_atexit_handlers_flushes_both_buffers_and_skips_finali
                        text=True, timeout=30, check=False, env=env)
     assert r.returncode == 5, r.stderr
     assert r.stdout == "python buffer; atexit handler; c buffer;", r.stdout
+
+
+SELF_STOP = """
+import os, signal, sys
+sys.path.insert(0, {root!r})
+import uav_msgs_py.node_main as nm
+from uav_msgs_py.fleet_node import FleetNode
+
+class Stopped(FleetNode):
+    def __init__(self):
+        super().__init__("stopped_node")
+        self.create_timer(0.05, self.tick)
+
+    def tick(self):
+        before = self.stop_requested
+        os.kill(os.getpid(), signal.{sig})
+        print("before", before, "after", self.stop_requested, flush=True)
+
+    def on_shutdown(self, code):
+        print("left", code, self.stop_requested, flush=True)
+
+sys.exit(nm.run_node(Stopped))
+"""
+
+
+@pytest.mark.system
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_marks_the_nodes_as_stopping_before_the_callback_goes_on(ros_domain, sig, code):
+    """run_nodes: a SIGINT or SIGTERM sets every node's stop_requested at once, inside the
+    callback it interrupts (what the simulator reads before it counts an agent that leaves with
+    the mission as lost), and the process then leaves with 128 + the signal."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    r = subprocess.run([sys.executable, "-c", SELF_STOP.format(root=str(ROOT), sig=sig)], capture_output=True,
+                       text=True, timeout=30, env=env, check=False)
+    assert r.returncode == code, r.stderr
+    assert r.stdout.split("\n")[:2] == ["before False after True", f"left {code} True"], r.stdout

@@ -99,6 +99,9 @@ class FleetNode(NoQosEventsNode):
         self.add_on_set_parameters_callback(_refuse_sim_time)
         self.done = False
         self.exit_code = 0
+        # set by run_nodes when this process gets SIGINT or SIGTERM: it is leaving with the rest of
+        # its mission, so what it hears meanwhile (the others leaving too) is not news of a failure
+        self.stop_requested = False
         self._warned: dict[str, float] = {}
         self._other_failed: dict[str, float] = {}     # key -> when rclpy last failed on its bytes
         self.last_tick = -1               # the latest simulator tick heard (heard_tick)

@@ -48,12 +48,15 @@ def run_nodes(factory, args=None) -> int:
     stays on the executor, inert, until the process ends, since the EventsExecutor cannot take
     a node away with its events still queued (rclpy #1644).
     """
-    stop = {"sig": None, "building": True}
+    stop = {"sig": None, "building": True, "nodes": []}
 
     def on_signal(signum, _frame):
         stop["sig"] = signum
         if stop["building"]:
             raise _StoppedWhileBuilding(signum)
+        # before the callback in progress goes on: the handler runs at its next bytecode
+        for n in stop["nodes"]:
+            n.stop_requested = True
 
     stacks_on_sigusr1()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -69,6 +72,7 @@ def run_nodes(factory, args=None) -> int:
                 return 128 + early
             executor = make_executor()
             nodes = list(factory())
+            stop["nodes"] = nodes
             stop["building"] = False
         except (ValueError, ParameterException) as exc:   # invalid parameters: one readable line
             print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
