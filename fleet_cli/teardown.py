@@ -78,4 +78,4 @@ def exit_now(code: int) -> NoReturn:
             except (OSError, ValueError, AttributeError):   # closed, or replaced by a caller
                 pass
         ctypes.CDLL(None).fflush(None)                        # C stdio (and std::cout, synced to it)
-        os._exit(0 if code is None else code if isinstance(code, int) else 1)
+        os._exit(code)

@@ -243,7 +243,8 @@ def analyse(marks: list[tuple[int, int, str, int, int, int]], skip: int = 5) -> 
     for k in ticks:
         sent, nxt = first.get(("send+", k)), first.get(("send+", k + 1))
         if nxt is not None:
-            both("tick", sent, nxt)
+            wall["tick"].append(ms(sent[0], nxt[0]))
+            cpu["sim_thread"].append(ms(sent[1], nxt[1]))       # the simulator's thread, all of the tick
         if ("send-", k) in first:
             both("sending", sent, first[("send-", k)])
         if ("solve+", k) in first:
@@ -266,13 +267,11 @@ def analyse(marks: list[tuple[int, int, str, int, int, int]], skip: int = 5) -> 
         after = spans.get(("solve+", k + 1, v))
         if after and after[0][2] == start[2]:
             cpu["agent_thread"].append(ms(start[1], after[0][1]) / len(agents_of[start[2]]))
-    cpu["sim_thread"] = cpu.pop("tick", [])
-    with_cpu = {"sending", "plan", "solve_rest", "stepping"}
 
     def median(values):
         return statistics.median(values) if values else None
     out = {name: {"median_ms": median(wall[name]), "count": len(wall[name]),
-                  "cpu_median_ms": median(cpu[name]) if name in with_cpu else None}
+                  "cpu_median_ms": median(cpu[name]) if name in cpu else None}    # one thread's links only
            for name, _ in LINKS}
     out.update({name: {"cpu_median_ms": median(cpu[name]), "count": len(cpu[name])} for name, _ in THREADS})
     return out

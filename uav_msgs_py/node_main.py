@@ -3,11 +3,11 @@
 SIGINT and SIGTERM only set a flag that the loop checks between spins, and every node's
 ``stop_requested`` (rclpy's own handlers are off): an exception raised at an arbitrary
 bytecode could cut a simulator tick in half, recorded but not counted, and the partial
-results written on the way out would disagree with themselves.  While the nodes are still being built no tick exists and nothing
-has been written, so a signal then ends the building at once (an agent builds its planner for
-a second or more: run_fleet.py, stopping a fleet whose member died at start-up, would otherwise
-wait out its SIGINT grace); one received while the process was still importing counts too
-(:mod:`uav_msgs_py.early_signals`).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
+results written on the way out would disagree with themselves.  While the nodes are still
+being built no tick exists and nothing has been written, so a signal then ends the building at
+once (an agent builds its planner for a second or more: run_fleet.py, stopping a fleet whose
+member died at start-up, would otherwise wait out its SIGINT grace); one received while the
+process was still importing counts too (:mod:`uav_msgs_py.early_signals`).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
 called from a callback (a node sets ``done`` instead), and ExternalShutdownException is
 handled; the node's exit code is returned (128 + signal number when stopped by one).
 
