@@ -1,5 +1,8 @@
 import itertools
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,3 +77,21 @@ def test_shelter_target_alone_exploring_homing_and_fixed():
     # unknown partner position: no point yet
     fresh = AgentCore(p, vehicle=1)
     assert fresh.shelter_target(260, 0, ex, [0, 1], [None, pos[1]])[2] is False
+
+
+def test_an_agent_imports_scipy_optimize_at_start_up_exactly_when_its_mission_calls_it():
+    """Half a second of an agent process's start-up is ``scipy.optimize``: C with one vehicle an
+    exit never calls it, D (reallocation rows) and C with shared exits (loiter points) do, and
+    they import it when the core is built, not at its first call in the loop."""
+    code = "\n".join([
+        "import sys",
+        "from fleet_core.params import MissionParams",
+        "from uav_agent.core import AgentCore",
+        "for values in ({'config': 'C'}, {'config': 'C', 'exit_capacity': 2}, {'config': 'D'}):",
+        "    AgentCore(MissionParams(**values), 0)",
+        "    print('scipy.optimize' in sys.modules)",
+        "    sys.modules.pop('scipy.optimize', None)"])
+    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "True", "True"]

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import functools
+import importlib
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,11 +15,20 @@ from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
 from fleet_core.slots import group_aims
 
-from .cost_to_go import DoubleIntegratorRows
 from .costs import Problem, allocation_row, k_d, mean_distance, neighbours_in_reach
 from .lawnmower import PurePursuit, assign_patterns
 from .mpc import MpcPlanner, Solution, candidate_inputs
 from .weighting import Balance, balance, homing_distance
+
+if TYPE_CHECKING:
+    from .cost_to_go import DoubleIntegratorRows
+
+
+def needs_scipy(p: MissionParams) -> bool:
+    """Whether an agent of mission ``p`` calls ``scipy.optimize``: for eq. 10's reallocation rows
+    (uav_agent.cost_to_go, configurations D and E), the lawnmower's strips (L), the coverage
+    plans (G) or the loiter points of an exit shared by several vehicles (fleet_core.slots)."""
+    return p.reallocates or p.flies_pattern or p.tracks_plan or max(p.capacities) > 1
 
 
 def predict_from_path(stamp_tick: int, xy: np.ndarray, tick: int, hp: int) -> np.ndarray:
@@ -102,6 +113,11 @@ class AgentCore:
         ``$FLEET_SQP_CODEGEN``."""
         self.p = p
         self.vehicle = vehicle
+        if needs_scipy(p):
+            # at start-up, not at its first call inside the loop (a 0.5 s import would stall that
+            # tick); and only then: without it an agent process is built on about 0.2 s less CPU
+            # (scipy.linalg, the rest of the import's cost, numba loads for its BLAS anyway)
+            importlib.import_module("scipy.optimize")
         self.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
         self.planner = MpcPlanner(p, kernel, codegen)
         self.kd: float | None = None
@@ -124,7 +140,9 @@ class AgentCore:
         """Fix k_d from eq. 13 with every vehicle's start and every exit; in configuration L,
         take this vehicle's lawnmower strip (``own``: its row in ``positions``, default its id)."""
         self.kd = k_d(mean_distance(positions, exits), self.p)
-        self.di_rows = DoubleIntegratorRows(self.p, self.kd)
+        if self.p.reallocates:                 # the only missions with rounds after tick 0
+            from .cost_to_go import DoubleIntegratorRows
+            self.di_rows = DoubleIntegratorRows(self.p, self.kd)
         if self.p.flies_pattern:
             row = self.vehicle if own is None else own
             self.pilot = PurePursuit(assign_patterns(positions, self.p)[row], self.p)
@@ -198,6 +216,8 @@ class AgentCore:
             raise RuntimeError("set_fleet_start must come before cost_row")
         if tick == 0:
             return allocation_row(candidate_inputs(state, self.p), state, exits, self.kd, self.p)
+        if self.di_rows is None:
+            raise RuntimeError(f"configuration {self.p.config} has no reallocation round (tick {tick})")
         return self.di_rows.row(state, exits)
 
     def shelter_target(self, tick: int, exit_id: int, exit_xy: np.ndarray, mates: list[int],

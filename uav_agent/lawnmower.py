@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from fleet_core.dynamics import feasible_interval, step, wrap_angle
 from fleet_core.params import MissionParams
@@ -54,6 +53,8 @@ def _entries(strip: int, n_strips: int, p: MissionParams) -> list[np.ndarray]:
 
 def assign_patterns(starts: np.ndarray, p: MissionParams) -> list[np.ndarray]:
     """Each vehicle's waypoint pattern: strips matched to starts by least total entry distance."""
+    from scipy.optimize import linear_sum_assignment      # only configuration L's agents need scipy here
+
     starts = np.asarray(starts, float)[:, :2]
     n = starts.shape[0]
     options = [_entries(s, n, p) for s in range(n)]
