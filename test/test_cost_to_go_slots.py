@@ -80,18 +80,20 @@ def test_shelter_target_alone_exploring_homing_and_fixed():
 
 
 def test_an_agent_imports_scipy_optimize_at_start_up_exactly_when_its_mission_calls_it():
-    """Half a second of an agent process's start-up is ``scipy.optimize``: C with one vehicle an
-    exit never calls it, D (reallocation rows) and C with shared exits (loiter points) do, and
-    they import it when the core is built, not at its first call in the loop."""
-    code = "\n".join([
-        "import sys",
-        "from fleet_core.params import MissionParams",
-        "from uav_agent.core import AgentCore",
-        "for values in ({'config': 'C'}, {'config': 'C', 'exit_capacity': 2}, {'config': 'D'}):",
-        "    AgentCore(MissionParams(**values), 0)",
-        "    print('scipy.optimize' in sys.modules)",
-        "    sys.modules.pop('scipy.optimize', None)"])
+    """``scipy.optimize`` costs an agent process about 0.2 s of CPU to import beyond what numba
+    loads anyway: C with one vehicle an exit never calls it, D (reallocation rows) and C with
+    shared exits (loiter points) do, and they import it when the core is built, not at its first
+    call in the loop."""
+    code = """
+import sys
+from fleet_core.params import MissionParams
+from uav_agent.core import AgentCore
+for values in ({'config': 'C'}, {'config': 'C', 'exit_capacity': 2}, {'config': 'D'}):
+    AgentCore(MissionParams(**values), 0)
+    print('scipy.optimize' in sys.modules)
+    sys.modules.pop('scipy.optimize', None)
+"""
     done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["False", "True", "True"]

@@ -1,6 +1,7 @@
 """uav_msgs_py.node_main: a node stuck tearing down the middleware still leaves (fleet_cli.teardown),
 signals while it builds, its executor, a node failing in a group, SIGUSR1's stack dump."""
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -359,3 +360,123 @@ def test_a_signal_marks_the_nodes_as_stopping_before_the_callback_goes_on(ros_do
                        text=True, timeout=30, env=env, check=False)
     assert r.returncode == code, r.stderr
     assert r.stdout.split("\n")[:2] == ["before False after True", f"left {code} True"], r.stdout
+
+
+READER_LEAVES = """
+import sys, time
+sys.path.insert(0, {root!r})
+import uav_msgs_py.node_main as nm
+from std_msgs.msg import Int32
+from uav_msgs_py.fleet_node import FleetNode
+
+class Reader(FleetNode):
+    def __init__(self):
+        super().__init__("leaving_reader")
+        self.create_subscription(Int32, "/node_main_test/leave", self.heard, 10)
+
+    def heard(self, msg):
+        self.done = True
+
+print("left", nm.run_node(Reader), flush=True)
+time.sleep(60)                  # the process lives on; its reader must be gone all the same
+"""
+
+
+@pytest.mark.system
+def test_a_process_that_has_left_run_nodes_has_no_reader_left_on_the_graph(ros_domain):
+    """run_nodes shuts its executor down before it returns: the executor holds a destroyed
+    node's subscriptions until it lets go, and a reader that outlives its node until the process
+    exits may vanish unannounced (the simulator then waited out its 2 s for an acknowledgement of
+    the final status that never came).  The child's node leaves at the first message; while the
+    child still runs, the test's publisher sees its reader go."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Int32
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    proc = subprocess.Popen([sys.executable, "-c", READER_LEAVES.format(root=str(ROOT))], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = rclpy.create_node("leave_probe", context=ctx)
+    try:
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        pub = node.create_publisher(Int32, "/node_main_test/leave", reliable)
+        deadline = time.monotonic() + 30.0
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        matched = pub.get_subscription_count() == 1
+        assert matched, proc.stderr.read() if proc.poll() is not None else "never matched"
+        line = ""
+        while not line and time.monotonic() < deadline and proc.poll() is None:
+            pub.publish(Int32(data=1))
+            if select.select([proc.stdout], [], [], 0.1)[0]:
+                line = proc.stdout.readline()         # run_node has returned
+        assert line.split() == ["left", "0"], (line, proc.stderr.read() if proc.poll() is not None else "")
+        while pub.get_subscription_count() != 0 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        # (the child's teardown watchdog, fleet_cli.teardown, ends it some seconds after it left)
+        assert proc.poll() is None, "the child's reader stayed on the graph until the child ended"
+        assert pub.get_subscription_count() == 0
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+ALWAYS_DUE = """
+import sys, time
+sys.path.insert(0, {root!r})
+import uav_msgs_py.node_main as nm
+from uav_msgs_py.fleet_node import FleetNode
+
+class AlwaysDue(FleetNode):
+    # a 50 ms timer whose callback takes 60 ms: an event is always ready, so a spell of the
+    # executor can only end because the loop is asked to end it
+    def __init__(self):
+        super().__init__("always_due")
+        self.calls = 0
+        self.create_timer(0.05, self.tick)
+
+    def tick(self):
+        self.calls += 1
+        time.sleep(0.06)
+        if self.calls == 1:
+            print("ticking", flush=True)
+        if {done_after} and self.calls >= {done_after}:
+            self.done = True
+
+    def on_shutdown(self, code):
+        print("left after", self.calls, flush=True)
+
+sys.exit(nm.run_node(AlwaysDue))
+"""
+
+
+@pytest.mark.system
+@pytest.mark.parametrize("how, code", [("done", 0), ("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_node_whose_events_never_stop_still_leaves_when_done_or_signalled(ros_domain, how, code):
+    """run_nodes lets the EventsExecutor run callbacks in spells of up to SPELL_S, but this rclpy
+    ends a spell at its deadline only if no event is ready then: a node that is done, or a
+    signal, must end it themselves.  With events always ready (a timer slower than its period),
+    the node leaves after its 5th call when it sets ``done``, and at once on a signal."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    script = ALWAYS_DUE.format(root=str(ROOT), done_after=5 if how == "done" else 0)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    try:
+        assert proc.stdout.readline() == "ticking\n", proc.stderr.read() if proc.poll() is not None else ""
+        if how != "done":
+            time.sleep(0.5)
+            proc.send_signal(getattr(signal, how))
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == code, err
+    calls = int(out.split()[-1])
+    if how == "done":
+        assert calls == 5, out
+    else:
+        assert 5 <= calls <= 20, out              # signalled after 0.5 s, of 60 ms calls

@@ -53,7 +53,8 @@ def _entries(strip: int, n_strips: int, p: MissionParams) -> list[np.ndarray]:
 
 def assign_patterns(starts: np.ndarray, p: MissionParams) -> list[np.ndarray]:
     """Each vehicle's waypoint pattern: strips matched to starts by least total entry distance."""
-    from scipy.optimize import linear_sum_assignment      # only configuration L's agents need scipy here
+    # here, not at the top: only configuration L's agents need scipy (uav_agent.core.needs_scipy)
+    from scipy.optimize import linear_sum_assignment
 
     starts = np.asarray(starts, float)[:, :2]
     n = starts.shape[0]

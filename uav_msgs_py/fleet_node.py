@@ -97,6 +97,8 @@ class FleetNode(NoQosEventsNode):
             self.get_logger().warning("use_sim_time:=true ignored: fleet nodes keep their clock off /clock")
             self.set_parameters([Parameter("use_sim_time", value=False)])
         self.add_on_set_parameters_callback(_refuse_sim_time)
+        # called when the node becomes done (run_nodes: its loop looks at the nodes at once)
+        self.when_done = None
         self.done = False
         self.exit_code = 0
         # set by run_nodes when this process gets SIGINT or SIGTERM: it is leaving with the rest of
@@ -118,6 +120,17 @@ class FleetNode(NoQosEventsNode):
         self._mission_param: str | None = None
         self._departure_pub = None
         self._diag_pub = None
+
+    @property
+    def done(self) -> bool:
+        """Whether this node has finished its part (its exit status in ``exit_code``)."""
+        return self._done
+
+    @done.setter
+    def done(self, value: bool) -> None:
+        self._done = value
+        if value and self.when_done is not None:
+            self.when_done()
 
     def log_start(self, message: str) -> None:
         """The node's line at the end of its start-up.

@@ -1,9 +1,10 @@
 """The one ``main()`` every node uses: init, spin until done, clean shutdown.
 
-SIGINT and SIGTERM only set a flag that the loop checks between spins, and every node's
-``stop_requested`` (rclpy's own handlers are off): an exception raised at an arbitrary
-bytecode could cut a simulator tick in half, recorded but not counted, and the partial
-results written on the way out would disagree with themselves.  While the nodes are still
+SIGINT and SIGTERM only set a flag that the loop checks between spells of the executor (and
+end the spell in progress), and every node's ``stop_requested`` (rclpy's own handlers are
+off): an exception raised at an arbitrary bytecode could cut a simulator tick in half,
+recorded but not counted, and the partial results written on the way out would disagree with
+themselves.  While the nodes are still
 being built no tick exists and nothing has been written, so a signal then ends the building at
 once (an agent builds its planner for a second or more: run_fleet.py, stopping a fleet whose
 member died at start-up, would otherwise wait out its SIGINT grace); one received while the
@@ -25,11 +26,16 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from fleet_cli.children import stacks_on_sigusr1
 from fleet_cli.ros_env import executor_choice
 from fleet_cli.teardown import leave_if_stuck
 from uav_msgs_py import early_signals
+
+# the longest the loop leaves the EventsExecutor running callbacks before it looks at its nodes
+# and signals again; a node that is done, or a signal, ends the spell at once (_Spells)
+SPELL_S = 0.05
 
 
 def run_node(factory, args=None) -> int:
@@ -48,7 +54,7 @@ def run_nodes(factory, args=None) -> int:
     stays on the executor, inert, until the process ends, since the EventsExecutor cannot take
     a node away with its events still queued (rclpy #1644).
     """
-    stop = {"sig": None, "building": True, "nodes": []}
+    stop = {"sig": None, "building": True, "nodes": [], "spells": None}
 
     def on_signal(signum, _frame):
         stop["sig"] = signum
@@ -57,6 +63,8 @@ def run_nodes(factory, args=None) -> int:
         # before the callback in progress goes on: the handler runs at its next bytecode
         for n in stop["nodes"]:
             n.stop_requested = True
+        if stop["spells"] is not None:
+            stop["spells"].end()
 
     stacks_on_sigusr1()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -65,6 +73,7 @@ def run_nodes(factory, args=None) -> int:
     nodes: list = []
     shut: set[int] = set()
     code = 0
+    executor = None
     try:
         try:
             early = early_signals.take()
@@ -72,7 +81,10 @@ def run_nodes(factory, args=None) -> int:
                 return 128 + early
             executor = make_executor()
             nodes = list(factory())
-            stop["nodes"] = nodes
+            spells = _Spells(executor)
+            for n in nodes:
+                n.when_done = spells.end
+            stop["nodes"], stop["spells"] = nodes, spells
             stop["building"] = False
         except (ValueError, ParameterException) as exc:   # invalid parameters: one readable line
             print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
@@ -85,8 +97,11 @@ def run_nodes(factory, args=None) -> int:
             return code
         for n in nodes:
             executor.add_node(n)
-        while rclpy.ok() and stop["sig"] is None and not all(n.done for n in nodes):
-            executor.spin_once(timeout_sec=0.1)
+        while True:
+            spells.renew()                # before the checks: an end() after them still counts
+            if not rclpy.ok() or stop["sig"] is not None or all(n.done for n in nodes):
+                break
+            spells.spin()
             if len(nodes) > 1:
                 for k, n in enumerate(nodes):
                     if n.done and k not in shut and not all(m.done for m in nodes):
@@ -110,8 +125,56 @@ def run_nodes(factory, args=None) -> int:
                 leave_if_stuck(code)
                 for n in nodes:
                     n.destroy_node()
+        if executor is not None:
+            # a destroyed node's subscriptions live on while the executor holds them: their DDS
+            # readers are deleted, and the other participants told, only when it lets go.  Its
+            # destructor did that once nothing referred to it any more, which nothing ensured
+            # (the exit, fleet_cli.teardown.exit_now, collects nothing): with the executor
+            # referred to at the end, a reader vanished unannounced before acknowledging the
+            # simulator's final status, and the simulator waited out its 2 s for it (6 quick
+            # starts of 6; with it shut down here the wait took 8-42 ms in 8 of 8)
+            executor.shutdown()
         rclpy.try_shutdown()
     return code
+
+
+class _Spells:
+    """How the loop hands its thread to the executor.
+
+    The EventsExecutor runs every callback that comes due for up to SPELL_S in one call
+    (``spin_until_future_complete``) instead of one callback a call (``spin_once``, about ten
+    returns into Python a tick in an agent process, each paying the call's set-up and the loop's
+    checks).  Six interleaved pairs of quick starts through run_fleet.py: the CPU outside the solves
+    1.43-1.76x the solve CPU (median 1.55) with ``spin_once``, 1.31-1.54x (median 1.47) with spells;
+    loop / (solve CPU / 2 cores) median 3.27 -> 3.09.
+
+    This rclpy ends such a call at its deadline only if no event is ready then: with one always
+    ready (a timer slower than its period, a flood on a topic) it would never return, and the loop
+    would never see a node's end or a signal.  So the call waits on a future that :meth:`end`
+    completes, which every node calls as it becomes done (``FleetNode.when_done``) and the signal
+    handler calls too.  The SingleThreadedExecutor keeps ``spin_once``, whose wake-ups rebuild the
+    wait set anyway."""
+
+    def __init__(self, executor):
+        self.executor = executor
+        self._one_at_a_time = isinstance(executor, SingleThreadedExecutor)
+        self._end = Future()
+
+    def renew(self) -> None:
+        if self._end.done():
+            self._end = Future()
+
+    def end(self) -> None:
+        """End the spell in progress (or the next one) at once: from a callback or a signal
+        handler, on the loop's thread."""
+        if not self._end.done():
+            self._end.set_result(None)
+
+    def spin(self) -> None:
+        if self._one_at_a_time:
+            self.executor.spin_once(timeout_sec=0.1)
+        else:
+            self.executor.spin_until_future_complete(self._end, timeout_sec=SPELL_S)
 
 
 class _StoppedWhileBuilding(BaseException):
