@@ -114,9 +114,9 @@ class AgentCore:
         self.p = p
         self.vehicle = vehicle
         if needs_scipy(p):
-            # at start-up, not at its first call inside the loop (a 0.5 s import would stall that
-            # tick); and only then: without it an agent process is built on about 0.2 s less CPU
-            # (scipy.linalg, the rest of the import's cost, numba loads for its BLAS anyway)
+            # at start-up, not at its first call inside the loop (which the import would stall for
+            # a few tenths of a second); and only then: without it an agent process is built on
+            # about 0.2 s less CPU (scipy.linalg, the rest of its cost, numba loads for its BLAS)
             importlib.import_module("scipy.optimize")
         self.grid = ExplorationGrid(p.field_size_m, p.d_grid, p.r_max)
         self.planner = MpcPlanner(p, kernel, codegen)

@@ -142,9 +142,8 @@ class _Spells:
     """How the loop hands its thread to the executor.
 
     The EventsExecutor runs every callback that comes due for up to SPELL_S in one call
-    (``spin_until_future_complete``) instead of one callback a call (``spin_once``, about ten
-    returns into Python a tick in an agent process, each paying the call's set-up and the loop's
-    checks).  Six interleaved pairs of quick starts through run_fleet.py: the CPU outside the solves
+    (``spin_until_future_complete``) instead of one callback a call (``spin_once``: a return into
+    Python for every message and timer, each paying the call's set-up and the loop's checks).  Six interleaved pairs of quick starts through run_fleet.py: the CPU outside the solves
     1.43-1.76x the solve CPU (median 1.55) with ``spin_once``, 1.31-1.54x (median 1.47) with spells;
     loop / (solve CPU / 2 cores) median 3.27 -> 3.09.
 
