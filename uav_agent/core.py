@@ -5,7 +5,6 @@ import functools
 import importlib
 import math
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -15,13 +14,11 @@ from fleet_core.grid import ExplorationGrid
 from fleet_core.params import MissionParams
 from fleet_core.slots import group_aims
 
+from .cost_to_go import DoubleIntegratorRows
 from .costs import Problem, allocation_row, k_d, mean_distance, neighbours_in_reach
 from .lawnmower import PurePursuit, assign_patterns
 from .mpc import MpcPlanner, Solution, candidate_inputs
 from .weighting import Balance, balance, homing_distance
-
-if TYPE_CHECKING:
-    from .cost_to_go import DoubleIntegratorRows
 
 
 def needs_scipy(p: MissionParams) -> bool:
@@ -140,9 +137,7 @@ class AgentCore:
         """Fix k_d from eq. 13 with every vehicle's start and every exit; in configuration L,
         take this vehicle's lawnmower strip (``own``: its row in ``positions``, default its id)."""
         self.kd = k_d(mean_distance(positions, exits), self.p)
-        if self.p.reallocates:                 # the only missions with rounds after tick 0
-            from .cost_to_go import DoubleIntegratorRows
-            self.di_rows = DoubleIntegratorRows(self.p, self.kd)
+        self.di_rows = DoubleIntegratorRows(self.p, self.kd)
         if self.p.flies_pattern:
             row = self.vehicle if own is None else own
             self.pilot = PurePursuit(assign_patterns(positions, self.p)[row], self.p)
@@ -216,8 +211,6 @@ class AgentCore:
             raise RuntimeError("set_fleet_start must come before cost_row")
         if tick == 0:
             return allocation_row(candidate_inputs(state, self.p), state, exits, self.kd, self.p)
-        if self.di_rows is None:
-            raise RuntimeError(f"configuration {self.p.config} has no reallocation round (tick {tick})")
         return self.di_rows.row(state, exits)
 
     def shelter_target(self, tick: int, exit_id: int, exit_xy: np.ndarray, mates: list[int],

@@ -16,7 +16,6 @@ and only an estimate of the cost to go is needed to choose a reasonable assignme
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
 from fleet_core.params import MissionParams
 
@@ -43,6 +42,10 @@ class DoubleIntegratorRows:
 
     def row(self, state: np.ndarray, exits: np.ndarray) -> np.ndarray:
         """r_i (n_t,) for a vehicle in ``state`` (x, y, v, psi, omega)."""
+        # here, not at the top: only the agents of D and E reallocate, and need scipy
+        # (uav_agent.core.needs_scipy)
+        from scipy.optimize import lsq_linear
+
         x, y, v, psi = state[0], state[1], state[2], state[3]
         vx, vy = v * np.cos(psi), v * np.sin(psi)
         hc = self.p.hc_steps

@@ -4,11 +4,11 @@ SIGINT and SIGTERM only set a flag that the loop checks between spells of the ex
 end the spell in progress), and every node's ``stop_requested`` (rclpy's own handlers are
 off): an exception raised at an arbitrary bytecode could cut a simulator tick in half,
 recorded but not counted, and the partial results written on the way out would disagree with
-themselves.  While the nodes are still
-being built no tick exists and nothing has been written, so a signal then ends the building at
-once (an agent builds its planner for a second or more: run_fleet.py, stopping a fleet whose
-member died at start-up, would otherwise wait out its SIGINT grace); one received while the
-process was still importing counts too (:mod:`uav_msgs_py.early_signals`).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
+themselves.  While the nodes are still being built no tick exists and nothing has been
+written, so a signal then ends the building at once (an agent builds its planner for a second
+or more: run_fleet.py, stopping a fleet whose member died at start-up, would otherwise wait out
+its SIGINT grace); one received while the process was still importing counts too
+(:mod:`uav_msgs_py.early_signals`).  Like ros2/examples, ``rclpy.shutdown()`` and ``exit()`` are never
 called from a callback (a node sets ``done`` instead), and ExternalShutdownException is
 handled; the node's exit code is returned (128 + signal number when stopped by one).
 
@@ -143,9 +143,10 @@ class _Spells:
 
     The EventsExecutor runs every callback that comes due for up to SPELL_S in one call
     (``spin_until_future_complete``) instead of one callback a call (``spin_once``: a return into
-    Python for every message and timer, each paying the call's set-up and the loop's checks).  Six interleaved pairs of quick starts through run_fleet.py: the CPU outside the solves
-    1.43-1.76x the solve CPU (median 1.55) with ``spin_once``, 1.31-1.54x (median 1.47) with spells;
-    loop / (solve CPU / 2 cores) median 3.27 -> 3.09.
+    Python for every message and timer, each paying the call's set-up and the loop's checks).
+    Six interleaved pairs of quick starts through run_fleet.py: the CPU outside the solves
+    1.43-1.76x the solve CPU (median 1.55) with ``spin_once``, 1.31-1.54x (median 1.47) with
+    spells; loop / (solve CPU / 2 cores) median 3.27 -> 3.09.
 
     This rclpy ends such a call at its deadline only if no event is ready then: with one always
     ready (a timer slower than its period, a flood on a topic) it would never return, and the loop
