@@ -260,6 +260,7 @@ class Launcher:
                 self.node = NoQosEventsNode(f"fleet_launcher_{os.getpid()}", context=self.ctx,
                                             start_parameter_services=False, enable_rosout=False)
         self.pub = self.node.create_publisher(Int32MultiArray, topics.DEPARTURES, qos.DEPARTURES)
+        self._unflushed = False
 
     def announce(self, proc: subprocess.Popen) -> None:
         """Say, once, that the nodes of ``proc`` exited, with its exit status."""
@@ -269,14 +270,22 @@ class Launcher:
         proc.announced = True
         for role in proc.roles:
             self.pub.publish(codec.encode_departure(*role, exit_status(proc.returncode), self.mission_id))
+            self._unflushed = True
 
     def node_names(self) -> set[str]:
         return set(self.node.get_node_names())
 
     def flush(self) -> None:
-        """Wait (at most 1 s) until what was announced is delivered."""
+        """Wait (at most 1 s) until what was announced since the last flush is delivered.
+
+        Once only: a reader that did not acknowledge within the second is most often a killed
+        process's, whose participant stays on the graph until its lease runs out (Fast DDS's
+        default, 20 s), and waiting for it again only held up run_fleet.py's exit by another
+        second after a simulator crash."""
         from rclpy.duration import Duration
-        self.pub.wait_for_all_acked(Duration(seconds=1.0))
+        if self._unflushed:
+            self._unflushed = False
+            self.pub.wait_for_all_acked(Duration(seconds=1.0))
 
     def close(self, code: int) -> None:
         """Leave the graph (:meth:`flush` first).  The teardown is bounded as a node's is

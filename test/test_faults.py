@@ -709,7 +709,16 @@ def test_sigusr1_shows_where_the_fleet_waits_and_the_mission_goes_on(tmp_path, r
 @pytest.mark.system
 def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     """run_fleet.py sees its child die and says so on /fleet/departures: the agents and the
-    allocator leave at once, not after sim_timeout_s (45 s) of silence."""
+    allocator leave at once, not after sim_timeout_s (45 s) of silence.
+
+    "At once" is read in each node's log, its "leaving" line against the kill (both wall clock):
+    0.01-0.07 s in 15 runs, 1.0-2.2 s in 5 of 13 beside a CPU hog, where the launcher's announcement
+    had waited out Fast DDS's 1 s health check of the dead process's shared-memory port (README,
+    "An agent dies").  The exit comes later, by bounded waits that are no part of noticing: each
+    node gives its own departure 1 s to be acknowledged, and so does the launcher once (the dead
+    reader never answers; its participant stays on the graph for its 20 s lease), and the figure
+    is drawn.  Measured 2.8-3.4 s in all (13 runs), 5-6 s beside the hog, and 10.9 s once in CI, against a
+    bound of 10 s then."""
     out = tmp_path / "m"
     proc = _start(["--n", "3", "--agents-per-process", "1", "--out", str(out)], tmp_path, ros_domain)
     _wait_for_ticks(out, 3 * 5)
@@ -717,19 +726,25 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     assert len(children) == 5
     sim = subprocess.run(["pgrep", "-f", f"fleet_sim.node.*out_dir:='{out}'"], capture_output=True, text=True)
     os.kill(int(sim.stdout.split()[0]), signal.SIGKILL)
-    t0 = time.monotonic()
+    killed_at, t0 = time.time(), time.monotonic()
     _, err = proc.communicate(timeout=40)
-    assert time.monotonic() - t0 < 10.0
+    took = time.monotonic() - t0
     assert proc.returncode == 1
+    left = {}
+    for name in ("uav_agent_0", "uav_agent_1", "uav_agent_2", "exit_allocator"):
+        m = re.search(r"\[(\d+\.\d+)\] \[\w+\]: the simulator's process exited \(status 137\): leaving",
+                      (out / "logs" / f"{name}.log").read_text())
+        assert m, name
+        left[name] = round(float(m.group(1)) - killed_at, 3)
+    # silence would take sim_timeout_s (45 s); the 1 s health checks could stack up to 2-3 s
+    assert max(left.values()) < 5.0, left
+    assert took < 25.0, (took, left)
     assert err.strip().splitlines()[-1].startswith("run_fleet.py: error: the simulator failed (killed by signal 9)")
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] and s["ticks"] >= 5
     rows = (out / "trajectories.csv").read_text().splitlines()
     assert int(rows[-1].split(",")[0]) == s["ticks"] - 1      # ticks 0 .. T-1 flown and recorded
     assert len(rows) == 1 + 3 * s["ticks"]
-    for name in ("uav_agent_0", "uav_agent_1", "uav_agent_2", "exit_allocator"):
-        assert "the simulator's process exited (status 137): leaving" in \
-            (out / "logs" / f"{name}.log").read_text(), name
     assert _alive(children) == []
 
 

@@ -367,6 +367,45 @@ def test_the_launchers_own_profile_does_not_reach_the_children(ros_domain, monke
         launcher.rclpy.try_shutdown(context=launcher.ctx)
 
 
+@pytest.mark.ros
+def test_the_launcher_waits_for_acknowledgements_once_for_each_announcement(ros_domain):
+    """Launcher.flush waits (up to 1 s) only for what was announced since the last flush:
+    after a simulator crash the dead reader never acknowledges, and close's flush waited out a
+    second second for it."""
+    from types import SimpleNamespace
+
+    from fleet_launch.supervise import Launcher
+    from uav_msgs_py import codec
+
+    class CountingPub:
+        def __init__(self, pub):
+            self.pub, self.waits = pub, 0
+
+        def publish(self, msg):
+            self.pub.publish(msg)
+
+        def wait_for_all_acked(self, timeout):
+            self.waits += 1
+            return self.pub.wait_for_all_acked(timeout)
+
+    def exited(vehicle):
+        return SimpleNamespace(announced=False, roles=[(codec.AGENT, vehicle)], returncode=1,
+                               poll=lambda: 1, node_name=f"uav_agent_{vehicle}")
+    launcher = Launcher({"ROS_DOMAIN_ID": str(ros_domain)})
+    pub = launcher.pub = CountingPub(launcher.pub)
+    try:
+        launcher.flush()
+        assert pub.waits == 0                       # nothing announced: nothing to wait for
+        launcher.announce(exited(0))
+        launcher.flush()
+        launcher.flush()
+        assert pub.waits == 1
+        launcher.announce(exited(1))
+    finally:
+        launcher.close(0)
+    assert pub.waits == 2                           # close flushes the second announcement
+
+
 @pytest.mark.unit
 def test_link_bench_refuses_unknown_cases_in_one_line(cli):
     from fleet_launch import link_bench
