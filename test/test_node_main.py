@@ -271,6 +271,10 @@ LATE_USR1 = """
 import faulthandler, os, signal, sys
 sys.path.insert(0, {root!r})
 from fleet_cli.children import stacks_on_sigusr1
+# a fresh process's disposition, whatever this one inherited: run_fleet.main, called in-process by
+# an earlier test, leaves USR1 ignored in pytest's process, and an ignored signal stays ignored
+# across exec (then the bare case survived its USR1)
+signal.signal(signal.SIGUSR1, signal.SIG_DFL)
 if sys.argv[1] == "helper":
     stacks_on_sigusr1()
 else:
