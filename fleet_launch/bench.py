@@ -733,7 +733,11 @@ def bench_tick_trace(p, tmp: Path, domain: int, report: dict) -> None:
                            env_extra={tick_trace.ENV: str(marks), "PYTHONPATH": path})
     if m["exit_code"] != 0:
         raise RuntimeError(f"the traced run_fleet.py mission exited {m['exit_code']}; see {tmp}")
-    links = tick_trace.analyse(tick_trace.read(marks))
+    read = tick_trace.read(marks)
+    missing = sorted(set(range(p.n_vehicles)) - {v for _, _, point, _, v, _ in read if point == "plan+"})
+    if missing:           # medians over the others would pass for the fleet's
+        raise RuntimeError(f"the traced run_fleet.py mission left no marks of vehicle(s) {missing}; see {marks}")
+    links = tick_trace.analyse(read)
     report["fleet"]["tick_trace"] = links
     print(f"  one tick, traced through run_fleet.py (medians in ms over {links['tick']['count']} ticks: the wall "
           f"time, and where one thread spans a link, that thread's CPU; the marks cost about 2 us each):")

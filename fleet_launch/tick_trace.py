@@ -13,7 +13,8 @@ where a tick's wall time goes, and how much of it the nodes' threads spend worki
 Nothing in the nodes refers to this module.  ``bench_perf.py`` flies one traced mission
 through run_fleet.py: it puts a ``sitecustomize`` calling :func:`install_from_env` on the node
 processes' path (:func:`site_dir`) and names the directory for the marks in ``$FLEET_TICK_TRACE``;
-each process writes ``trace_<pid>.tsv`` there when it exits.  In one process (the tests),
+each process writes ``trace_<pid>.tsv`` there as each of its nodes shuts down, and again when it
+exits.  In one process (the tests),
 :func:`tracing` does the same and takes the wrappers off again.  A mark costs about 2
 microseconds (the thread's CPU clock is a system call), a tick's 20-30 marks a few per cent of a
 tick of 4 vehicles.
@@ -45,9 +46,10 @@ _POINTS = (
 
 
 class _Recorder:
-    def __init__(self):
+    def __init__(self, out_dir: Path | None = None):
         self.marks: list[tuple[int, int, str, int, int]] = []
         self.undo: list[tuple[type, str, object]] = []
+        self.out_dir = out_dir
 
     def wrap(self, cls: type, method: str, point: str, vehicle: str | None) -> None:
         if any(c is cls and m == method for c, m, _ in self.undo):
@@ -80,13 +82,32 @@ class _Recorder:
             import uav_agent.core as core
             self.wrap_class(core.AgentCore)
 
+    def dump_after_shutdown(self, cls: type) -> None:
+        """Write the marks each time a node of ``cls`` has run its ``on_shutdown`` (its files
+        written, its departure announced), as well as at the exit: a process whose teardown
+        hangs is ended without its atexit handlers (fleet_cli.teardown), or killed by
+        run_fleet.py once its grace is out, and its marks were lost with it."""
+        owner = next(c for c in cls.__mro__ if "on_shutdown" in c.__dict__)
+        if any(c is owner and m == "on_shutdown" for c, m, _ in self.undo):
+            return
+        original = owner.__dict__["on_shutdown"]
+
+        def on_shutdown(obj, *args, **kwargs):
+            try:
+                return original(obj, *args, **kwargs)
+            finally:
+                self.dump()
+        on_shutdown.__wrapped__ = original
+        owner.on_shutdown = on_shutdown
+        self.undo.append((owner, "on_shutdown", original))
+
     def restore(self) -> None:
         for cls, method, original in reversed(self.undo):
             setattr(cls, method, original)
         self.undo.clear()
 
-    def dump(self, out_dir: Path) -> Path:
-        path = Path(out_dir) / f"trace_{os.getpid()}.tsv"
+    def dump(self, out_dir: Path | None = None) -> Path:
+        path = Path(out_dir if out_dir is not None else self.out_dir) / f"trace_{os.getpid()}.tsv"
         path.write_text("".join(f"{t}\t{c}\t{p}\t{k}\t{v}\n" for t, c, p, k, v in self.marks))
         return path
 
@@ -100,6 +121,8 @@ def _hook_nodes(rec: _Recorder):
     def init(node, *args, **kwargs):
         for cls in type(node).__mro__:
             rec.wrap_class(cls)
+        if rec.out_dir is not None and hasattr(type(node), "on_shutdown"):      # a fleet node's process
+            rec.dump_after_shutdown(type(node))
         return original(node, *args, **kwargs)
     Node.__init__ = init
     rec.undo.append((Node, "__init__", original))
@@ -107,9 +130,9 @@ def _hook_nodes(rec: _Recorder):
 
 def install(out_dir: str | Path) -> _Recorder:
     """Trace this process from now on; its marks go to ``out_dir`` when it exits."""
-    rec = _Recorder()
+    rec = _Recorder(Path(out_dir))
     _hook_nodes(rec)
-    atexit.register(rec.dump, Path(out_dir))
+    atexit.register(rec.dump)
     return rec
 
 

@@ -1,12 +1,18 @@
 """fleet_launch.tick_trace: the links of a tick read from marks, and marks left by a real fleet."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from fleet_core.params import MissionParams
 from fleet_launch import tick_trace
 
 MS = 1_000_000          # ns
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _tick(k: int, t0: int) -> list[tuple[int, int, str, int, int, int]]:
@@ -79,3 +85,37 @@ def test_an_in_process_fleet_leaves_its_marks_and_the_nodes_are_as_before(tmp_pa
     # one thread: a tick of it read from the simulator's sending or from an agent's solves
     # (the share of one of four) is the same tick
     assert 4 * links["agent_thread"]["cpu_median_ms"] == pytest.approx(links["sim_thread"]["cpu_median_ms"], rel=0.3)
+
+
+GONE_AT_TEARDOWN = """
+import os, sys
+sys.path.insert(0, {root!r})
+from fleet_launch import tick_trace
+rec = tick_trace.install({out!r})
+import rclpy
+from rclpy.node import Node
+
+
+class Leaving(Node):
+    def on_shutdown(self, code):
+        print("on_shutdown", code, flush=True)
+
+
+rclpy.init()
+node = Leaving("leaving")
+rec.marks.append((1, 2, "send+", 0, -1))   # what a traced method leaves
+node.on_shutdown(4)
+os._exit(0)                                # as the teardown watchdog ends a process: no atexit
+"""
+
+
+@pytest.mark.ros
+def test_a_process_ended_in_its_teardown_leaves_its_marks(tmp_path, ros_domain):
+    """A traced node process writes its marks once its node has shut down, not only at exit: the
+    teardown watchdog (fleet_cli.teardown) ends a hung process without its atexit handlers, and
+    run_fleet.py kills one whose grace is out; a traced agent's marks were once missing so."""
+    r = subprocess.run([sys.executable, "-c", GONE_AT_TEARDOWN.format(root=str(ROOT), out=str(tmp_path))],
+                       capture_output=True, text=True, timeout=60, check=False,
+                       env=dict(os.environ, ROS_DOMAIN_ID=str(ros_domain)))
+    assert r.returncode == 0 and r.stdout.split() == ["on_shutdown", "4"], r.stderr
+    assert [m[:5] for m in tick_trace.read(tmp_path)] == [(1, 2, "send+", 0, -1)]
