@@ -14,10 +14,9 @@ Nothing in the nodes refers to this module.  ``bench_perf.py`` flies one traced 
 through run_fleet.py: it puts a ``sitecustomize`` calling :func:`install_from_env` on the node
 processes' path (:func:`site_dir`) and names the directory for the marks in ``$FLEET_TICK_TRACE``;
 each process writes ``trace_<pid>.tsv`` there as each of its nodes shuts down, and again when it
-exits.  In one process (the tests),
-:func:`tracing` does the same and takes the wrappers off again.  A mark costs about 2
-microseconds (the thread's CPU clock is a system call), a tick's 20-30 marks a few per cent of a
-tick of 4 vehicles.
+exits.  In one process (the tests), :func:`tracing` does the same and takes the wrappers off
+again.  A mark costs about 2 microseconds (the thread's CPU clock is a system call), a tick's
+20-30 marks a few per cent of a tick of 4 vehicles.
 """
 from __future__ import annotations
 
@@ -129,7 +128,8 @@ def _hook_nodes(rec: _Recorder):
 
 
 def install(out_dir: str | Path) -> _Recorder:
-    """Trace this process from now on; its marks go to ``out_dir`` when it exits."""
+    """Trace this process from now on; its marks go to ``out_dir`` as its nodes shut down and
+    when it exits."""
     rec = _Recorder(Path(out_dir))
     _hook_nodes(rec)
     atexit.register(rec.dump)
