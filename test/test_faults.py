@@ -706,8 +706,12 @@ def test_sigusr1_shows_where_the_fleet_waits_and_the_mission_goes_on(tmp_path, r
     assert logs.count("Current thread") == 1           # the one node signalled, and once
 
 
+@pytest.mark.parametrize("args, n, processes", [
+    (["--n", "3", "--agents-per-process", "1"], 3, 5),     # a process a node
+    (["--n", "6", "--agents-per-process", "6"], 6, 3),     # the agents in one process
+])
 @pytest.mark.system
-def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
+def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain, args, n, processes):
     """run_fleet.py sees its child die and says so on /fleet/departures: the agents and the
     allocator leave at once, not after sim_timeout_s (45 s) of silence.
 
@@ -715,36 +719,35 @@ def test_the_simulator_dies_and_everyone_notices(tmp_path, ros_domain):
     0.01-0.07 s in 15 runs, 1.0-2.2 s in 5 of 13 beside a CPU hog, where the launcher's announcement
     had waited out Fast DDS's 1 s health check of the dead process's shared-memory port (README,
     "An agent dies").  The exit comes later, by bounded waits that are no part of noticing: each
-    node gives its own departure 1 s to be acknowledged, and so does the launcher once (the dead
-    reader never answers; its participant stays on the graph for its 20 s lease), and the figure
-    is drawn.  Measured 2.8-3.4 s in all (13 runs), 5-6 s beside the hog, and 10.9 s once in CI, against a
-    bound of 10 s then."""
+    process gives its nodes' departures 1 s to be acknowledged, and so does the launcher once (the
+    dead reader never answers; its participant stays on the graph for its 20 s lease), and the
+    figure is drawn.  Measured 2.8-3.4 s in all (13 runs), 5-6 s beside the hog, and 10.9 s once
+    in CI, against a bound of 10 s then.  When each node waited for its own departure, the agents
+    of one process left a second apart (0, 1, 2, 3 s in groups of four)."""
     out = tmp_path / "m"
-    proc = _start(["--n", "3", "--agents-per-process", "1", "--out", str(out)], tmp_path, ros_domain)
-    _wait_for_ticks(out, 3 * 5)
+    proc = _start([*args, "--out", str(out)], tmp_path, ros_domain)
+    _wait_for_ticks(out, n * 5)
     children = _children(proc.pid)
-    assert len(children) == 5
+    assert len(children) == processes
     sim = subprocess.run(["pgrep", "-f", f"fleet_sim.node.*out_dir:='{out}'"], capture_output=True, text=True)
     os.kill(int(sim.stdout.split()[0]), signal.SIGKILL)
     killed_at, t0 = time.time(), time.monotonic()
     _, err = proc.communicate(timeout=40)
     took = time.monotonic() - t0
     assert proc.returncode == 1
-    left = {}
-    for name in ("uav_agent_0", "uav_agent_1", "uav_agent_2", "exit_allocator"):
-        m = re.search(r"\[(\d+\.\d+)\] \[\w+\]: the simulator's process exited \(status 137\): leaving",
-                      (out / "logs" / f"{name}.log").read_text())
-        assert m, name
-        left[name] = round(float(m.group(1)) - killed_at, 3)
+    logs = "".join(f.read_text() for f in (out / "logs").glob("*.log"))
+    left = {m.group(2): round(float(m.group(1)) - killed_at, 3) for m in re.finditer(
+        r"\[(\d+\.\d+)\] \[(\w+)\]: the simulator's process exited \(status 137\): leaving", logs)}
+    assert set(left) == {"exit_allocator", *(topics.agent_node_name(i) for i in range(n))}, left
     # silence would take sim_timeout_s (45 s); the 1 s health checks could stack up to 2-3 s
-    assert max(left.values()) < 5.0, left
+    assert max(left.values()) < 5.0 and max(left.values()) - min(left.values()) < 3.0, left
     assert took < 25.0, (took, left)
     assert err.strip().splitlines()[-1].startswith("run_fleet.py: error: the simulator failed (killed by signal 9)")
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] and s["ticks"] >= 5
     rows = (out / "trajectories.csv").read_text().splitlines()
     assert int(rows[-1].split(",")[0]) == s["ticks"] - 1      # ticks 0 .. T-1 flown and recorded
-    assert len(rows) == 1 + 3 * s["ticks"]
+    assert len(rows) == 1 + n * s["ticks"]
     assert _alive(children) == []
 
 

@@ -34,6 +34,10 @@ SLOW_TICK_S = 2.0
 # a gap longer than this between two readings of FleetNode.awake_time is a spell the node did not
 # run; every fleet node reads it from a timer of its own at least twice as often
 STALL_S = 0.5
+# how long a process's leaving nodes wait, all together, for their departures' acknowledgements
+# (node_main.run_nodes): a killed process's reader never gives one, its participant staying on the
+# graph until its lease runs out
+DEPARTURE_ACK_S = 1.0
 
 
 def _refuse_sim_time(params) -> SetParametersResult:
@@ -119,6 +123,7 @@ class FleetNode(NoQosEventsNode):
         self.mission_id: str | None = None                # this node's mission (join_departures)
         self._mission_param: str | None = None
         self._departure_pub = None
+        self._departure_sent = False
         self._diag_pub = None
 
     @property
@@ -430,13 +435,29 @@ class FleetNode(NoQosEventsNode):
         self.departed.pop((role, index), None)
 
     def announce_departure(self, status: int) -> None:
-        """Say that this node leaves, with its exit status; waits briefly for the readers.  A node
-        leaving because the mission is over (done, status 0) has nothing to announce."""
+        """Say that this node leaves, with its exit status.  A node leaving because the mission is
+        over (done, status 0) has nothing to announce.
+
+        It does not wait for the readers: run_nodes waits once for all of its nodes
+        (:meth:`wait_departure_acked`) before the process leaves, and a node dropped while the
+        others go on keeps its publisher, and the sample's repair, until then.  When each node
+        waited here, a process of k agents after a simulator crash took k seconds to leave (the
+        dead simulator's reader never answering), one agent after another."""
         if self._departure_pub is None or (self.done and status == 0):
             return
         try:
             self._departure_pub.publish(codec.encode_departure(*self._me, status, self.mission_id))
-            self._departure_pub.wait_for_all_acked(Duration(seconds=1.0))
+            self._departure_sent = True
+        except (InvalidHandle, RuntimeError):
+            pass
+
+    def wait_departure_acked(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` until every reader has acknowledged this node's departure (if it
+        announced one)."""
+        if not self._departure_sent or timeout_s <= 0.0:
+            return
+        try:
+            self._departure_pub.wait_for_all_acked(Duration(seconds=timeout_s))
         except (InvalidHandle, RuntimeError):
             pass
 

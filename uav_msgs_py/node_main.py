@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -32,6 +33,7 @@ from fleet_cli.children import stacks_on_sigusr1
 from fleet_cli.ros_env import executor_choice
 from fleet_cli.teardown import leave_if_stuck
 from uav_msgs_py import early_signals
+from uav_msgs_py.fleet_node import DEPARTURE_ACK_S
 
 # the longest the loop leaves the EventsExecutor running callbacks before it looks at its nodes
 # and signals again; a node that is done, or a signal, ends the spell at once (_Spells)
@@ -119,6 +121,10 @@ def run_nodes(factory, args=None) -> int:
                 for k, n in enumerate(nodes):
                     if k not in shut:
                         n.on_shutdown(code if stop["sig"] is not None or code == 130 else n.exit_code)
+                # one wait for all the nodes' departures: a reader that never answers costs it once
+                deadline = time.monotonic() + DEPARTURE_ACK_S
+                for n in nodes:
+                    n.wait_departure_acked(deadline - time.monotonic())
             finally:
                 # everything the nodes owe is written: a teardown that hangs (Fast DDS, once in
                 # some hundreds of missions) must not keep the process, nor run_fleet.py, waiting
