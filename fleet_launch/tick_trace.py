@@ -50,10 +50,18 @@ class _Recorder:
         self.undo: list[tuple[type, str, object]] = []
         self.out_dir = out_dir
 
-    def wrap(self, cls: type, method: str, point: str, vehicle: str | None) -> None:
+    def replace(self, cls: type, method: str, around) -> None:
+        """``cls.method`` (its own, from its ``__dict__``) replaced by ``around(original)``, once;
+        :meth:`restore` puts it back."""
         if any(c is cls and m == method for c, m, _ in self.undo):
             return
         original = cls.__dict__[method]
+        replaced = around(original)
+        replaced.__wrapped__ = original
+        setattr(cls, method, replaced)
+        self.undo.append((cls, method, original))
+
+    def wrap(self, cls: type, method: str, point: str, vehicle: str | None) -> None:
         marks = self.marks
 
         def tick_and_vehicle(obj, args):
@@ -61,16 +69,16 @@ class _Recorder:
                 return obj.world.tick, args[0] if args and isinstance(args[0], int) else -1
             return args[0], getattr(obj, vehicle)
 
-        def traced(obj, *args, **kwargs):
-            k, v = tick_and_vehicle(obj, args)
-            marks.append((time.monotonic_ns(), time.thread_time_ns(), point + "+", k, v))
-            try:
-                return original(obj, *args, **kwargs)
-            finally:
-                marks.append((time.monotonic_ns(), time.thread_time_ns(), point + "-", k, v))
-        traced.__wrapped__ = original
-        setattr(cls, method, traced)
-        self.undo.append((cls, method, original))
+        def around(original):
+            def traced(obj, *args, **kwargs):
+                k, v = tick_and_vehicle(obj, args)
+                marks.append((time.monotonic_ns(), time.thread_time_ns(), point + "+", k, v))
+                try:
+                    return original(obj, *args, **kwargs)
+                finally:
+                    marks.append((time.monotonic_ns(), time.thread_time_ns(), point + "-", k, v))
+            return traced
+        self.replace(cls, method, around)
 
     def wrap_class(self, cls: type) -> None:
         for name, method, point, vehicle in _POINTS:
@@ -87,18 +95,15 @@ class _Recorder:
         hangs is ended without its atexit handlers (fleet_cli.teardown), or killed by
         run_fleet.py once its grace is out, and its marks were lost with it."""
         owner = next(c for c in cls.__mro__ if "on_shutdown" in c.__dict__)
-        if any(c is owner and m == "on_shutdown" for c, m, _ in self.undo):
-            return
-        original = owner.__dict__["on_shutdown"]
 
-        def on_shutdown(obj, *args, **kwargs):
-            try:
-                return original(obj, *args, **kwargs)
-            finally:
-                self.dump()
-        on_shutdown.__wrapped__ = original
-        owner.on_shutdown = on_shutdown
-        self.undo.append((owner, "on_shutdown", original))
+        def around(original):
+            def on_shutdown(obj, *args, **kwargs):
+                try:
+                    return original(obj, *args, **kwargs)
+                finally:
+                    self.dump()
+            return on_shutdown
+        self.replace(owner, "on_shutdown", around)
 
     def restore(self) -> None:
         for cls, method, original in reversed(self.undo):
@@ -115,16 +120,16 @@ def _hook_nodes(rec: _Recorder):
     """Wrap the traced classes when their first node is built: a node process runs its module as
     ``__main__`` (``python -m fleet_sim.node``), so the classes are known only then."""
     from rclpy.node import Node
-    original = Node.__init__
 
-    def init(node, *args, **kwargs):
-        for cls in type(node).__mro__:
-            rec.wrap_class(cls)
-        if rec.out_dir is not None and hasattr(type(node), "on_shutdown"):      # a fleet node's process
-            rec.dump_after_shutdown(type(node))
-        return original(node, *args, **kwargs)
-    Node.__init__ = init
-    rec.undo.append((Node, "__init__", original))
+    def around(original):
+        def init(node, *args, **kwargs):
+            for cls in type(node).__mro__:
+                rec.wrap_class(cls)
+            if rec.out_dir is not None and hasattr(type(node), "on_shutdown"):      # a fleet node's process
+                rec.dump_after_shutdown(type(node))
+            return original(node, *args, **kwargs)
+        return init
+    rec.replace(Node, "__init__", around)
 
 
 def install(out_dir: str | Path) -> _Recorder:
