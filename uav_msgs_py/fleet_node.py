@@ -123,7 +123,6 @@ class FleetNode(NoQosEventsNode):
         self.mission_id: str | None = None                # this node's mission (join_departures)
         self._mission_param: str | None = None
         self._departure_pub = None
-        self._departure_sent = False
         self._diag_pub = None
 
     @property
@@ -447,14 +446,13 @@ class FleetNode(NoQosEventsNode):
             return
         try:
             self._departure_pub.publish(codec.encode_departure(*self._me, status, self.mission_id))
-            self._departure_sent = True
         except (InvalidHandle, RuntimeError):
             pass
 
     def wait_departure_acked(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` until every reader has acknowledged this node's departure (if it
-        announced one)."""
-        if not self._departure_sent or timeout_s <= 0.0:
+        """Wait up to ``timeout_s`` until every reader has acknowledged this node's departure (at
+        once when it announced none: its publisher has nothing unacknowledged)."""
+        if self._departure_pub is None or timeout_s <= 0.0:     # a Duration below 0 waits for ever
             return
         try:
             self._departure_pub.wait_for_all_acked(Duration(seconds=timeout_s))
