@@ -20,7 +20,7 @@ It prints, and writes as JSON with ``--out``:
    ``FLEET_KERNEL=numpy`` (every agent on the numpy reference path), and the two kernels' solve
    times are printed side by side with the ratio of their CPU medians: what a vehicle's solve
    costs inside a mission, its caches shared with rclpy, Fast DDS and the other processes (its
-   plans differ from the kernel's mission by round-off, README "Speed").  The same mission is
+   plans differ from the kernel's mission by round-off, docs/performance.md).  The same mission is
    then flown in-process
    (``fleet_launch.inprocess.run_inprocess``: the same nodes on one executor, so solves are
    serialised), in a fresh process whose peak memory is the whole fleet's, and once more with

@@ -9,7 +9,7 @@ on the other: an Odometry costs 14-23 us to build, 10-20 us to convert for the m
 publish these topics as serialized bytes (``Publisher.publish(bytes)``) and subscribe with
 ``raw=True``; this module writes and reads those bytes directly (``struct`` and
 ``numpy.frombuffer``): an Odometry in 4 us and back in 11 us (since the second pass of
-README "Speed and scaling", 4 and 7 us with the codec's checks), and the in-process mission
+docs/performance.md, 4 and 7 us with the codec's checks), and the in-process mission
 with every answer replayed loops in 0.73 s instead of 1.03 s.
 
 The bytes are what rmw_fastrtps_cpp writes for the same message: plain CDR (XCDR1), little
